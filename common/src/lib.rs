@@ -1,0 +1,1 @@
+//! stride's pure domain: no async runtime, no network, no clock.

@@ -1,0 +1,38 @@
+//! stride's versioned gRPC wire contract.
+//!
+//! Layout:
+//! - `proto/stride/v1/*.proto`: the contract itself, every message and field documented.
+//! - [`pb`]: the code generated from it by `build.rs` (prost messages, tonic client and server).
+//!
+//! Only this crate includes generated code; other crates convert at its boundary.
+
+/// Generated messages and services of package `stride.v1`.
+#[allow(missing_docs, unused_qualifications, clippy::all)]
+pub mod pb {
+    tonic::include_proto!("stride.v1");
+
+    /// The encoded file descriptor set of the contract, for gRPC server reflection.
+    pub const FILE_DESCRIPTOR_SET: &[u8] =
+        include_bytes!(concat!(env!("OUT_DIR"), "/stride_descriptor.bin"));
+}
+
+/// The contract version this crate speaks (`stride.v1`).
+pub const PROTOCOL_VERSION: u32 = 1;
+
+#[cfg(test)]
+mod tests {
+    use super::pb;
+    use prost::Message;
+
+    #[test]
+    fn generated_messages_round_trip() {
+        let reply = pb::InfoReply {
+            protocol_version: super::PROTOCOL_VERSION,
+            env_id: "BipedalWalker-v3".into(),
+        };
+        let bytes = reply.encode_to_vec();
+        let decoded = pb::InfoReply::decode(bytes.as_slice()).expect("valid encoding");
+        assert_eq!(decoded, reply);
+        assert!(!pb::FILE_DESCRIPTOR_SET.is_empty());
+    }
+}

@@ -1,0 +1,2 @@
+//! Whole-system tests for stride; the tests live in `tests/tests/` and drive the real `stride`
+//! binary.
