@@ -1,6 +1,14 @@
 //! stride's pure domain: no async runtime, no network, no clock.
 //!
 //! Layout:
+//! - [`config`]: [`config::TrainConfig`], every hyperparameter of a run, from TOML, validated.
 //! - [`render`]: draws a scene snapshot (plain world-space data) into a 600 × 400 RGB frame.
+//! - [`policy`]: the Gaussian actor-critic maths, Adam, normalisation and the policy bundle.
+//! - [`error`]: [`Error`], the crate's one error type.
 
+pub mod config;
+pub mod error;
+pub mod policy;
 pub mod render;
+
+pub use error::Error;

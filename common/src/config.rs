@@ -1,0 +1,417 @@
+//! Training configuration: every hyperparameter of a run in one serde struct, loadable from
+//! TOML and validated in one place. Shared by the learner (PPO) and the actors (env count,
+//! rollout length, normalisation).
+//!
+//! Defaults are Stable-Baselines3's PPO defaults where it has one; presets live in
+//! `deploy/configs/*.toml`.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::Error;
+use crate::policy::PolicySpec;
+
+/// One training run's configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Environment id, e.g. `BipedalWalker-v3` or `BipedalWalkerHardcore-v3`.
+    pub env_id: String,
+    /// Master seed: initialisation, action sampling, env resets and minibatch order derive
+    /// from it, so one seed reproduces a run.
+    pub seed: u64,
+    /// Env steps to train for, summed over all envs.
+    pub total_timesteps: u64,
+    /// Parallel env copies (over all actors).
+    pub num_envs: usize,
+    /// Steps each env contributes to one rollout (SB3's `n_steps`).
+    pub num_steps: usize,
+    /// Network shape and initialisation.
+    pub policy: PolicyConfig,
+    /// The PPO update.
+    pub ppo: PpoConfig,
+    /// Observation and reward normalisation.
+    pub normalize: NormalizeConfig,
+}
+
+/// Network shape and initialisation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyConfig {
+    /// Hidden layer widths of both actor and critic (tanh).
+    pub hidden_sizes: Vec<usize>,
+    /// Initial value of the state-independent log standard deviation.
+    pub log_std_init: f32,
+}
+
+/// Hyperparameters of the PPO update.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Discount factor.
+    pub gamma: f32,
+    /// GAE λ.
+    pub gae_lambda: f32,
+    /// Passes over each rollout.
+    pub n_epochs: usize,
+    /// Samples per gradient step (SB3's `batch_size`).
+    pub minibatch_size: usize,
+    /// Adam learning rate (the initial one when annealed).
+    pub learning_rate: f32,
+    /// Anneal the learning rate linearly to 0 over `total_timesteps`.
+    pub anneal_lr: bool,
+    /// Clip range ε of the probability ratio (initial value when annealed).
+    pub clip_range: f32,
+    /// Anneal the clip range linearly to 0 over `total_timesteps`.
+    pub anneal_clip_range: bool,
+    /// Clip range of the value prediction around the rollout's value; absent = no clipping.
+    pub clip_range_vf: Option<f32>,
+    /// Normalise advantages per minibatch.
+    pub normalize_advantage: bool,
+    /// Entropy bonus coefficient.
+    pub ent_coef: f32,
+    /// Value loss coefficient.
+    pub vf_coef: f32,
+    /// Global gradient-norm clip.
+    pub max_grad_norm: f32,
+    /// Stop the epoch loop once a minibatch's approximate KL exceeds 1.5 × this; absent =
+    /// never stop early.
+    pub target_kl: Option<f32>,
+    /// Adam ε (1e-5 for PPO, rather than PyTorch's 1e-8).
+    pub adam_eps: f32,
+}
+
+/// Observation and reward normalisation (SB3's `VecNormalize`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NormalizeConfig {
+    /// Normalise observations by running mean and variance.
+    pub obs: bool,
+    /// Scale rewards by the running std of the discounted return (discounted by `ppo.gamma`).
+    pub reward: bool,
+    /// Clip of normalised observations.
+    pub clip_obs: f32,
+    /// Clip of scaled rewards.
+    pub clip_reward: f32,
+    /// ε under the square roots.
+    pub epsilon: f32,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            env_id: "BipedalWalker-v3".into(),
+            seed: 0,
+            total_timesteps: 1_000_000,
+            num_envs: 1,
+            num_steps: 2048,
+            policy: PolicyConfig::default(),
+            ppo: PpoConfig::default(),
+            normalize: NormalizeConfig::default(),
+        }
+    }
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        Self {
+            hidden_sizes: vec![64, 64],
+            log_std_init: 0.0,
+        }
+    }
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        Self {
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            n_epochs: 10,
+            minibatch_size: 64,
+            learning_rate: 3e-4,
+            anneal_lr: false,
+            clip_range: 0.2,
+            anneal_clip_range: false,
+            clip_range_vf: None,
+            normalize_advantage: true,
+            ent_coef: 0.0,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            target_kl: None,
+            adam_eps: 1e-5,
+        }
+    }
+}
+
+impl Default for NormalizeConfig {
+    fn default() -> Self {
+        Self {
+            obs: false,
+            reward: false,
+            clip_obs: 10.0,
+            clip_reward: 10.0,
+            epsilon: 1e-8,
+        }
+    }
+}
+
+fn invalid(field: &str, reason: String) -> Error {
+    Error::InvalidConfig {
+        field: field.into(),
+        reason,
+    }
+}
+
+fn positive(field: &str, v: f32) -> Result<(), Error> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(
+            field,
+            format!("must be a positive finite number, got {v}"),
+        ))
+    }
+}
+
+fn non_negative(field: &str, v: f32) -> Result<(), Error> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(
+            field,
+            format!("must be a finite number ≥ 0, got {v}"),
+        ))
+    }
+}
+
+fn at_least_one(field: &str, v: usize) -> Result<(), Error> {
+    if v >= 1 {
+        Ok(())
+    } else {
+        Err(invalid(field, "must be at least 1, got 0".into()))
+    }
+}
+
+impl TrainConfig {
+    /// Parses TOML and validates the result. Unknown keys are errors that name the key.
+    pub fn from_toml_str(text: &str) -> Result<Self, Error> {
+        let cfg: Self = toml::from_str(text)?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Samples per rollout: `num_envs × num_steps`.
+    pub fn batch_size(&self) -> usize {
+        self.num_envs * self.num_steps
+    }
+
+    /// The policy shape for an env with the given widths.
+    pub fn policy_spec(&self, obs_dim: usize, act_dim: usize) -> PolicySpec {
+        PolicySpec::new(obs_dim, act_dim, self.policy.hidden_sizes.clone())
+    }
+
+    /// Checks every value; the error names the first offending field by its TOML path.
+    pub fn validate(&self) -> Result<(), Error> {
+        if self.env_id.trim().is_empty() {
+            return Err(invalid("env_id", "must not be empty".into()));
+        }
+        at_least_one("num_envs", self.num_envs)?;
+        at_least_one("num_steps", self.num_steps)?;
+        if self.total_timesteps == 0 {
+            return Err(invalid(
+                "total_timesteps",
+                "must be at least 1, got 0".into(),
+            ));
+        }
+        if self.policy.hidden_sizes.is_empty() || self.policy.hidden_sizes.contains(&0) {
+            return Err(invalid(
+                "policy.hidden_sizes",
+                format!(
+                    "must be a non-empty list of positive widths, got {:?}",
+                    self.policy.hidden_sizes
+                ),
+            ));
+        }
+        if !self.policy.log_std_init.is_finite() {
+            return Err(invalid(
+                "policy.log_std_init",
+                format!("must be finite, got {}", self.policy.log_std_init),
+            ));
+        }
+        self.ppo.validate(self.batch_size())?;
+        self.normalize.validate()
+    }
+}
+
+impl PpoConfig {
+    /// Checks every value against a rollout of `batch_size` samples.
+    pub fn validate(&self, batch_size: usize) -> Result<(), Error> {
+        let p = &self;
+        if !(p.gamma.is_finite() && p.gamma > 0.0 && p.gamma <= 1.0) {
+            return Err(invalid(
+                "ppo.gamma",
+                format!("must be in (0, 1], got {}", p.gamma),
+            ));
+        }
+        if !(p.gae_lambda.is_finite() && (0.0..=1.0).contains(&p.gae_lambda)) {
+            return Err(invalid(
+                "ppo.gae_lambda",
+                format!("must be in [0, 1], got {}", p.gae_lambda),
+            ));
+        }
+        at_least_one("ppo.n_epochs", p.n_epochs)?;
+        at_least_one("ppo.minibatch_size", p.minibatch_size)?;
+        if p.minibatch_size > batch_size {
+            return Err(invalid(
+                "ppo.minibatch_size",
+                format!(
+                    "{} is larger than the rollout (num_envs × num_steps = {batch_size})",
+                    p.minibatch_size
+                ),
+            ));
+        }
+        positive("ppo.learning_rate", p.learning_rate)?;
+        positive("ppo.clip_range", p.clip_range)?;
+        if let Some(c) = p.clip_range_vf {
+            positive("ppo.clip_range_vf", c)?;
+        }
+        non_negative("ppo.ent_coef", p.ent_coef)?;
+        non_negative("ppo.vf_coef", p.vf_coef)?;
+        positive("ppo.max_grad_norm", p.max_grad_norm)?;
+        if let Some(k) = p.target_kl {
+            positive("ppo.target_kl", k)?;
+        }
+        positive("ppo.adam_eps", p.adam_eps)
+    }
+}
+
+impl NormalizeConfig {
+    /// Checks the clips and ε.
+    pub fn validate(&self) -> Result<(), Error> {
+        positive("normalize.clip_obs", self.clip_obs)?;
+        positive("normalize.clip_reward", self.clip_reward)?;
+        positive("normalize.epsilon", self.epsilon)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const WALKER: &str = include_str!("../../deploy/configs/bipedal-walker.toml");
+    const HARDCORE: &str = include_str!("../../deploy/configs/bipedal-walker-hardcore.toml");
+
+    #[test]
+    fn walker_preset_parses_to_the_zoo_values() {
+        let c = TrainConfig::from_toml_str(WALKER).expect("preset is valid");
+        assert_eq!(c.env_id, "BipedalWalker-v3");
+        assert_eq!(
+            (c.num_envs, c.num_steps, c.total_timesteps),
+            (32, 2048, 5_000_000)
+        );
+        assert_eq!(c.policy.hidden_sizes, vec![64, 64]);
+        let p = &c.ppo;
+        assert_eq!(
+            (p.gamma, p.gae_lambda, p.n_epochs, p.minibatch_size),
+            (0.999, 0.95, 10, 64)
+        );
+        assert_eq!(
+            (p.learning_rate, p.clip_range, p.ent_coef, p.vf_coef),
+            (3e-4, 0.18, 0.0, 0.5)
+        );
+        assert_eq!(
+            (p.max_grad_norm, p.adam_eps, p.target_kl, p.clip_range_vf),
+            (0.5, 1e-5, None, None)
+        );
+        assert!(!p.anneal_lr && !p.anneal_clip_range && p.normalize_advantage);
+        assert!(c.normalize.obs && c.normalize.reward);
+        assert_eq!(c.batch_size(), 65_536);
+    }
+
+    #[test]
+    fn hardcore_preset_parses() {
+        let c = TrainConfig::from_toml_str(HARDCORE).expect("preset is valid");
+        assert_eq!(c.env_id, "BipedalWalkerHardcore-v3");
+        assert_eq!((c.num_envs, c.num_steps), (16, 2048));
+        assert!(c.ppo.anneal_lr && c.ppo.anneal_clip_range);
+        assert_eq!(
+            (
+                c.ppo.learning_rate,
+                c.ppo.clip_range,
+                c.ppo.ent_coef,
+                c.ppo.gamma
+            ),
+            (2.5e-4, 0.2, 0.001, 0.99)
+        );
+    }
+
+    fn err_field(text: &str) -> String {
+        match TrainConfig::from_toml_str(text) {
+            Err(Error::InvalidConfig { field, .. }) => field,
+            other => panic!("expected InvalidConfig, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn invalid_values_are_rejected_naming_the_field() {
+        assert_eq!(
+            err_field("[ppo]\nlearning_rate = -0.1"),
+            "ppo.learning_rate"
+        );
+        assert_eq!(
+            err_field("num_envs = 2\nnum_steps = 16\n[ppo]\nminibatch_size = 64"),
+            "ppo.minibatch_size"
+        );
+        assert_eq!(err_field("[ppo]\ngamma = 1.5"), "ppo.gamma");
+        assert_eq!(err_field("[ppo]\ngae_lambda = -0.5"), "ppo.gae_lambda");
+        assert_eq!(err_field("[ppo]\nclip_range = 0.0"), "ppo.clip_range");
+        assert_eq!(err_field("[ppo]\ntarget_kl = -1.0"), "ppo.target_kl");
+        assert_eq!(err_field("[ppo]\nent_coef = -0.01"), "ppo.ent_coef");
+        assert_eq!(err_field("[ppo]\nn_epochs = 0"), "ppo.n_epochs");
+        assert_eq!(err_field("num_envs = 0"), "num_envs");
+        assert_eq!(
+            err_field("[policy]\nhidden_sizes = []"),
+            "policy.hidden_sizes"
+        );
+        assert_eq!(
+            err_field("[normalize]\nclip_obs = -1.0"),
+            "normalize.clip_obs"
+        );
+        let msg = TrainConfig::from_toml_str("[ppo]\nlearning_rate = -0.1")
+            .map_err(|e| e.to_string())
+            .err()
+            .unwrap_or_default();
+        assert!(
+            msg.contains("ppo.learning_rate") && msg.contains("-0.1"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn unknown_keys_are_rejected_naming_the_key() {
+        for text in [
+            "lerning_rate = 0.1",
+            "[ppo]\nlerning_rate = 0.1",
+            "[bogus]\nx = 1",
+        ] {
+            match TrainConfig::from_toml_str(text) {
+                Err(Error::ConfigParse(e)) => {
+                    let key = if text.contains("bogus") {
+                        "bogus"
+                    } else {
+                        "lerning_rate"
+                    };
+                    assert!(e.to_string().contains(key), "{e}");
+                }
+                other => panic!("expected a parse error for {text:?}, got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn defaults_are_valid_and_round_trip_through_toml() {
+        let c = TrainConfig::default();
+        c.validate().expect("defaults are valid");
+        let text = toml::to_string(&c).expect("serialises");
+        assert_eq!(TrainConfig::from_toml_str(&text).expect("parses"), c);
+    }
+}
