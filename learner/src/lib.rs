@@ -1,4 +1,17 @@
 //! stride's learner: receives rollouts, runs PPO updates and broadcasts new weights.
 //!
-//! The service lands with the distributed actor-learner work; for now the crate only fixes its
-//! place in the workspace (it depends on `stride-common` and `stride-proto`, never on the actor).
+//! Layout:
+//! - [`ppo`]: rollouts, GAE, the PPO loss and [`ppo::PpoLearner::update`], the one update
+//!   function that the service, the serial trainer and the tests all call.
+//! - [`trainer`]: [`trainer::SerialTrainer`] over any [`trainer::VecEnvLike`], and
+//!   [`trainer::evaluate`].
+//! - [`error`]: [`Error`], the crate's one error type.
+//!
+//! The gRPC service lands with the distributed actor-learner work. The crate depends on
+//! `stride-common` and `stride-proto`, never on the actor.
+
+pub mod error;
+pub mod ppo;
+pub mod trainer;
+
+pub use error::Error;

@@ -1,0 +1,91 @@
+//! Benchmark of PPO update throughput (prints figures; not a test).
+//!
+//! Runs `PpoLearner::update` on a synthetic BipedalWalker-shaped batch (24-wide observations,
+//! 4-wide actions) with the `bipedal-walker.toml` preset's update settings (64-64 tanh nets,
+//! minibatch 64, 10 epochs) on the calling thread, and reports samples × epochs per second.
+//!
+//! `cargo run --release -p stride-learner --example bench_update [samples] [repeats]`
+//! (defaults: 16384 samples, i.e. 8 envs × 2048 steps, and 3 timed updates after a warm-up).
+
+use std::time::Instant;
+
+use stride_common::config::TrainConfig;
+use stride_common::policy::rng::{fill_standard_normal, rng_from_seed};
+use stride_common::policy::{ActorCritic, PolicyCache, gaussian};
+use stride_learner::ppo::{Batch, PpoLearner};
+
+const PRESET: &str = include_str!("../../deploy/configs/bipedal-walker.toml");
+const OBS_DIM: usize = 24;
+const ACT_DIM: usize = 4;
+
+fn synthetic_batch(net: &ActorCritic, n: usize) -> Result<Batch, stride_common::Error> {
+    let mut rng = rng_from_seed(1, 0);
+    let mut b = Batch::new(OBS_DIM, ACT_DIM);
+    b.obs = vec![0.0; n * OBS_DIM];
+    fill_standard_normal(&mut rng, &mut b.obs);
+    let mut cache = PolicyCache::default();
+    net.forward(&b.obs, &mut cache)?;
+    b.actions = vec![0.0; n * ACT_DIM];
+    gaussian::sample(cache.means(), net.log_std(), &mut rng, &mut b.actions);
+    b.log_probs = vec![0.0; n];
+    gaussian::log_probs(cache.means(), net.log_std(), &b.actions, &mut b.log_probs);
+    b.values = cache.values().to_vec();
+    b.advantages = vec![0.0; n];
+    fill_standard_normal(&mut rng, &mut b.advantages);
+    b.returns = b
+        .values
+        .iter()
+        .zip(&b.advantages)
+        .map(|(v, a)| v + a)
+        .collect();
+    Ok(b)
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let mut args = std::env::args().skip(1);
+    let samples: usize = args
+        .next()
+        .map(|s| s.parse())
+        .transpose()?
+        .unwrap_or(16_384);
+    let repeats: usize = args
+        .next()
+        .map(|s| s.parse())
+        .transpose()?
+        .unwrap_or(3)
+        .max(1);
+    let cfg = TrainConfig::from_toml_str(PRESET)?;
+    let net = ActorCritic::new(cfg.policy_spec(OBS_DIM, ACT_DIM), cfg.seed)?;
+    let batch = synthetic_batch(&net, samples)?;
+    let epochs = cfg.ppo.n_epochs;
+    let mb = cfg.ppo.minibatch_size;
+    println!(
+        "PPO update: {samples} samples, {epochs} epochs, minibatch {mb}, hidden {:?}, {} parameters, 1 thread",
+        cfg.policy.hidden_sizes,
+        net.num_params()
+    );
+    let mut learner = PpoLearner::new(net, cfg.ppo.clone(), cfg.seed)?;
+    learner.update(&batch, 1.0)?; // warm-up: page in buffers, settle clocks
+    let mut rates = Vec::with_capacity(repeats);
+    for i in 0..repeats {
+        let t = Instant::now();
+        let stats = learner.update(&batch, 1.0)?;
+        let secs = t.elapsed().as_secs_f64();
+        let rate = (samples * epochs) as f64 / secs;
+        let per_step = secs * 1e6 / f64::from(stats.gradient_steps);
+        println!(
+            "run {}: {secs:.3} s, {rate:.0} samples x epochs / s, {per_step:.1} us per minibatch step",
+            i + 1
+        );
+        rates.push(rate);
+    }
+    rates.sort_by(f64::total_cmp);
+    let median = rates[rates.len() / 2];
+    println!(
+        "median: {median:.0} samples x epochs / s ({:.1} us per minibatch of {mb}); \
+         a 32 x 2048 rollout (bipedal-walker.toml) would take {:.1} s per update",
+        1e6 * mb as f64 / median,
+        (65_536 * epochs) as f64 / median
+    );
+    Ok(())
+}

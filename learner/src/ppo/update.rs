@@ -1,0 +1,369 @@
+//! The PPO update: epochs of shuffled minibatch gradient steps on one batch, with global
+//! gradient-norm clipping, Adam, optional annealing and an optional target-KL early stop.
+
+use rand::seq::SliceRandom;
+use stride_common::config::PpoConfig;
+use stride_common::policy::backend::{scale_inplace, sum_squares};
+use stride_common::policy::{ActorCritic, Adam, PolicyRng, rng_from_seed};
+
+use super::loss::{LossCoefs, LossScratch, MinibatchStats, loss_and_grad};
+use super::rollout::Batch;
+use crate::error::Error;
+
+/// Adam's β₁ and β₂ (PyTorch's defaults, which SB3's PPO uses).
+const ADAM_BETAS: (f32, f32) = (0.9, 0.999);
+
+/// What one update did, with the conventional names (`losses/*` in TensorBoard terms).
+/// Loss terms are means over the minibatches processed.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct UpdateStats {
+    /// Clipped surrogate loss.
+    pub policy_loss: f32,
+    /// Value loss.
+    pub value_loss: f32,
+    /// Mean policy entropy.
+    pub entropy: f32,
+    /// Approximate KL between the rollout policy and the updated one.
+    pub approx_kl: f32,
+    /// Fraction of samples whose probability ratio was clipped.
+    pub clipfrac: f32,
+    /// `1 − Var(returns − values) / Var(returns)` of the rollout's value predictions (NaN when
+    /// the returns have no variance).
+    pub explained_variance: f32,
+    /// Learning rate used (after annealing).
+    pub learning_rate: f32,
+    /// Clip range used (after annealing).
+    pub clip_range: f32,
+    /// Mean global gradient norm before clipping.
+    pub grad_norm: f32,
+    /// Gradient steps taken.
+    pub gradient_steps: u32,
+    /// Epochs started.
+    pub epochs: u32,
+    /// Whether the target-KL rule stopped the epoch loop.
+    pub early_stopped: bool,
+}
+
+/// The learner's optimisation state: the policy, Adam's moments, the shuffling RNG and
+/// scratch buffers. [`PpoLearner::update`] is the one entry point the learner service, the
+/// serial trainer and the tests share.
+#[derive(Clone, Debug)]
+pub struct PpoLearner {
+    policy: ActorCritic,
+    adam: Adam,
+    cfg: PpoConfig,
+    rng: PolicyRng,
+    scratch: LossScratch,
+    grads: Vec<f32>,
+    indices: Vec<usize>,
+    updates: u64,
+}
+
+impl PpoLearner {
+    /// A learner for `policy`; `seed` fixes the minibatch order, so the same seed, policy and
+    /// batches give bit-identical updates.
+    pub fn new(policy: ActorCritic, cfg: PpoConfig, seed: u64) -> Result<Self, Error> {
+        // The minibatch-versus-rollout check needs the rollout size; the update itself copes
+        // with a batch smaller than a minibatch, so only the other rules apply here.
+        cfg.validate(usize::MAX)?;
+        let n = policy.num_params();
+        Ok(Self {
+            adam: Adam::new(n, ADAM_BETAS.0, ADAM_BETAS.1, cfg.adam_eps),
+            policy,
+            cfg,
+            rng: rng_from_seed(seed, 0x5851),
+            scratch: LossScratch::default(),
+            grads: vec![0.0; n],
+            indices: Vec::new(),
+            updates: 0,
+        })
+    }
+
+    /// The current policy.
+    pub fn policy(&self) -> &ActorCritic {
+        &self.policy
+    }
+
+    /// The optimiser state.
+    pub fn optimizer(&self) -> &Adam {
+        &self.adam
+    }
+
+    /// The hyperparameters.
+    pub fn config(&self) -> &PpoConfig {
+        &self.cfg
+    }
+
+    /// Updates done so far; the natural policy version number.
+    pub fn num_updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// Runs one PPO update on `batch`. `progress_remaining` goes from 1 at the start of
+    /// training to 0 at the end and scales the learning rate and clip range when annealing
+    /// is on (ignored otherwise).
+    pub fn update(&mut self, batch: &Batch, progress_remaining: f32) -> Result<UpdateStats, Error> {
+        batch.validate()?;
+        let spec = self.policy.spec();
+        if (batch.obs_dim, batch.act_dim) != (spec.obs_dim, spec.act_dim) {
+            return Err(Error::BadBatch(format!(
+                "batch is {}x{}, the policy {}x{}",
+                batch.obs_dim, batch.act_dim, spec.obs_dim, spec.act_dim
+            )));
+        }
+        if batch.is_empty() {
+            return Err(Error::BadBatch("no samples".into()));
+        }
+        let frac = progress_remaining.clamp(0.0, 1.0);
+        let lr = self.cfg.learning_rate * if self.cfg.anneal_lr { frac } else { 1.0 };
+        let clip_range = self.cfg.clip_range
+            * if self.cfg.anneal_clip_range {
+                frac
+            } else {
+                1.0
+            };
+        let coefs = LossCoefs {
+            clip_range,
+            clip_range_vf: self.cfg.clip_range_vf,
+            ent_coef: self.cfg.ent_coef,
+            vf_coef: self.cfg.vf_coef,
+            normalize_advantage: self.cfg.normalize_advantage,
+        };
+        let mb = self.cfg.minibatch_size.min(batch.len());
+        self.indices.clear();
+        self.indices.extend(0..batch.len());
+        let mut sum = MinibatchStats::default();
+        let (mut n_mb, mut steps, mut norm_sum, mut epochs) = (0u32, 0u32, 0.0f64, 0u32);
+        let mut early_stopped = false;
+        'epochs: for _ in 0..self.cfg.n_epochs {
+            epochs += 1;
+            self.indices.shuffle(&mut self.rng);
+            for chunk in self.indices.chunks(mb) {
+                let s = loss_and_grad(
+                    &self.policy,
+                    batch,
+                    chunk,
+                    &coefs,
+                    &mut self.scratch,
+                    &mut self.grads,
+                )?;
+                sum.policy_loss += s.policy_loss;
+                sum.value_loss += s.value_loss;
+                sum.entropy += s.entropy;
+                sum.approx_kl += s.approx_kl;
+                sum.clipfrac += s.clipfrac;
+                n_mb += 1;
+                if let Some(target) = self.cfg.target_kl
+                    && s.approx_kl > 1.5 * target
+                {
+                    early_stopped = true;
+                    break 'epochs;
+                }
+                let norm = sum_squares(&self.grads).sqrt();
+                norm_sum += norm;
+                let max = f64::from(self.cfg.max_grad_norm);
+                if norm > max {
+                    scale_inplace(&mut self.grads, (max / (norm + 1e-6)) as f32);
+                }
+                self.adam.step(self.policy.params_mut(), &self.grads, lr)?;
+                steps += 1;
+            }
+        }
+        self.updates += 1;
+        let k = n_mb.max(1) as f32;
+        Ok(UpdateStats {
+            policy_loss: sum.policy_loss / k,
+            value_loss: sum.value_loss / k,
+            entropy: sum.entropy / k,
+            approx_kl: sum.approx_kl / k,
+            clipfrac: sum.clipfrac / k,
+            explained_variance: explained_variance(&batch.values, &batch.returns),
+            learning_rate: lr,
+            clip_range,
+            grad_norm: (norm_sum / f64::from(steps.max(1))) as f32,
+            gradient_steps: steps,
+            epochs,
+            early_stopped,
+        })
+    }
+}
+
+/// `1 − Var(y − ŷ) / Var(y)`; NaN when `y` is constant.
+pub fn explained_variance(pred: &[f32], target: &[f32]) -> f32 {
+    let n = target.len().min(pred.len());
+    if n == 0 {
+        return f32::NAN;
+    }
+    let var = |it: &mut dyn Iterator<Item = f64>| {
+        let v: Vec<f64> = it.collect();
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len() as f64
+    };
+    let vy = var(&mut target[..n].iter().map(|&y| f64::from(y)));
+    if vy == 0.0 {
+        return f32::NAN;
+    }
+    let vr = var(&mut target[..n]
+        .iter()
+        .zip(&pred[..n])
+        .map(|(&y, &p)| f64::from(y) - f64::from(p)));
+    (1.0 - vr / vy) as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stride_common::policy::rng::fill_standard_normal;
+    use stride_common::policy::{PolicyCache, PolicySpec, gaussian};
+
+    /// A synthetic batch whose log-probs and values come from `net` itself (as a real
+    /// rollout's would), with advantages that favour actions above the mean.
+    fn batch(net: &ActorCritic, n: usize, seed: u64) -> Batch {
+        let spec = net.spec();
+        let mut rng = rng_from_seed(seed, 1);
+        let mut b = Batch::new(spec.obs_dim, spec.act_dim);
+        b.obs = vec![0.0; n * spec.obs_dim];
+        fill_standard_normal(&mut rng, &mut b.obs);
+        let mut cache = PolicyCache::default();
+        net.forward(&b.obs, &mut cache).expect("shapes");
+        b.actions = vec![0.0; n * spec.act_dim];
+        gaussian::sample(cache.means(), net.log_std(), &mut rng, &mut b.actions);
+        b.log_probs = vec![0.0; n];
+        gaussian::log_probs(cache.means(), net.log_std(), &b.actions, &mut b.log_probs);
+        b.values = cache.values().to_vec();
+        b.advantages = (0..n)
+            .map(|i| b.actions[i * spec.act_dim] - cache.means()[i * spec.act_dim])
+            .collect();
+        b.returns = b
+            .values
+            .iter()
+            .zip(&b.advantages)
+            .map(|(v, a)| v + a)
+            .collect();
+        b
+    }
+
+    fn cfg() -> PpoConfig {
+        PpoConfig {
+            n_epochs: 4,
+            minibatch_size: 32,
+            ..PpoConfig::default()
+        }
+    }
+
+    #[test]
+    fn update_is_deterministic_given_the_seed() {
+        let net = ActorCritic::new(PolicySpec::new(6, 2, vec![16, 16]), 3).expect("spec");
+        let b = batch(&net, 200, 5);
+        let run = |seed| {
+            let mut l = PpoLearner::new(net.clone(), cfg(), seed).expect("config");
+            let s = l.update(&b, 1.0).expect("update");
+            (l.policy().params().to_vec(), s)
+        };
+        let (p1, s1) = run(7);
+        let (p2, s2) = run(7);
+        let (p3, _) = run(8);
+        assert_eq!(p1, p2, "same seed, same parameters bit for bit");
+        assert_eq!(s1, s2);
+        assert_ne!(p1, p3, "the seed drives minibatch order");
+        // 200 samples in minibatches of 32 is 7 steps (the last partial) per epoch.
+        assert_eq!((s1.gradient_steps, s1.epochs), (28, 4));
+    }
+
+    #[test]
+    fn update_improves_the_surrogate_and_moves_the_mean_towards_good_actions() {
+        let net = ActorCritic::new(PolicySpec::new(6, 2, vec![16, 16]), 3).expect("spec");
+        let b = batch(&net, 256, 9);
+        let mut l = PpoLearner::new(
+            net.clone(),
+            PpoConfig {
+                learning_rate: 1e-3,
+                ..cfg()
+            },
+            1,
+        )
+        .expect("config");
+        let first = l.update(&b, 1.0).expect("update");
+        let second = l.update(&b, 1.0).expect("update");
+        // Stats of the second pass start from the improved policy: the surrogate is lower.
+        assert!(
+            second.policy_loss < first.policy_loss,
+            "{} !< {}",
+            second.policy_loss,
+            first.policy_loss
+        );
+        assert!(first.approx_kl >= 0.0 && first.grad_norm > 0.0 && first.clipfrac >= 0.0);
+        // Advantages reward a large first action component relative to the mean, so the
+        // policy's probability of the rollout's well-rewarded actions rises.
+        let mut cache = PolicyCache::default();
+        l.policy().forward(&b.obs, &mut cache).expect("shapes");
+        let mut lp = vec![0.0; b.len()];
+        gaussian::log_probs(cache.means(), l.policy().log_std(), &b.actions, &mut lp);
+        let gain: f32 = lp
+            .iter()
+            .zip(&b.log_probs)
+            .zip(&b.advantages)
+            .map(|((n, o), a)| (n - o) * a)
+            .sum();
+        assert!(gain > 0.0, "advantage-weighted log-prob change {gain}");
+    }
+
+    #[test]
+    fn target_kl_stops_early_and_annealing_scales_lr_and_clip() {
+        let net = ActorCritic::new(PolicySpec::new(6, 2, vec![16, 16]), 3).expect("spec");
+        let b = batch(&net, 256, 2);
+        let c = PpoConfig {
+            learning_rate: 1e-2,
+            target_kl: Some(1e-4),
+            ..cfg()
+        };
+        let mut l = PpoLearner::new(net.clone(), c, 1).expect("config");
+        let s = l.update(&b, 1.0).expect("update");
+        assert!(s.early_stopped && s.gradient_steps < 32, "{s:?}");
+        let c = PpoConfig {
+            anneal_lr: true,
+            anneal_clip_range: true,
+            ..cfg()
+        };
+        let mut l = PpoLearner::new(net, c, 1).expect("config");
+        let s = l.update(&b, 0.25).expect("update");
+        assert!((s.learning_rate - 0.25 * 3e-4).abs() < 1e-9 && (s.clip_range - 0.05).abs() < 1e-7);
+        assert!(!s.early_stopped && s.gradient_steps == 32);
+        assert!(l.update(&Batch::new(6, 2), 1.0).is_err());
+        assert!(l.update(&Batch::new(5, 2), 1.0).is_err());
+    }
+
+    #[test]
+    fn grad_norm_clipping_bounds_the_step() {
+        let net = ActorCritic::new(PolicySpec::new(6, 2, vec![16, 16]), 3).expect("spec");
+        let mut b = batch(&net, 64, 4);
+        // Huge value errors make the raw gradient norm far exceed the clip.
+        for r in b.returns.iter_mut() {
+            *r += 1e3;
+        }
+        let c = PpoConfig {
+            n_epochs: 1,
+            minibatch_size: 64,
+            max_grad_norm: 0.5,
+            ..cfg()
+        };
+        let mut l = PpoLearner::new(net.clone(), c, 1).expect("config");
+        let s = l.update(&b, 1.0).expect("update");
+        assert!(s.grad_norm > 100.0, "raw norm {}", s.grad_norm);
+        // After one step Adam's first moment is (1 − β₁) times the gradient it was given, so
+        // its norm shows the gradient was clipped to max_grad_norm.
+        let m_norm = sum_squares(l.optimizer().moments().0).sqrt();
+        assert!(
+            (m_norm - 0.1 * 0.5).abs() < 1e-4,
+            "first-moment norm {m_norm}"
+        );
+        assert_ne!(l.policy().params(), net.params());
+    }
+
+    #[test]
+    fn explained_variance_matches_definition() {
+        assert!((explained_variance(&[1.0, 2.0, 3.0], &[1.0, 2.0, 3.0]) - 1.0).abs() < 1e-6);
+        assert!(explained_variance(&[0.0; 3], &[1.0, 2.0, 3.0]).abs() < 1e-6);
+        assert!(explained_variance(&[1.0; 3], &[2.0; 3]).is_nan());
+    }
+}
