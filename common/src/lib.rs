@@ -2,11 +2,13 @@
 //!
 //! Layout:
 //! - [`config`]: [`config::TrainConfig`], every hyperparameter of a run, from TOML, validated.
+//! - [`env`]: BipedalWalker-v3 and its hardcore variant on rapier2d, and the vectorised env.
 //! - [`render`]: draws a scene snapshot (plain world-space data) into a 600 × 400 RGB frame.
 //! - [`policy`]: the Gaussian actor-critic maths, Adam, normalisation and the policy bundle.
 //! - [`error`]: [`Error`], the crate's one error type.
 
 pub mod config;
+pub mod env;
 pub mod error;
 pub mod policy;
 pub mod render;

@@ -1,0 +1,243 @@
+//! [`VecEnv`]: N walker copies stepped together, with auto-reset and a record of every
+//! finished episode.
+
+use super::constants::{ACT_DIM, FINISH_X, OBS_DIM};
+use super::walker::{BipedalWalker, WalkerConfig};
+use super::{Env, EnvError, Observation, validate_action};
+
+/// How an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Outcome {
+    /// The hull touched the ground or the walker left the course to the left.
+    Fell,
+    /// The hull passed the finish line.
+    Finished,
+    /// The time limit ended the episode.
+    TimeLimit,
+}
+
+/// A finished episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeRecord {
+    /// Which copy ran it.
+    pub env_index: usize,
+    /// The seed it was reset with.
+    pub seed: u64,
+    /// Undiscounted sum of rewards.
+    pub episode_return: f64,
+    /// Steps taken.
+    pub length: u32,
+    /// How it ended.
+    pub outcome: Outcome,
+    /// Hull x when it ended, metres.
+    pub final_x: f32,
+}
+
+/// The result of stepping every copy once.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VecStep {
+    /// Observations to act on next, `num_envs × OBS_DIM`: for a copy whose episode just ended,
+    /// the first observation of its next episode.
+    pub obs: Vec<f32>,
+    /// Rewards, one per copy.
+    pub rewards: Vec<f32>,
+    /// Termination flags, one per copy.
+    pub terminated: Vec<bool>,
+    /// Truncation flags, one per copy.
+    pub truncated: Vec<bool>,
+    /// For each copy whose episode just ended, its true final observation (needed to bootstrap
+    /// the value at a time limit).
+    pub final_obs: Vec<Option<Observation>>,
+    /// Episodes that ended in this step.
+    pub episodes: Vec<EpisodeRecord>,
+}
+
+/// N copies of the walker. Episode `j` of copy `k` uses seed `base_seed + j·N + k`, so no two
+/// episodes of one `VecEnv` share a seed and the whole run is a function of `base_seed`.
+pub struct VecEnv {
+    envs: Vec<BipedalWalker>,
+    base_seed: u64,
+    episodes_started: Vec<u64>,
+    seeds: Vec<u64>,
+    returns: Vec<f64>,
+    obs: Vec<f32>,
+}
+
+impl VecEnv {
+    /// Creates `num_envs` copies and resets each with its first seed.
+    pub fn new(config: WalkerConfig, num_envs: usize, base_seed: u64) -> VecEnv {
+        let mut vec = VecEnv {
+            envs: (0..num_envs).map(|_| BipedalWalker::new(config)).collect(),
+            base_seed,
+            episodes_started: vec![0; num_envs],
+            seeds: vec![0; num_envs],
+            returns: vec![0.0; num_envs],
+            obs: vec![0.0; num_envs * OBS_DIM],
+        };
+        for k in 0..num_envs {
+            vec.reset_copy(k);
+        }
+        vec
+    }
+
+    /// Number of copies.
+    pub fn num_envs(&self) -> usize {
+        self.envs.len()
+    }
+
+    /// Current observations, `num_envs × OBS_DIM`.
+    pub fn observations(&self) -> &[f32] {
+        &self.obs
+    }
+
+    /// The copies, e.g. for rendering one of them.
+    pub fn envs(&self) -> &[BipedalWalker] {
+        &self.envs
+    }
+
+    fn reset_copy(&mut self, k: usize) {
+        let n = self.envs.len() as u64;
+        let seed = self
+            .base_seed
+            .wrapping_add(self.episodes_started[k].wrapping_mul(n))
+            .wrapping_add(k as u64);
+        self.episodes_started[k] += 1;
+        self.seeds[k] = seed;
+        self.returns[k] = 0.0;
+        let obs = self.envs[k].reset(seed);
+        self.obs[k * OBS_DIM..(k + 1) * OBS_DIM].copy_from_slice(&obs);
+    }
+
+    /// Steps every copy with its slice of `actions` (`num_envs × ACT_DIM`). Invalid actions
+    /// are refused before any copy moves.
+    pub fn step(&mut self, actions: &[f32]) -> Result<VecStep, EnvError> {
+        validate_action(actions, self.envs.len() * ACT_DIM)?;
+        let n = self.envs.len();
+        let mut out = VecStep {
+            obs: Vec::new(),
+            rewards: Vec::with_capacity(n),
+            terminated: Vec::with_capacity(n),
+            truncated: Vec::with_capacity(n),
+            final_obs: vec![None; n],
+            episodes: Vec::new(),
+        };
+        for k in 0..n {
+            let step = self.envs[k].step(&actions[k * ACT_DIM..(k + 1) * ACT_DIM])?;
+            self.returns[k] += f64::from(step.reward);
+            out.rewards.push(step.reward);
+            out.terminated.push(step.terminated);
+            out.truncated.push(step.truncated);
+            self.obs[k * OBS_DIM..(k + 1) * OBS_DIM].copy_from_slice(&step.obs);
+            if step.terminated || step.truncated {
+                let final_x = self.envs[k].hull_position().0;
+                let outcome = if !step.terminated {
+                    Outcome::TimeLimit
+                } else if final_x > FINISH_X {
+                    Outcome::Finished
+                } else {
+                    Outcome::Fell
+                };
+                out.episodes.push(EpisodeRecord {
+                    env_index: k,
+                    seed: self.seeds[k],
+                    episode_return: self.returns[k],
+                    length: self.envs[k].steps(),
+                    outcome,
+                    final_x,
+                });
+                out.final_obs[k] = Some(step.obs);
+                self.reset_copy(k);
+            }
+        }
+        out.obs = self.obs.clone();
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn episodes_end_with_a_record_and_the_copy_resets() {
+        let config = WalkerConfig {
+            max_episode_steps: Some(30),
+            ..WalkerConfig::normal()
+        };
+        let mut envs = VecEnv::new(config, 3, 100);
+        let mut records = Vec::new();
+        for t in 0..65 {
+            // Copy 0 stands still (truncated at 30 steps); copies 1 and 2 push hard.
+            let actions = [
+                0.0, 0.0, 0.0, 0.0, 1.0, -1.0, -1.0, 1.0, -1.0, 1.0, 1.0, -1.0,
+            ];
+            let step = envs.step(&actions).expect("valid actions");
+            for k in 0..3 {
+                let ended = step.terminated[k] || step.truncated[k];
+                assert_eq!(step.final_obs[k].is_some(), ended);
+                if ended {
+                    // The observation to act on is the next episode's first one.
+                    let reset = envs.envs()[k].observation();
+                    assert_eq!(&step.obs[k * OBS_DIM..(k + 1) * OBS_DIM], &reset[..]);
+                    assert_eq!(envs.envs()[k].steps(), 0);
+                }
+            }
+            for r in &step.episodes {
+                assert!(r.length <= 30, "step {t}: {r:?}");
+            }
+            records.extend(step.episodes);
+        }
+        let first = records
+            .iter()
+            .find(|r| r.env_index == 0)
+            .expect("copy 0 ended");
+        assert_eq!(
+            (first.outcome, first.length, first.seed),
+            (Outcome::TimeLimit, 30, 100)
+        );
+        let second = records
+            .iter()
+            .filter(|r| r.env_index == 0)
+            .nth(1)
+            .expect("copy 0 ended twice");
+        assert_eq!(second.seed, 103, "episode 1 of copy 0 uses base + 1·N + 0");
+        assert!(records.iter().any(|r| r.env_index == 2 && r.seed == 102));
+    }
+
+    #[test]
+    fn a_record_holds_the_sum_of_the_episode_rewards() {
+        let mut envs = VecEnv::new(WalkerConfig::normal(), 1, 7);
+        let mut total = 0.0f64;
+        loop {
+            let step = envs.step(&[0.0; 4]).expect("valid");
+            total += f64::from(step.rewards[0]);
+            if let Some(record) = step.episodes.first() {
+                assert_eq!(record.outcome, Outcome::Fell);
+                assert!((record.episode_return - total).abs() < 1e-9);
+                assert!(record.final_x < FINISH_X && record.final_x > 0.0);
+                break;
+            }
+        }
+    }
+
+    #[test]
+    fn invalid_actions_leave_every_copy_unchanged() {
+        let mut envs = VecEnv::new(WalkerConfig::normal(), 2, 0);
+        let before = envs.observations().to_vec();
+        let mut actions = [0.5; 8];
+        actions[6] = f32::NAN;
+        assert!(matches!(
+            envs.step(&actions),
+            Err(EnvError::NonFiniteAction { index: 6, .. })
+        ));
+        assert!(matches!(
+            envs.step(&[0.0; 7]),
+            Err(EnvError::WrongActionLength {
+                got: 7,
+                expected: 8
+            })
+        ));
+        assert_eq!(envs.observations(), &before[..]);
+        assert!(envs.envs().iter().all(|e| e.steps() == 0));
+    }
+}

@@ -1,0 +1,513 @@
+//! [`BipedalWalker`]: one env copy. Builds the scene from a seeded terrain, turns the physics
+//! state into the 24-value observation, and computes reward, termination and the time limit.
+
+use rand::{RngExt, SeedableRng};
+use rand_pcg::Pcg64;
+
+use super::constants::{
+    ACT_DIM, FALL_REWARD, FINISH_X, FPS, INITIAL_RANDOM, LIDAR_RAYS, MAX_STEPS_HARDCORE,
+    MAX_STEPS_NORMAL, OBS_DIM, SCALE, SPEED_HIP, SPEED_KNEE, TERRAIN_HEIGHT, TORQUE_COST,
+    VIEWPORT_H, VIEWPORT_W,
+};
+use super::scene::{PhysicsSettings, Scene, StartPose, wrap_angle};
+use super::terrain::Terrain;
+use super::{Env, EnvError, Observation, Step, validate_action};
+
+/// Hull `(x, angle)` of Gymnasium's walker right after its reset step (env-spec.md §13.1).
+const RESET_HULL: (f32, f32) = (4.6637, 0.00275);
+
+/// Joint angles `[hip0, knee0, hip1, knee1]` the walker starts from: Gymnasium's post-reset
+/// angles (0.0921, −0.1398, 0.0325, −0.1462) with the hips 0.025 rad and the knees 0.0225 rad
+/// more flexed, inside the 0.03 rad the port is held to.
+///
+/// Why not the exact values: a passive walker standing on a joint-consistent pose is at an
+/// unstable balance, and which way it folds decides how zero-action episodes end. Box2D folds
+/// it forward, because its first step closes the knees that its reset left 0.2 m apart (see
+/// [`start_pose`]) by folding them; from the exact angles rapier folds it backward instead
+/// (hull touching down after about 90 steps with a return near −111, against Gymnasium's 111
+/// to 122 steps and about −92). From these angles it folds forward like Box2D (about 140
+/// steps, −91), and random-action episodes match Gymnasium's statistics closely (the env
+/// tests check both).
+const START_JOINTS: [f32; 4] = [0.0671, -0.1623, 0.0075, -0.1687];
+
+/// The pose every episode starts from: [`START_JOINTS`] with every joint satisfied, standing
+/// on the flat start pad with the feet resting on the contact skin.
+///
+/// Gymnasium spawns with the hips violated by 0.53 m; Box2D snaps them together in the reset
+/// step, but its continuous-collision pass stops the falling feet at the ground and leaves the
+/// knees 0.2 m apart, which its next step closes by folding them (measured with Gymnasium
+/// 1.4: knees at −0.88 after one zero-action step). Its reset observation is therefore taken
+/// with the hull about 0.2 m lower than a consistent pose stands, and its lidar reads shorter
+/// distances than ours (ray 0: 0.441 against 0.478 here). rapier resolves such violations with
+/// large velocities (the walker is launched), so we start from a consistent pose instead.
+pub fn start_pose(skin: f32) -> StartPose {
+    let pose = StartPose::assembled((RESET_HULL.0, 0.0), RESET_HULL.1, START_JOINTS);
+    pose.raised(TERRAIN_HEIGHT + skin - pose.lowest_foot_point())
+}
+
+/// Configuration of one env copy.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WalkerConfig {
+    /// BipedalWalkerHardcore-v3 terrain (stumps, stairs, pits) instead of grass only.
+    pub hardcore: bool,
+    /// Time limit in steps; `None` uses the registered one (1600, or 2000 in hardcore).
+    pub max_episode_steps: Option<u32>,
+    /// Solver settings.
+    pub physics: PhysicsSettings,
+}
+
+impl WalkerConfig {
+    /// BipedalWalker-v3.
+    pub fn normal() -> WalkerConfig {
+        WalkerConfig {
+            hardcore: false,
+            max_episode_steps: None,
+            physics: PhysicsSettings::default(),
+        }
+    }
+
+    /// BipedalWalkerHardcore-v3.
+    pub fn hardcore() -> WalkerConfig {
+        WalkerConfig {
+            hardcore: true,
+            ..WalkerConfig::normal()
+        }
+    }
+
+    /// The time limit in effect.
+    pub fn time_limit(&self) -> u32 {
+        self.max_episode_steps.unwrap_or(if self.hardcore {
+            MAX_STEPS_HARDCORE
+        } else {
+            MAX_STEPS_NORMAL
+        })
+    }
+}
+
+impl Default for WalkerConfig {
+    fn default() -> Self {
+        WalkerConfig::normal()
+    }
+}
+
+/// One BipedalWalker env. Every episode is a pure function of its seed: the world is rebuilt
+/// at each reset, so a reused env and a fresh one give bit-identical episodes.
+pub struct BipedalWalker {
+    config: WalkerConfig,
+    terrain: Terrain,
+    scene: Scene,
+    steps: u32,
+    prev_shaping: f64,
+    /// Hull angle accumulated across ±π, as Box2D reports it.
+    hull_angle: f32,
+    /// rapier's wrapped hull angle at the last observation, to unwrap the next one.
+    raw_hull_angle: f32,
+    lidar: [(f32, (f32, f32)); LIDAR_RAYS],
+    obs: Observation,
+    done: bool,
+}
+
+impl BipedalWalker {
+    /// Creates an env, already reset with seed 0.
+    pub fn new(config: WalkerConfig) -> BipedalWalker {
+        let mut rng = Pcg64::seed_from_u64(0);
+        let terrain = Terrain::generate(&mut rng, config.hardcore);
+        let scene = Scene::build(
+            &terrain,
+            &start_pose(config.physics.terrain_skin),
+            &config.physics,
+        );
+        let mut env = BipedalWalker {
+            config,
+            terrain,
+            scene,
+            steps: 0,
+            prev_shaping: 0.0,
+            hull_angle: 0.0,
+            raw_hull_angle: 0.0,
+            lidar: [(1.0, (0.0, 0.0)); LIDAR_RAYS],
+            obs: Observation([0.0; OBS_DIM]),
+            done: false,
+        };
+        env.reset(0);
+        env
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &WalkerConfig {
+        &self.config
+    }
+
+    /// The current episode's terrain (surface points, obstacle boxes, clouds).
+    pub fn terrain(&self) -> &Terrain {
+        &self.terrain
+    }
+
+    /// Hull body origin in metres.
+    pub fn hull_position(&self) -> (f32, f32) {
+        self.scene.hull().position
+    }
+
+    /// Steps taken in the current episode (the reset step not counted).
+    pub fn steps(&self) -> u32 {
+        self.steps
+    }
+
+    /// The latest observation.
+    pub fn observation(&self) -> &Observation {
+        &self.obs
+    }
+
+    /// Whether the current episode has ended (a reset is needed before the next step).
+    pub fn is_done(&self) -> bool {
+        self.done
+    }
+
+    /// Lidar rays of the latest observation: origin and end point (hit or full range) of each.
+    pub fn lidar_rays(&self) -> [((f32, f32), (f32, f32)); LIDAR_RAYS] {
+        let origin = self.hull_position();
+        self.lidar.map(|(_, end)| (origin, end))
+    }
+
+    /// The physics scene, for inspection.
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// World-space polygons of the robot in draw order: legs[0..3], then the hull.
+    pub fn body_polygons(&self) -> Vec<Vec<(f32, f32)>> {
+        self.scene.body_polygons()
+    }
+
+    /// Reads the scene into the observation.
+    fn observe(&mut self) {
+        let hull = self.scene.hull();
+        self.hull_angle += wrap_angle(hull.angle - self.raw_hull_angle);
+        self.raw_hull_angle = hull.angle;
+        self.lidar = self.scene.lidar();
+        let joints = self.scene.joints();
+        let contact = self.scene.ground_contact();
+        let flag = |c: bool| if c { 1.0 } else { 0.0 };
+        let mut o = [0.0f32; OBS_DIM];
+        o[0] = self.hull_angle;
+        o[1] = 2.0 * hull.angvel / FPS;
+        o[2] = 0.3 * hull.linvel.0 * (VIEWPORT_W / SCALE) / FPS;
+        o[3] = 0.3 * hull.linvel.1 * (VIEWPORT_H / SCALE) / FPS;
+        for side in 0..2 {
+            let base = 4 + 5 * side;
+            let (hip_angle, hip_speed) = joints[2 * side];
+            let (knee_angle, knee_speed) = joints[2 * side + 1];
+            o[base] = hip_angle;
+            o[base + 1] = hip_speed / SPEED_HIP;
+            o[base + 2] = knee_angle + 1.0;
+            o[base + 3] = knee_speed / SPEED_KNEE;
+            o[base + 4] = flag(contact[side]);
+        }
+        for (i, &(fraction, _)) in self.lidar.iter().enumerate() {
+            o[14 + i] = fraction;
+        }
+        self.obs = Observation(o);
+    }
+
+    /// shaping = 130·x/SCALE − 5·|hull angle|, in f64 as the original computes it.
+    fn shaping(&self) -> f64 {
+        let x = f64::from(self.hull_position().0);
+        130.0 * x / f64::from(SCALE) - 5.0 * f64::from(self.obs[0]).abs()
+    }
+}
+
+impl Env for BipedalWalker {
+    fn reset(&mut self, seed: u64) -> Observation {
+        // Draw order as in the original: terrain, clouds, then the initial push.
+        let mut rng = Pcg64::seed_from_u64(seed);
+        self.terrain = Terrain::generate(&mut rng, self.config.hardcore);
+        let push = rng.random_range(-INITIAL_RANDOM..INITIAL_RANDOM);
+        let pose = start_pose(self.config.physics.terrain_skin);
+        self.scene = Scene::build(&self.terrain, &pose, &self.config.physics);
+        self.hull_angle = pose.hull.angle;
+        self.raw_hull_angle = pose.hull.angle;
+        // The reset step: passive joints, the push acting for exactly this one step.
+        self.scene.push_hull(push);
+        self.scene.set_motors(&[0.0; ACT_DIM]);
+        self.scene.step();
+        self.observe();
+        self.prev_shaping = self.shaping();
+        self.steps = 0;
+        self.done = false;
+        self.obs
+    }
+
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
+        validate_action(action, ACT_DIM)?;
+        if self.done {
+            return Err(EnvError::EpisodeOver);
+        }
+        let action: [f32; ACT_DIM] = std::array::from_fn(|k| action[k]);
+        self.scene.set_motors(&action);
+        self.scene.step();
+        self.steps += 1;
+        self.observe();
+
+        let shaping = self.shaping();
+        let mut reward = shaping - self.prev_shaping;
+        self.prev_shaping = shaping;
+        reward -= action
+            .iter()
+            .map(|a| TORQUE_COST * f64::from(a.abs().min(1.0)))
+            .sum::<f64>();
+
+        let x = self.hull_position().0;
+        let mut terminated = false;
+        let mut reward = reward as f32;
+        if self.scene.hull_contact() || x < 0.0 {
+            reward = FALL_REWARD;
+            terminated = true;
+        }
+        if x > FINISH_X {
+            terminated = true;
+        }
+        let truncated = self.steps >= self.config.time_limit();
+        self.done = terminated || truncated;
+        Ok(Step {
+            obs: self.obs,
+            reward,
+            terminated,
+            truncated,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::constants::{LIDAR_RANGE, MAX_STEPS_HARDCORE};
+    use rand::RngExt;
+
+    /// Gymnasium's reset observation for seed 0 (env-spec.md §13.1), joint entries.
+    const GYM_JOINTS: [(usize, f32); 4] =
+        [(4, 0.091795), (6, 0.860364), (9, 0.032200), (11, 0.853915)];
+    /// Gymnasium's reset lidar (env-spec.md §13.1).
+    const GYM_LIDAR: [f32; 10] = [
+        0.44081, 0.44582, 0.46142, 0.48955, 0.53410, 0.60246, 0.70915, 0.88593, 1.0, 1.0,
+    ];
+
+    fn run_episode(
+        env: &mut BipedalWalker,
+        seed: u64,
+        mut policy: impl FnMut() -> [f32; 4],
+    ) -> (f64, u32, Step) {
+        env.reset(seed);
+        let mut total = 0.0;
+        loop {
+            let step = env.step(&policy()).expect("valid action");
+            total += f64::from(step.reward);
+            if step.terminated || step.truncated {
+                return (total, env.steps(), step);
+            }
+        }
+    }
+
+    #[test]
+    fn reset_observation_matches_gymnasium() {
+        let mut env = BipedalWalker::new(WalkerConfig::normal());
+        for seed in 0..10 {
+            let obs = env.reset(seed);
+            for (i, expected) in GYM_JOINTS {
+                assert!(
+                    (obs[i] - expected).abs() < 0.03,
+                    "seed {seed} obs[{i}] = {}",
+                    obs[i]
+                );
+            }
+            assert_eq!((obs[8], obs[13]), (1.0, 1.0), "both feet on the ground");
+            assert!((obs[0] - 0.002747).abs() < 0.01, "hull angle {}", obs[0]);
+            assert!(
+                obs[2].abs() < 0.01 && obs[3].abs() < 0.03,
+                "hull nearly at rest"
+            );
+            // Lidar over the flat start pad: exactly the geometry of the hull's height.
+            let height = env.hull_position().1 - TERRAIN_HEIGHT;
+            for (k, &fraction) in obs[14..].iter().enumerate() {
+                let theta = 1.5 * k as f32 / 10.0;
+                let expected = (height / (LIDAR_RANGE * theta.cos())).min(1.0);
+                assert!(
+                    (fraction - expected).abs() < 1e-3,
+                    "ray {k}: {fraction} vs {expected}"
+                );
+                // Gymnasium's reset is taken with the hull 0.2 m lower (see `start_pose`).
+                assert!(
+                    (fraction - GYM_LIDAR[k]).abs() < 0.08,
+                    "ray {k}: {fraction}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn zero_action_episodes_collapse_like_gymnasium() {
+        // Gymnasium: the hull touches down after 111-122 steps with returns of about -92.
+        let mut env = BipedalWalker::new(WalkerConfig::normal());
+        for seed in 0..10 {
+            let (total, length, last) = run_episode(&mut env, seed, || [0.0; 4]);
+            assert!(last.terminated && !last.truncated && last.reward == FALL_REWARD);
+            assert!(
+                (80..=160).contains(&length),
+                "seed {seed}: fell after {length} steps"
+            );
+            assert!(
+                (-100.0..=-85.0).contains(&total),
+                "seed {seed}: return {total}"
+            );
+        }
+    }
+
+    #[test]
+    fn random_policy_returns_match_gymnasium() {
+        // Gymnasium 1.4, the same protocol: mean -105.5 (std 15.0) over 50 episodes.
+        let mut rng = Pcg64::seed_from_u64(0);
+        let mut env = BipedalWalker::new(WalkerConfig::normal());
+        let returns: Vec<f64> = (0..50)
+            .map(|seed| {
+                run_episode(&mut env, seed, || {
+                    std::array::from_fn(|_| rng.random_range(-1.0..1.0))
+                })
+                .0
+            })
+            .collect();
+        let mean = returns.iter().sum::<f64>() / returns.len() as f64;
+        assert!((-125.0..=-85.0).contains(&mean), "mean return {mean}");
+    }
+
+    #[test]
+    fn same_seed_gives_a_bit_identical_episode_fresh_or_reused() {
+        let trajectory = |env: &mut BipedalWalker, seed: u64| {
+            let mut rng = Pcg64::seed_from_u64(99);
+            let mut out = vec![env.reset(seed)];
+            for _ in 0..300 {
+                let action: [f32; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+                let step = env.step(&action).expect("valid action");
+                out.push(step.obs);
+                if step.terminated || step.truncated {
+                    break;
+                }
+            }
+            out.iter()
+                .flat_map(|o| o.iter().map(|v| v.to_bits()))
+                .collect::<Vec<u32>>()
+        };
+        let mut reused = BipedalWalker::new(WalkerConfig::hardcore());
+        let first = trajectory(&mut reused, 3);
+        trajectory(&mut reused, 4);
+        let again = trajectory(&mut reused, 3);
+        let fresh = trajectory(&mut BipedalWalker::new(WalkerConfig::hardcore()), 3);
+        assert_eq!(first, again);
+        assert_eq!(first, fresh);
+        assert_ne!(first, trajectory(&mut reused, 5));
+    }
+
+    #[test]
+    fn bad_actions_are_refused_and_leave_the_env_unchanged() {
+        let mut env = BipedalWalker::new(WalkerConfig::normal());
+        let mut twin = BipedalWalker::new(WalkerConfig::normal());
+        env.reset(1);
+        twin.reset(1);
+        assert_eq!(
+            env.step(&[0.0; 3]),
+            Err(EnvError::WrongActionLength {
+                got: 3,
+                expected: 4
+            })
+        );
+        assert!(matches!(
+            env.step(&[0.0, f32::NAN, 0.0, 0.0]),
+            Err(EnvError::NonFiniteAction { index: 1, .. })
+        ));
+        assert!(matches!(
+            env.step(&[0.0, 0.0, f32::INFINITY, 0.0]),
+            Err(EnvError::NonFiniteAction { index: 2, .. })
+        ));
+        assert_eq!(env.steps(), 0);
+        let action = [0.3, -0.2, 0.5, 1.0];
+        assert_eq!(env.step(&action), twin.step(&action));
+    }
+
+    #[test]
+    fn actions_beyond_one_behave_as_one() {
+        let mut big = BipedalWalker::new(WalkerConfig::normal());
+        let mut unit = BipedalWalker::new(WalkerConfig::normal());
+        big.reset(2);
+        unit.reset(2);
+        for _ in 0..30 {
+            let a = big.step(&[3.0, -1.5, 7.0, -100.0]).expect("finite");
+            let b = unit.step(&[1.0, -1.0, 1.0, -1.0]).expect("finite");
+            assert_eq!(a, b);
+        }
+    }
+
+    #[test]
+    fn time_limit_truncates_and_stepping_after_the_end_is_refused() {
+        assert_eq!(WalkerConfig::normal().time_limit(), MAX_STEPS_NORMAL);
+        assert_eq!(WalkerConfig::hardcore().time_limit(), MAX_STEPS_HARDCORE);
+        let config = WalkerConfig {
+            max_episode_steps: Some(20),
+            ..WalkerConfig::normal()
+        };
+        let mut env = BipedalWalker::new(config);
+        let (_, length, last) = run_episode(&mut env, 0, || [0.0; 4]);
+        assert_eq!(length, 20);
+        assert!(last.truncated && !last.terminated);
+        assert_eq!(env.step(&[0.0; 4]), Err(EnvError::EpisodeOver));
+        env.reset(0);
+        assert!(env.step(&[0.0; 4]).is_ok());
+    }
+
+    #[test]
+    fn reward_is_the_shaping_difference_minus_the_torque_cost() {
+        let mut env = BipedalWalker::new(WalkerConfig::normal());
+        env.reset(4);
+        let action = [0.5, -2.0, 0.0, 0.25];
+        let before = env.shaping();
+        let step = env.step(&action).expect("valid");
+        let cost = TORQUE_COST * (0.5 + 1.0 + 0.0 + 0.25);
+        let expected = (env.shaping() - before - cost) as f32;
+        assert!(
+            (step.reward - expected).abs() < 1e-6,
+            "{} vs {expected}",
+            step.reward
+        );
+    }
+
+    #[test]
+    fn contact_flags_follow_begin_and_end_events() {
+        // Box2D's flags are "last event wins" over one collider per terrain edge: a foot that
+        // slides onto the next edge can read 0 while touching (31 % of touching leg-steps in
+        // Gymnasium), but a flag never reads 1 without contact.
+        let mut rng = Pcg64::seed_from_u64(5);
+        let mut env = BipedalWalker::new(WalkerConfig::normal());
+        let (mut touching, mut touching_flag_off) = (0u32, 0u32);
+        for seed in 0..20 {
+            env.reset(seed);
+            loop {
+                let action: [f32; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+                let step = env.step(&action).expect("valid");
+                let counts = env.scene().foot_touch_counts();
+                for (side, flag) in [(0, step.obs[8]), (1, step.obs[13])] {
+                    if counts[side] > 0 {
+                        touching += 1;
+                        touching_flag_off += u32::from(flag == 0.0);
+                    } else {
+                        assert_eq!(flag, 0.0, "flag set without contact");
+                    }
+                }
+                if step.terminated || step.truncated {
+                    break;
+                }
+            }
+        }
+        let share = f64::from(touching_flag_off) / f64::from(touching);
+        assert!(
+            touching > 1000 && (0.02..0.6).contains(&share),
+            "{touching_flag_off}/{touching}"
+        );
+    }
+}
