@@ -8,7 +8,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let files = ["proto/stride/v1/learner.proto"];
     let descriptors = protox::compile(files, ["proto"])?;
     // Kept for gRPC server reflection.
-    std::fs::write(out.join("stride_descriptor.bin"), descriptors.encode_to_vec())?;
+    std::fs::write(
+        out.join("stride_descriptor.bin"),
+        descriptors.encode_to_vec(),
+    )?;
     tonic_prost_build::configure()
         .build_server(true)
         .build_client(true)
