@@ -4,12 +4,14 @@
 //! Layout:
 //! - [`constants`]: every constant of the original, in metres.
 //! - [`terrain`]: terrain and cloud generation (pure, seeded).
-//! - [`scene`]: the rapier world: bodies, joints, motors, contacts, lidar.
+//! - [`scene`]: the rapier world: bodies, joints, motors, contacts.
+//! - [`lidar`]: the ten terrain-only rays, cast against the terrain geometry.
 //! - [`walker`]: [`BipedalWalker`]: observation, reward, termination, time limit.
 //! - [`view`]: the renderer's snapshot of a walker (camera, colours).
 //! - [`vec_env`]: [`VecEnv`], N copies with auto-reset and per-episode records.
 
 pub mod constants;
+pub mod lidar;
 pub mod scene;
 pub mod terrain;
 pub mod vec_env;
@@ -20,7 +22,7 @@ pub use constants::{ACT_DIM, OBS_DIM};
 pub use scene::PhysicsSettings;
 pub use terrain::{FeatureKind, Obstacle, Terrain};
 pub use vec_env::{EpisodeRecord, Outcome, VecEnv, VecStep};
-pub use walker::{BipedalWalker, WalkerConfig};
+pub use walker::{BipedalWalker, WalkerConfig, play_random};
 
 /// One observation: 24 values (hull angle and speeds, joint angles and speeds, leg contacts,
 /// 10 lidar fractions), scaled as in env-spec.md §6.

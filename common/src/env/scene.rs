@@ -5,8 +5,8 @@ use rapier2d::prelude::*;
 
 use super::constants::{
     ACT_DIM, DT, GRAVITY, HIP_LIMITS, HULL_DENSITY, HULL_FRICTION, HULL_POLYGON, KNEE_LIMITS,
-    LEG_DENSITY, LEG_DOWN, LEG_FRICTION, LEG_H, LEG_W, LIDAR_RANGE, LIDAR_RAYS, MOTORS_TORQUE,
-    SPEED_HIP, SPEED_KNEE, TERRAIN_FRICTION,
+    LEG_DENSITY, LEG_DOWN, LEG_FRICTION, LEG_H, LEG_W, MOTORS_TORQUE, SPEED_HIP, SPEED_KNEE,
+    TERRAIN_FRICTION,
 };
 use super::terrain::Terrain;
 
@@ -149,6 +149,8 @@ pub struct Scene {
     feet: [ColliderHandle; 2],
     /// Terrain colliders each foot touched after the previous step.
     foot_touching: [Vec<ColliderHandle>; 2],
+    /// Spare buffer for the next step's contact set.
+    touching_scratch: Vec<ColliderHandle>,
     ground_contact: [bool; 2],
     hull_contact: bool,
     motor_factor: f32,
@@ -280,6 +282,7 @@ impl Scene {
             hull_collider,
             feet,
             foot_touching: [Vec::new(), Vec::new()],
+            touching_scratch: Vec::new(),
             ground_contact: [false; 2],
             hull_contact: false,
             motor_factor: settings.motor_factor,
@@ -324,17 +327,21 @@ impl Scene {
         let narrow = &self.world.narrow_phase;
         for side in 0..2 {
             let foot = self.feet[side];
-            let now: Vec<ColliderHandle> = narrow
-                .contact_pairs_with(foot)
-                .filter(|pair| pair.has_any_active_contact())
-                .map(|pair| {
-                    if pair.collider1 == foot {
-                        pair.collider2
-                    } else {
-                        pair.collider1
-                    }
-                })
-                .collect();
+            // Reuse last step's buffer: the contact sets are tiny and this runs every step.
+            let mut now = std::mem::take(&mut self.touching_scratch);
+            now.clear();
+            now.extend(
+                narrow
+                    .contact_pairs_with(foot)
+                    .filter(|pair| pair.has_any_active_contact())
+                    .map(|pair| {
+                        if pair.collider1 == foot {
+                            pair.collider2
+                        } else {
+                            pair.collider1
+                        }
+                    }),
+            );
             let before = &self.foot_touching[side];
             if now.iter().any(|c| !before.contains(c)) {
                 self.ground_contact[side] = true;
@@ -342,7 +349,7 @@ impl Scene {
             if before.iter().any(|c| !now.contains(c)) {
                 self.ground_contact[side] = false;
             }
-            self.foot_touching[side] = now;
+            self.touching_scratch = std::mem::replace(&mut self.foot_touching[side], now);
         }
         self.hull_contact = narrow
             .contact_pairs_with(self.hull_collider)
@@ -402,24 +409,17 @@ impl Scene {
         self.hull_contact
     }
 
-    /// Casts the ten lidar rays from the hull origin against the terrain only and returns, per
-    /// ray, the hit fraction of [`LIDAR_RANGE`] (1.0 without a hit) and the end point.
-    pub fn lidar(&self) -> [(f32, (f32, f32)); LIDAR_RAYS] {
-        let origin = self.hull().position;
+    /// Casts a ray from `origin` along `dir` against the terrain colliders with rapier's query
+    /// pipeline and returns the hit fraction (1.0 without a hit). The lidar computes the same
+    /// thing analytically ([`super::lidar`]); this is its reference in tests.
+    pub fn cast_terrain_ray(&self, origin: (f32, f32), dir: (f32, f32)) -> f32 {
         let pipeline = self
             .world
             .query_pipeline_with_filter(QueryFilter::only_fixed());
-        std::array::from_fn(|i| {
-            let theta = 1.5 * i as f32 / LIDAR_RAYS as f32;
-            let dir = (theta.sin() * LIDAR_RANGE, -theta.cos() * LIDAR_RANGE);
-            // With the direction scaled to the full range, time of impact is the fraction.
-            let ray = Ray::new(Vector::new(origin.0, origin.1), Vector::new(dir.0, dir.1));
-            let fraction = pipeline
-                .cast_ray(&ray, 1.0, true)
-                .map_or(1.0, |(_, toi)| toi);
-            let end = (origin.0 + dir.0 * fraction, origin.1 + dir.1 * fraction);
-            (fraction, end)
-        })
+        let ray = Ray::new(Vector::new(origin.0, origin.1), Vector::new(dir.0, dir.1));
+        pipeline
+            .cast_ray(&ray, 1.0, true)
+            .map_or(1.0, |(_, toi)| toi)
     }
 
     /// World-space polygons of the robot's parts in draw order: legs[0..3], then the hull.
@@ -585,11 +585,5 @@ mod tests {
                 "joint {joint}, a = {sign}: {angle} vs {limit}"
             );
         }
-    }
-
-    #[test]
-    fn lidar_reads_one_without_terrain_in_range() {
-        let scene = floating();
-        assert!(scene.lidar().iter().all(|&(fraction, _)| fraction == 1.0));
     }
 }

@@ -9,6 +9,7 @@ use super::constants::{
     MAX_STEPS_NORMAL, OBS_DIM, SCALE, SPEED_HIP, SPEED_KNEE, TERRAIN_HEIGHT, TORQUE_COST,
     VIEWPORT_H, VIEWPORT_W,
 };
+use super::lidar::{self, LidarRay};
 use super::scene::{PhysicsSettings, Scene, StartPose, wrap_angle};
 use super::terrain::Terrain;
 use super::{Env, EnvError, Observation, Step, validate_action};
@@ -102,7 +103,7 @@ pub struct BipedalWalker {
     hull_angle: f32,
     /// rapier's wrapped hull angle at the last observation, to unwrap the next one.
     raw_hull_angle: f32,
-    lidar: [(f32, (f32, f32)); LIDAR_RAYS],
+    lidar: [LidarRay; LIDAR_RAYS],
     obs: Observation,
     done: bool,
 }
@@ -184,7 +185,7 @@ impl BipedalWalker {
         let hull = self.scene.hull();
         self.hull_angle += wrap_angle(hull.angle - self.raw_hull_angle);
         self.raw_hull_angle = hull.angle;
-        self.lidar = self.scene.lidar();
+        self.lidar = lidar::scan(&self.terrain, hull.position);
         let joints = self.scene.joints();
         let contact = self.scene.ground_contact();
         let flag = |c: bool| if c { 1.0 } else { 0.0 };
@@ -276,6 +277,24 @@ impl Env for BipedalWalker {
         })
     }
 }
+
+/// Resets a new env with `seed` and plays up to `steps` uniformly random actions (drawn from
+/// a generator seeded with `seed`), stopping early if the episode ends. The result is a pure
+/// function of its arguments, which makes it a handy probe of determinism and rendering.
+pub fn play_random(config: WalkerConfig, seed: u64, steps: u32) -> BipedalWalker {
+    let mut env = BipedalWalker::new(config);
+    env.reset(seed);
+    let mut rng = Pcg64::seed_from_u64(seed ^ RANDOM_ACTIONS_STREAM);
+    while env.steps() < steps && !env.is_done() {
+        let action: [f32; ACT_DIM] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+        // Actions drawn from [-1, 1) are always valid.
+        let _ = env.step(&action);
+    }
+    env
+}
+
+/// Separates the action generator of [`play_random`] from the terrain generator of the same seed.
+const RANDOM_ACTIONS_STREAM: u64 = 0x5EED_AC71_0000_0001;
 
 #[cfg(test)]
 mod tests {
@@ -403,6 +422,45 @@ mod tests {
         assert_eq!(first, again);
         assert_eq!(first, fresh);
         assert_ne!(first, trajectory(&mut reused, 5));
+    }
+
+    /// Bits of a 200-step random episode, hashed (FNV-1a).
+    fn episode_fingerprint(seed: u64) -> u64 {
+        let env = play_random(WalkerConfig::hardcore(), seed, 200);
+        let mut hash = 0xcbf2_9ce4_8422_2325u64;
+        for v in env
+            .observation()
+            .iter()
+            .chain([env.hull_position().0, env.hull_position().1].iter())
+        {
+            hash = (hash ^ u64::from(v.to_bits())).wrapping_mul(0x0100_0000_01b3);
+        }
+        hash
+    }
+
+    #[test]
+    fn same_seed_gives_the_same_episode_in_another_process() {
+        const CHILD: &str = "STRIDE_FINGERPRINT_CHILD";
+        if std::env::var_os(CHILD).is_some() {
+            println!("fingerprint={}", episode_fingerprint(11));
+            return;
+        }
+        let exe = std::env::current_exe().expect("test binary path");
+        let output = std::process::Command::new(exe)
+            .args([
+                "--exact",
+                "env::walker::tests::same_seed_gives_the_same_episode_in_another_process",
+                "--nocapture",
+            ])
+            .env(CHILD, "1")
+            .output()
+            .expect("rerun the test binary");
+        let stdout = String::from_utf8_lossy(&output.stdout);
+        let theirs = stdout
+            .lines()
+            .find_map(|l| l.strip_prefix("fingerprint="))
+            .unwrap_or_else(|| panic!("child printed no fingerprint: {stdout}"));
+        assert_eq!(theirs, episode_fingerprint(11).to_string());
     }
 
     #[test]
