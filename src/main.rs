@@ -1,2 +1,86 @@
-//! The `stride` command line.
-fn main() {}
+//! The `stride` command line: parses arguments, sets up logging and calls into the libraries.
+
+mod bench;
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+use stride_common::env::{WalkerConfig, play_random};
+use stride_common::render::render;
+
+/// Distributed PPO that teaches a 2-D bipedal robot (Gymnasium's BipedalWalker) to walk.
+#[derive(Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Write a PNG of the env after N steps of uniformly random actions.
+    RenderEnv(RenderEnvArgs),
+    /// Print performance figures (not a test).
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Args)]
+struct RenderEnvArgs {
+    /// Seed of the episode (terrain, initial push and the random actions).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Random-action steps to take before drawing (fewer if the episode ends first).
+    #[arg(long, default_value_t = 0)]
+    steps: u32,
+    /// Use BipedalWalkerHardcore-v3 terrain (stumps, stairs, pits).
+    #[arg(long)]
+    hardcore: bool,
+    /// Where to write the 600x400 PNG.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Single-thread env steps per second with random actions and auto-reset.
+    Env(bench::EnvBenchArgs),
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::RenderEnv(args) => render_env(&args),
+        Command::Bench(BenchCommand::Env(args)) => {
+            bench::env(&args);
+            Ok(())
+        }
+    }
+}
+
+fn render_env(args: &RenderEnvArgs) -> anyhow::Result<()> {
+    let config = if args.hardcore {
+        WalkerConfig::hardcore()
+    } else {
+        WalkerConfig::normal()
+    };
+    let env = play_random(config, args.seed, args.steps);
+    render(&env.scene_view(env.steps()))
+        .write_png(&args.out)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    let ended = if env.is_done() {
+        " (the episode ended there)"
+    } else {
+        ""
+    };
+    println!(
+        "wrote {} after {} steps{ended}",
+        args.out.display(),
+        env.steps()
+    );
+    Ok(())
+}
