@@ -1,6 +1,7 @@
 //! The `stride` command line: parses arguments, sets up logging and calls into the libraries.
 
 mod bench;
+mod train;
 
 use std::path::PathBuf;
 
@@ -24,6 +25,8 @@ enum Command {
     /// Print performance figures (not a test).
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Train PPO on BipedalWalker serially in-process, then evaluate the best and final policies.
+    Train(train::TrainArgs),
 }
 
 #[derive(Args)]
@@ -55,6 +58,7 @@ fn main() -> anyhow::Result<()> {
         .init();
     match Cli::parse().command {
         Command::RenderEnv(args) => render_env(&args),
+        Command::Train(args) => train::run(&args),
         Command::Bench(BenchCommand::Env(args)) => {
             bench::env(&args);
             Ok(())

@@ -12,4 +12,8 @@ pub enum Error {
     /// The environment does not fit the configuration (env count, widths).
     #[error("environment does not match the configuration: {0}")]
     EnvMismatch(String),
+    /// The environment refused a step (wrong action width, or non-finite actions from a
+    /// diverged policy).
+    #[error("environment step failed: {0}")]
+    Env(#[from] stride_common::env::EnvError),
 }

@@ -5,6 +5,8 @@
 //!   function that the service, the serial trainer and the tests all call.
 //! - [`trainer`]: [`trainer::SerialTrainer`] over any [`trainer::VecEnvLike`], and
 //!   [`trainer::evaluate`].
+//! - [`walker_env`]: [`walker_env::WalkerVecEnv`], the BipedalWalker `VecEnv` as a
+//!   [`trainer::VecEnvLike`], keeping each finished episode's record (return, length, outcome).
 //! - [`error`]: [`Error`], the crate's one error type.
 //!
 //! The gRPC service lands with the distributed actor-learner work. The crate depends on
@@ -13,5 +15,6 @@
 pub mod error;
 pub mod ppo;
 pub mod trainer;
+pub mod walker_env;
 
 pub use error::Error;

@@ -55,8 +55,9 @@ pub trait VecEnvLike {
     /// first observations, `num_envs × obs_dim`, into `obs`.
     fn reset_all(&mut self, seed: u64, obs: &mut [f32]);
     /// Steps every copy with its row of `actions` (`num_envs × act_dim`), auto-resetting
-    /// finished ones, and fills `out` (sized by [`VecStep::new`]).
-    fn step(&mut self, actions: &[f32], out: &mut VecStep);
+    /// finished ones, and fills `out` (sized by [`VecStep::new`]). An env may refuse actions
+    /// (e.g. NaN from a diverged policy); the trainer then stops with the error.
+    fn step(&mut self, actions: &[f32], out: &mut VecStep) -> Result<(), Error>;
 }
 
 /// One finished episode, in raw (unscaled) reward.
@@ -173,6 +174,11 @@ impl<E: VecEnvLike> SerialTrainer<E> {
         &self.learner
     }
 
+    /// The environment, e.g. to drain env-specific episode records.
+    pub fn env_mut(&mut self) -> &mut E {
+        &mut self.env
+    }
+
     /// The current policy with its normalisation statistics, versioned by the update count.
     pub fn bundle(&self) -> PolicyBundle {
         PolicyBundle {
@@ -209,7 +215,7 @@ impl<E: VecEnvLike> SerialTrainer<E> {
         for _ in 0..self.cfg.num_steps {
             let policy = self.learner.policy();
             policy.act(&self.obs, &mut self.rng, &mut self.cache, &mut self.act)?;
-            self.env.step(&self.act.actions, &mut self.step);
+            self.env.step(&self.act.actions, &mut self.step)?;
             let st = &self.step;
             for e in 0..n {
                 self.done[e] = st.terminated[e] || st.truncated[e];
@@ -300,7 +306,7 @@ pub fn evaluate<E: VecEnvLike>(
         bundle
             .policy
             .act_deterministic(&obs, &mut cache, &mut actions)?;
-        env.step(&actions, &mut step);
+        env.step(&actions, &mut step)?;
         for e in 0..n {
             ret[e] += f64::from(step.rewards[e]);
             len[e] += 1;
@@ -380,7 +386,7 @@ mod tests {
                 self.write_obs(e, obs);
             }
         }
-        fn step(&mut self, actions: &[f32], out: &mut VecStep) {
+        fn step(&mut self, actions: &[f32], out: &mut VecStep) -> Result<(), Error> {
             for (e, a) in actions.iter().enumerate().take(self.pos.len()) {
                 self.pos[e] += 0.1 * a.clamp(-1.0, 1.0);
                 self.t[e] += 1;
@@ -393,6 +399,7 @@ mod tests {
                 }
                 self.write_obs(e, &mut out.obs);
             }
+            Ok(())
         }
     }
 
@@ -434,7 +441,7 @@ mod tests {
         let (mut ret, mut done) = (vec![0.0f64; 4], Vec::new());
         while done.len() < episodes {
             let actions: Vec<f32> = (0..4).map(|_| rng.random_range(-1.0..1.0)).collect();
-            env.step(&actions, &mut step);
+            env.step(&actions, &mut step).expect("valid actions");
             for (e, r) in ret.iter_mut().enumerate() {
                 *r += f64::from(step.rewards[e]);
                 if step.terminated[e] || step.truncated[e] {
