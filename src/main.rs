@@ -88,3 +88,33 @@ fn render_env(args: &RenderEnvArgs) -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn render_env_writes_a_600_by_400_png() {
+        let dir = std::env::temp_dir().join(format!("stride-render-env-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let out = dir.join("frame.png");
+        let args = RenderEnvArgs {
+            seed: 3,
+            steps: 40,
+            hardcore: true,
+            out: out.clone(),
+        };
+        render_env(&args).expect("render");
+        let bytes = std::fs::read(&out).expect("png written");
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+        // IHDR: width and height as big-endian u32 at bytes 16..24.
+        assert_eq!(&bytes[16..24], &[0, 0, 2, 88, 0, 0, 1, 144]);
+        let missing_dir = RenderEnvArgs {
+            out: dir.join("no-such-dir").join("frame.png"),
+            ..args
+        };
+        let err = render_env(&missing_dir).expect_err("unwritable path");
+        assert!(format!("{err:#}").contains("no-such-dir"), "{err:#}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
