@@ -3,6 +3,7 @@
 //! Layout:
 //! - `proto/stride/v1/*.proto`: the contract itself, every message and field documented.
 //! - [`pb`]: the code generated from it by `build.rs` (prost messages, tonic client and server).
+//! - [`convert`]: conversions to and from stride-common's domain types, weight chunking.
 //!
 //! Only this crate includes generated code; other crates convert at its boundary.
 
@@ -15,6 +16,8 @@ pub mod pb {
     pub const FILE_DESCRIPTOR_SET: &[u8] =
         include_bytes!(concat!(env!("OUT_DIR"), "/stride_descriptor.bin"));
 }
+
+pub mod convert;
 
 /// The contract version this crate speaks (`stride.v1`).
 pub const PROTOCOL_VERSION: u32 = 1;

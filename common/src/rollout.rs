@@ -1,0 +1,273 @@
+//! Rollout fragments: the experience an actor sends the learner, and its validation.
+
+use crate::env::Outcome;
+
+/// `num_steps` consecutive steps of each of `num_envs` env copies, all acted by one policy
+/// version. Arrays are flat, step-major: element (t, e, i) of a `[num_steps, num_envs, dim]`
+/// array is at `(t * num_envs + e) * dim + i`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Fragment {
+    /// The sending actor.
+    pub actor_id: u64,
+    /// Position in the actor's stream: 0, 1, 2, ... without gaps or repeats.
+    pub sequence: u64,
+    /// The policy version that chose the actions.
+    pub policy_version: u64,
+    /// Env copies.
+    pub num_envs: usize,
+    /// Steps per env copy.
+    pub num_steps: usize,
+    /// Raw observations the actions were taken on, `[num_steps, num_envs, obs_dim]`.
+    pub observations: Vec<f32>,
+    /// Raw Gaussian samples (the env clips them), `[num_steps, num_envs, act_dim]`.
+    pub actions: Vec<f32>,
+    /// Log-probabilities of the raw samples under the acting policy, `[num_steps, num_envs]`.
+    pub log_probs: Vec<f32>,
+    /// Raw rewards, `[num_steps, num_envs]`.
+    pub rewards: Vec<f32>,
+    /// The episode ended by itself at this step, `[num_steps, num_envs]`.
+    pub terminated: Vec<bool>,
+    /// The episode hit the time limit at this step, `[num_steps, num_envs]`.
+    pub truncated: Vec<bool>,
+    /// The true last observation of each episode truncated (and not terminated) here.
+    pub final_observations: Vec<FinalObservation>,
+    /// The observation after the last step, `[num_envs, obs_dim]`.
+    pub bootstrap_observations: Vec<f32>,
+    /// Episodes that finished in this fragment.
+    pub episodes: Vec<EpisodeSummary>,
+    /// Reproducible mode: the env slot of each env column (empty otherwise).
+    pub slots: Vec<u32>,
+}
+
+/// The true last observation of a truncated episode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FinalObservation {
+    /// Step within the fragment.
+    pub step: usize,
+    /// Env column.
+    pub env: usize,
+    /// The observation.
+    pub observation: Vec<f32>,
+}
+
+/// A finished episode, as reported by an actor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeSummary {
+    /// Env column it ran in.
+    pub env: usize,
+    /// Its seed.
+    pub seed: u64,
+    /// Undiscounted return.
+    pub episode_return: f64,
+    /// Steps.
+    pub length: u32,
+    /// How it ended.
+    pub outcome: Outcome,
+    /// Final hull x.
+    pub final_x: f32,
+}
+
+/// Why a fragment is invalid.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FragmentError {
+    /// An array's length, an index or a count does not fit the declared shape.
+    #[error("bad shape: {0}")]
+    BadShape(String),
+    /// A value is NaN or infinite.
+    #[error("non-finite value: {0}")]
+    NonFinite(String),
+}
+
+impl Fragment {
+    /// Env steps in the fragment.
+    pub fn steps(&self) -> usize {
+        self.num_steps * self.num_envs
+    }
+
+    /// Checks every shape and value against the env's dimensions: array lengths, indices of
+    /// final observations and episodes, one final observation per truncated-only step, and
+    /// finiteness of all floats.
+    pub fn validate(
+        &self,
+        obs_dim: usize,
+        act_dim: usize,
+        max_steps: usize,
+    ) -> Result<(), FragmentError> {
+        let bad = |msg: String| Err(FragmentError::BadShape(msg));
+        if self.num_envs == 0 || self.num_steps == 0 {
+            return bad(format!(
+                "num_envs {} and num_steps {} must both be positive",
+                self.num_envs, self.num_steps
+            ));
+        }
+        if self.steps() > max_steps {
+            return bad(format!(
+                "{} env steps exceed the limit of {max_steps} per fragment",
+                self.steps()
+            ));
+        }
+        let n = self.steps();
+        for (name, got, expected) in [
+            ("observations", self.observations.len(), n * obs_dim),
+            ("actions", self.actions.len(), n * act_dim),
+            ("log_probs", self.log_probs.len(), n),
+            ("rewards", self.rewards.len(), n),
+            ("terminated", self.terminated.len(), n),
+            ("truncated", self.truncated.len(), n),
+            (
+                "bootstrap_observations",
+                self.bootstrap_observations.len(),
+                self.num_envs * obs_dim,
+            ),
+        ] {
+            if got != expected {
+                return bad(format!("{name} has {got} values, expected {expected}"));
+            }
+        }
+        if !self.slots.is_empty() && self.slots.len() != self.num_envs {
+            return bad(format!(
+                "{} slots for {} envs",
+                self.slots.len(),
+                self.num_envs
+            ));
+        }
+        let mut needs_final = vec![false; n];
+        for (k, flag) in needs_final.iter_mut().enumerate() {
+            *flag = self.truncated[k] && !self.terminated[k];
+        }
+        for f in &self.final_observations {
+            if f.step >= self.num_steps || f.env >= self.num_envs {
+                return bad(format!(
+                    "final observation at step {} env {} is out of range",
+                    f.step, f.env
+                ));
+            }
+            if f.observation.len() != obs_dim {
+                return bad(format!(
+                    "final observation has {} values, expected {obs_dim}",
+                    f.observation.len()
+                ));
+            }
+            let k = f.step * self.num_envs + f.env;
+            if !needs_final[k] {
+                return bad(format!(
+                    "final observation at step {} env {} where no episode was truncated (or a duplicate)",
+                    f.step, f.env
+                ));
+            }
+            needs_final[k] = false;
+        }
+        if let Some(k) = needs_final.iter().position(|&missing| missing) {
+            return bad(format!(
+                "no final observation for the truncation at step {} env {}",
+                k / self.num_envs,
+                k % self.num_envs
+            ));
+        }
+        for e in &self.episodes {
+            if e.env >= self.num_envs {
+                return bad(format!(
+                    "episode in env column {} of {}",
+                    e.env, self.num_envs
+                ));
+            }
+            if !e.episode_return.is_finite() || !e.final_x.is_finite() {
+                return Err(FragmentError::NonFinite(format!(
+                    "episode summary in env {}",
+                    e.env
+                )));
+            }
+        }
+        let floats = [
+            ("observations", &self.observations),
+            ("actions", &self.actions),
+            ("log_probs", &self.log_probs),
+            ("rewards", &self.rewards),
+            ("bootstrap_observations", &self.bootstrap_observations),
+        ];
+        for (name, values) in floats {
+            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                return Err(FragmentError::NonFinite(format!(
+                    "{name}[{i}] = {}",
+                    values[i]
+                )));
+            }
+        }
+        for f in &self.final_observations {
+            if f.observation.iter().any(|v| !v.is_finite()) {
+                return Err(FragmentError::NonFinite(format!(
+                    "final observation at step {} env {}",
+                    f.step, f.env
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn valid() -> Fragment {
+        let (envs, steps, obs, act) = (2, 3, 24, 4);
+        let n = envs * steps;
+        let mut truncated = vec![false; n];
+        truncated[2 * envs + 1] = true;
+        Fragment {
+            actor_id: 1,
+            sequence: 0,
+            policy_version: 0,
+            num_envs: envs,
+            num_steps: steps,
+            observations: vec![0.1; n * obs],
+            actions: vec![0.2; n * act],
+            log_probs: vec![-1.0; n],
+            rewards: vec![0.5; n],
+            terminated: vec![false; n],
+            truncated,
+            final_observations: vec![FinalObservation {
+                step: 2,
+                env: 1,
+                observation: vec![0.0; obs],
+            }],
+            bootstrap_observations: vec![0.0; envs * obs],
+            episodes: vec![],
+            slots: vec![],
+        }
+    }
+
+    #[test]
+    fn a_well_formed_fragment_passes() {
+        assert_eq!(valid().validate(24, 4, 1000), Ok(()));
+    }
+
+    #[test]
+    fn each_kind_of_damage_is_named() {
+        let check = |f: Fragment, expect: &str| {
+            let err = f.validate(24, 4, 1000).expect_err(expect);
+            assert!(err.to_string().contains(expect), "{err} lacks {expect}");
+        };
+        let mut f = valid();
+        f.actions.pop();
+        check(f, "actions has 23 values");
+        let mut f = valid();
+        f.rewards[3] = f32::NAN;
+        check(f, "rewards[3]");
+        let mut f = valid();
+        f.final_observations.clear();
+        check(f, "no final observation for the truncation at step 2 env 1");
+        let mut f = valid();
+        f.final_observations[0].env = 0;
+        check(f, "where no episode was truncated");
+        let mut f = valid();
+        f.num_steps = 0;
+        check(f, "must both be positive");
+    }
+
+    #[test]
+    fn oversized_fragments_are_refused() {
+        let err = valid().validate(24, 4, 5).expect_err("6 steps > 5");
+        assert!(matches!(err, FragmentError::BadShape(m) if m.contains("exceed the limit")));
+    }
+}
