@@ -7,13 +7,16 @@
 //!   [`trainer::evaluate`].
 //! - [`walker_env`]: [`walker_env::WalkerVecEnv`], the BipedalWalker `VecEnv` as a
 //!   [`trainer::VecEnvLike`], keeping each finished episode's record (return, length, outcome).
+//! - [`service`]: the gRPC learner service ([`service::run`], [`service::serve`],
+//!   [`service::LearnerConfig`]): registration, weights broadcast, rollout upload and
+//!   validation, batching on a dedicated update thread, status, auth, health and reflection.
 //! - [`error`]: [`Error`], the crate's one error type.
 //!
-//! The gRPC service lands with the distributed actor-learner work. The crate depends on
-//! `stride-common` and `stride-proto`, never on the actor.
+//! The crate depends on `stride-common` and `stride-proto`, never on the actor.
 
 pub mod error;
 pub mod ppo;
+pub mod service;
 pub mod trainer;
 pub mod walker_env;
 

@@ -1,0 +1,298 @@
+//! The learner connection: the channel (keepalives, TLS, limits), the bearer-token
+//! interceptor, deadlines on unary calls, and what a registration reply means.
+
+use std::future::Future;
+use std::time::Duration;
+
+use stride_common::env::{ACT_DIM, OBS_DIM, WalkerConfig};
+use stride_proto::pb;
+use stride_proto::pb::learner_client::LearnerClient;
+use tonic::codec::CompressionEncoding;
+use tonic::metadata::{Ascii, MetadataValue};
+use tonic::service::Interceptor;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
+
+use crate::config::ActorConfig;
+use crate::error::ActorError;
+use crate::stepper::StepperSettings;
+
+/// The generated client over a channel that carries the token on every call.
+pub(crate) type Client = LearnerClient<InterceptedService<Channel, BearerToken>>;
+
+/// Adds `authorization: Bearer <token>` to every request.
+#[derive(Debug, Clone)]
+pub(crate) struct BearerToken(MetadataValue<Ascii>);
+
+impl BearerToken {
+    pub(crate) fn new(token: &str) -> Result<Self, ActorError> {
+        format!("Bearer {token}")
+            .parse()
+            .map(BearerToken)
+            .map_err(|_| ActorError::InvalidConfig("token is not a valid header value".into()))
+    }
+}
+
+impl Interceptor for BearerToken {
+    fn call(
+        &mut self,
+        mut request: tonic::Request<()>,
+    ) -> Result<tonic::Request<()>, tonic::Status> {
+        request
+            .metadata_mut()
+            .insert("authorization", self.0.clone());
+        Ok(request)
+    }
+}
+
+/// Everything needed to open a channel, prepared once (the CA file is read at start-up).
+#[derive(Debug, Clone)]
+pub(crate) struct Connector {
+    endpoint: Endpoint,
+    token: BearerToken,
+    url: String,
+    connect_timeout: Duration,
+    max_message_bytes: usize,
+}
+
+impl Connector {
+    /// Builds the endpoint from a validated config; `ca_pem` is the CA certificate for TLS.
+    pub(crate) fn new(config: &ActorConfig, ca_pem: Option<Vec<u8>>) -> Result<Self, ActorError> {
+        let url = config.learner_url.clone();
+        let connect_err = |source| ActorError::Connect {
+            url: url.clone(),
+            source,
+        };
+        let mut endpoint = Endpoint::from_shared(url.clone())
+            .map_err(|e| ActorError::InvalidConfig(format!("learner_url `{url}`: {e}")))?
+            .connect_timeout(config.connect_timeout)
+            .tcp_nodelay(true)
+            .http2_keep_alive_interval(config.keepalive_interval)
+            .keep_alive_timeout(config.keepalive_timeout)
+            .keep_alive_while_idle(true);
+        if let Some(pem) = ca_pem {
+            let mut tls = ClientTlsConfig::new()
+                .ca_certificate(Certificate::from_pem(pem))
+                .timeout(config.connect_timeout);
+            if let Some(domain) = &config.tls_domain {
+                tls = tls.domain_name(domain.clone());
+            }
+            endpoint = endpoint.tls_config(tls).map_err(connect_err)?;
+        }
+        Ok(Self {
+            endpoint,
+            token: BearerToken::new(&config.token)?,
+            url,
+            connect_timeout: config.connect_timeout,
+            max_message_bytes: config.max_message_bytes,
+        })
+    }
+
+    /// Opens a channel (zstd both ways, explicit message limits) within the connect timeout.
+    pub(crate) async fn connect(&self) -> Result<Client, ActorError> {
+        // The endpoint's own timeout covers TCP; this one also bounds DNS and TLS.
+        let channel = tokio::time::timeout(self.connect_timeout * 2, self.endpoint.connect())
+            .await
+            .map_err(|_| ActorError::Deadline {
+                call: "connect",
+                after: self.connect_timeout * 2,
+            })?
+            .map_err(|source| ActorError::Connect {
+                url: self.url.clone(),
+                source,
+            })?;
+        Ok(LearnerClient::with_interceptor(channel, self.token.clone())
+            .send_compressed(CompressionEncoding::Zstd)
+            .accept_compressed(CompressionEncoding::Zstd)
+            .max_decoding_message_size(self.max_message_bytes)
+            .max_encoding_message_size(self.max_message_bytes))
+    }
+}
+
+/// A request whose deadline travels to the learner (`grpc-timeout`).
+pub(crate) fn with_deadline<T>(message: T, deadline: Duration) -> tonic::Request<T> {
+    let mut request = tonic::Request::new(message);
+    request.set_timeout(deadline);
+    request
+}
+
+/// Awaits a call under `deadline` on this side too, so a learner that never answers cannot
+/// hang the actor.
+pub(crate) async fn within<T>(
+    call: &'static str,
+    deadline: Duration,
+    fut: impl Future<Output = Result<tonic::Response<T>, tonic::Status>>,
+) -> Result<T, ActorError> {
+    match tokio::time::timeout(deadline, fut).await {
+        Ok(Ok(response)) => Ok(response.into_inner()),
+        Ok(Err(status)) if status.code() == tonic::Code::DeadlineExceeded => {
+            Err(ActorError::Deadline {
+                call,
+                after: deadline,
+            })
+        }
+        Ok(Err(status)) => Err(ActorError::rpc(call, status)),
+        Err(_) => Err(ActorError::Deadline {
+            call,
+            after: deadline,
+        }),
+    }
+}
+
+/// What the learner assigned in a registration, checked against what this actor can run.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Registration {
+    /// The env id, for logs.
+    pub(crate) env_id: String,
+    /// Whether the learner runs synchronous rounds.
+    pub(crate) reproducible: bool,
+    /// The stepper's settings.
+    pub(crate) stepper: StepperSettings,
+}
+
+impl Registration {
+    pub(crate) fn from_reply(reply: pb::RegisterReply) -> Result<Self, ActorError> {
+        let bad = |msg: String| Err(ActorError::UnsupportedRegistration(msg));
+        let Some(env) = reply.env else {
+            return bad("the reply has no env spec".into());
+        };
+        let hardcore = match env.env_id.as_str() {
+            "BipedalWalker-v3" => false,
+            "BipedalWalkerHardcore-v3" => true,
+            other => {
+                return bad(format!(
+                    "env `{other}` is not BipedalWalker-v3 or BipedalWalkerHardcore-v3"
+                ));
+            }
+        };
+        if hardcore != env.hardcore {
+            return bad(format!(
+                "env `{}` with hardcore = {} is contradictory",
+                env.env_id, env.hardcore
+            ));
+        }
+        if (env.obs_dim as usize, env.act_dim as usize) != (OBS_DIM, ACT_DIM) {
+            return bad(format!(
+                "env has {} observations and {} actions, the walker {OBS_DIM} and {ACT_DIM}",
+                env.obs_dim, env.act_dim
+            ));
+        }
+        let fragment_steps = reply.rollout.map_or(0, |r| r.fragment_steps) as usize;
+        if fragment_steps == 0 {
+            return bad("fragment_steps is 0 (or rollout settings are missing)".into());
+        }
+        let num_envs = reply.num_envs as usize;
+        if num_envs == 0 {
+            return bad("the learner assigned 0 envs".into());
+        }
+        if reply.reproducible && reply.slots.len() != num_envs {
+            return bad(format!(
+                "{} slots for {num_envs} envs in reproducible mode",
+                reply.slots.len()
+            ));
+        }
+        if u128::from(reply.seed_start) + u128::from(reply.seed_count) > u128::from(u64::MAX) + 1
+            || reply.seed_count < num_envs as u64
+        {
+            return bad(format!(
+                "seed range [{}, +{}) does not hold one seed per env or overflows",
+                reply.seed_start, reply.seed_count
+            ));
+        }
+        let walker = WalkerConfig {
+            hardcore,
+            max_episode_steps: (env.max_episode_steps > 0).then_some(env.max_episode_steps),
+            ..WalkerConfig::normal()
+        };
+        Ok(Self {
+            env_id: env.env_id,
+            reproducible: reply.reproducible,
+            stepper: StepperSettings {
+                actor_id: reply.actor_id,
+                walker,
+                num_envs,
+                fragment_steps,
+                seed_start: reply.seed_start,
+                seed_count: reply.seed_count,
+                sampling_seed: reply.sampling_seed,
+                slots: if reply.reproducible {
+                    reply.slots
+                } else {
+                    Vec::new()
+                },
+            },
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn reply() -> pb::RegisterReply {
+        pb::RegisterReply {
+            actor_id: 4,
+            env: Some(pb::EnvSpec {
+                env_id: "BipedalWalkerHardcore-v3".into(),
+                hardcore: true,
+                max_episode_steps: 2000,
+                obs_dim: 24,
+                act_dim: 4,
+            }),
+            rollout: Some(pb::RolloutSettings {
+                fragment_steps: 64,
+                max_policy_lag: 2,
+            }),
+            seed_start: 1 << 32,
+            seed_count: 1 << 32,
+            slots: vec![],
+            reproducible: false,
+            num_envs: 3,
+            sampling_seed: 99,
+        }
+    }
+
+    #[test]
+    fn a_reply_becomes_stepper_settings() {
+        let r = Registration::from_reply(reply()).expect("supported");
+        let s = &r.stepper;
+        assert_eq!((s.actor_id, s.num_envs, s.fragment_steps), (4, 3, 64));
+        assert_eq!((s.seed_start, s.sampling_seed), (1 << 32, 99));
+        assert!(s.walker.hardcore && s.walker.time_limit() == 2000);
+        assert!(!r.reproducible && s.slots.is_empty());
+    }
+
+    #[test]
+    fn unsupported_replies_say_why() {
+        let why = |edit: fn(&mut pb::RegisterReply)| {
+            let mut r = reply();
+            edit(&mut r);
+            match Registration::from_reply(r) {
+                Err(ActorError::UnsupportedRegistration(m)) => m,
+                other => panic!("expected a refusal, got {other:?}"),
+            }
+        };
+        assert!(why(|r| r.env = None).contains("no env spec"));
+        assert!(
+            why(|r| r.env.as_mut().expect("env").env_id = "Pendulum-v1".into())
+                .contains("Pendulum")
+        );
+        assert!(why(|r| r.env.as_mut().expect("env").hardcore = false).contains("contradictory"));
+        assert!(why(|r| r.env.as_mut().expect("env").obs_dim = 25).contains("25 observations"));
+        assert!(why(|r| r.rollout = None).contains("fragment_steps"));
+        assert!(why(|r| r.num_envs = 0).contains("0 envs"));
+        assert!(why(|r| r.seed_count = 2).contains("seed range"));
+        assert!(why(|r| r.seed_start = u64::MAX).contains("overflows"));
+        assert!(why(|r| r.reproducible = true).contains("slots"));
+    }
+
+    #[test]
+    fn the_token_travels_as_a_bearer_header() {
+        let mut t = BearerToken::new("s3cret").expect("ascii");
+        let r = t.call(tonic::Request::new(())).expect("never refuses");
+        assert_eq!(
+            r.metadata().get("authorization").map(|v| v.to_str().ok()),
+            Some(Some("Bearer s3cret"))
+        );
+    }
+}

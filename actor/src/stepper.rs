@@ -1,0 +1,516 @@
+//! [`Stepper`]: the env copies and the acting policy, stepped on a dedicated thread. It adopts
+//! a newer policy only between fragments, so every fragment is acted by one version.
+
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use stride_common::env::{ACT_DIM, OBS_DIM, VecEnv, WalkerConfig};
+use stride_common::policy::{PolicyBundle, PolicyCache, PolicyRng, gaussian, rng_from_seed};
+use stride_common::rollout::Fragment;
+use stride_proto::convert::fragment_to_pb;
+use stride_proto::pb;
+use tokio::runtime::Handle;
+use tokio::sync::{mpsc, oneshot, watch};
+use tokio_util::sync::CancellationToken;
+
+use crate::error::ActorError;
+use crate::fragment::{FragmentBuilder, StepRecord};
+
+/// A decoded policy version, shared between the weight follower and the stepping thread.
+#[derive(Debug, Clone)]
+pub struct PolicyUpdate {
+    /// The version the learner gave it.
+    pub version: u64,
+    /// Weights and observation statistics.
+    pub bundle: Arc<PolicyBundle>,
+}
+
+/// The newest policy the actor has received (`None` until the first arrives).
+pub type PolicyWatch = watch::Receiver<Option<PolicyUpdate>>;
+
+/// Checks that a policy acts on the walker: 24 observations in, 4 actions out, and
+/// observation statistics (if any) of width 24.
+pub fn check_policy(bundle: &PolicyBundle) -> Result<(), ActorError> {
+    let spec = bundle.policy.spec();
+    if (spec.obs_dim, spec.act_dim) != (OBS_DIM, ACT_DIM) {
+        return Err(ActorError::IncompatiblePolicy(format!(
+            "policy maps {} observations to {} actions, the walker has {OBS_DIM} and {ACT_DIM}",
+            spec.obs_dim, spec.act_dim
+        )));
+    }
+    if let Some(n) = &bundle.obs_norm
+        && n.stats().dim() != OBS_DIM
+    {
+        return Err(ActorError::IncompatiblePolicy(format!(
+            "observation statistics have width {}, expected {OBS_DIM}",
+            n.stats().dim()
+        )));
+    }
+    Ok(())
+}
+
+/// What one registration tells the stepper.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepperSettings {
+    /// The registered actor id, stamped on every fragment.
+    pub actor_id: u64,
+    /// The environment.
+    pub walker: WalkerConfig,
+    /// Env copies.
+    pub num_envs: usize,
+    /// Steps per copy in one fragment.
+    pub fragment_steps: usize,
+    /// First assigned episode seed; copy k's episode j uses `seed_start + j·num_envs + k`.
+    pub seed_start: u64,
+    /// Size of the assigned seed range.
+    pub seed_count: u64,
+    /// Seed of the action-sampling generators.
+    pub sampling_seed: u64,
+    /// Reproducible mode: the env slot of each column (else empty).
+    pub slots: Vec<u32>,
+}
+
+/// Time spent in the two halves of stepping, for throughput reports.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepperStats {
+    /// Env steps taken (copies × steps), including those of discarded fragments.
+    pub env_steps: u64,
+    /// Time in the physics.
+    pub env_time: Duration,
+    /// Time in normalisation, the policy network and sampling.
+    pub inference_time: Duration,
+}
+
+/// The env copies, the acting policy and the fragment being built.
+pub struct Stepper {
+    env: VecEnv,
+    builder: FragmentBuilder,
+    policy_rx: PolicyWatch,
+    policy: PolicyUpdate,
+    rngs: Vec<PolicyRng>,
+    cache: PolicyCache,
+    seed_start: u64,
+    seed_end: u128,
+    obs: Vec<f32>,
+    normalized: Vec<f32>,
+    actions: Vec<f32>,
+    log_probs: Vec<f32>,
+    stats: StepperStats,
+}
+
+impl Stepper {
+    /// Resets the env copies from the assigned seeds and takes the current policy from
+    /// `policy_rx`, which must already hold one.
+    pub fn new(settings: StepperSettings, mut policy_rx: PolicyWatch) -> Result<Self, ActorError> {
+        let n = settings.num_envs;
+        let policy = policy_rx
+            .borrow_and_update()
+            .clone()
+            .ok_or_else(|| ActorError::Stepper("started before the first policy arrived".into()))?;
+        check_policy(&policy.bundle)?;
+        let seed_end = u128::from(settings.seed_start) + u128::from(settings.seed_count);
+        if u128::from(settings.seed_start) + n as u128 > seed_end {
+            return Err(ActorError::SeedsExhausted {
+                start: settings.seed_start,
+                end: seed_end,
+            });
+        }
+        let builder = FragmentBuilder::new(
+            settings.actor_id,
+            n,
+            settings.fragment_steps,
+            OBS_DIM,
+            ACT_DIM,
+            settings.slots.clone(),
+        )?;
+        // One sampling stream per env column (per slot in reproducible mode), so an env's
+        // actions do not depend on how many copies share the batch.
+        let rngs = (0..n)
+            .map(|k| {
+                let stream = settings.slots.get(k).map_or(k as u64, |&s| u64::from(s));
+                rng_from_seed(settings.sampling_seed, stream)
+            })
+            .collect();
+        Ok(Self {
+            env: VecEnv::new(settings.walker, n, settings.seed_start),
+            builder,
+            policy_rx,
+            policy,
+            rngs,
+            cache: PolicyCache::default(),
+            seed_start: settings.seed_start,
+            seed_end,
+            obs: vec![0.0; n * OBS_DIM],
+            normalized: vec![0.0; n * OBS_DIM],
+            actions: vec![0.0; n * ACT_DIM],
+            log_probs: vec![0.0; n],
+            stats: StepperStats::default(),
+        })
+    }
+
+    /// The version the next fragment will be acted by, unless a newer one arrives first.
+    pub fn policy_version(&self) -> u64 {
+        self.policy.version
+    }
+
+    /// Stepping totals so far.
+    pub fn stats(&self) -> StepperStats {
+        self.stats
+    }
+
+    /// Current observations of the copies (what the next step acts on).
+    pub fn observations(&self) -> &[f32] {
+        self.env.observations()
+    }
+
+    /// Steps one fragment with the newest policy, adopted before the first step and kept to
+    /// the last. `keep_going` is asked before every step; when it says no, the partial
+    /// fragment is discarded and `None` returned.
+    pub fn next_fragment(
+        &mut self,
+        keep_going: &mut dyn FnMut() -> bool,
+    ) -> Result<Option<Fragment>, ActorError> {
+        self.adopt_newest_policy()?;
+        self.builder.begin(self.policy.version);
+        while !self.builder.is_full() {
+            if !keep_going() {
+                self.builder.begin(self.policy.version);
+                return Ok(None);
+            }
+            self.act()?;
+            let started = Instant::now();
+            let result = self.env.step(&self.actions)?;
+            self.stats.env_time += started.elapsed();
+            self.stats.env_steps += self.rngs.len() as u64;
+            let n = self.rngs.len() as u128;
+            if result
+                .episodes
+                .iter()
+                .any(|r| u128::from(r.seed) + n >= self.seed_end)
+            {
+                // The copy was just reset with the next seed, which lies outside the range.
+                return Err(ActorError::SeedsExhausted {
+                    start: self.seed_start,
+                    end: self.seed_end,
+                });
+            }
+            self.builder.push(StepRecord {
+                observations: &self.obs,
+                actions: &self.actions,
+                log_probs: &self.log_probs,
+                result: &result,
+            })?;
+        }
+        Ok(Some(self.builder.finish(self.env.observations())?))
+    }
+
+    /// Blocks the calling (non-runtime) thread until a version newer than `version` arrives;
+    /// false if `stop` fires or the weight follower is gone.
+    pub fn wait_for_newer(&mut self, version: u64, stop: &CancellationToken, rt: &Handle) -> bool {
+        let rx = &mut self.policy_rx;
+        rt.block_on(async {
+            tokio::select! {
+                _ = stop.cancelled() => false,
+                r = rx.wait_for(|p| p.as_ref().is_some_and(|p| p.version > version)) => r.is_ok(),
+            }
+        })
+    }
+
+    fn adopt_newest_policy(&mut self) -> Result<(), ActorError> {
+        // A closed channel (the follower ended) keeps the current policy; the session notices
+        // the follower's end on its own.
+        if self.policy_rx.has_changed().unwrap_or(false)
+            && let Some(update) = self.policy_rx.borrow_and_update().clone()
+            && update.version != self.policy.version
+        {
+            check_policy(&update.bundle)?;
+            self.policy = update;
+        }
+        Ok(())
+    }
+
+    fn act(&mut self) -> Result<(), ActorError> {
+        let started = Instant::now();
+        self.obs.copy_from_slice(self.env.observations());
+        let bundle = &self.policy.bundle;
+        let input = match &bundle.obs_norm {
+            Some(norm) => {
+                norm.normalize(&self.obs, &mut self.normalized)?;
+                &self.normalized
+            }
+            None => &self.obs,
+        };
+        bundle.policy.forward_actor(input, &mut self.cache)?;
+        let means = self.cache.means();
+        let log_std = bundle.policy.log_std();
+        for ((rng, mean), out) in self
+            .rngs
+            .iter_mut()
+            .zip(means.chunks_exact(ACT_DIM))
+            .zip(self.actions.chunks_exact_mut(ACT_DIM))
+        {
+            gaussian::sample(mean, log_std, rng, out);
+        }
+        gaussian::log_probs(means, log_std, &self.actions, &mut self.log_probs);
+        self.stats.inference_time += started.elapsed();
+        Ok(())
+    }
+}
+
+/// A running stepping thread: its handle and the report it sends when it ends.
+pub(crate) struct StepperThread {
+    pub(crate) handle: JoinHandle<()>,
+    pub(crate) done: oneshot::Receiver<Result<StepperStats, ActorError>>,
+}
+
+/// Starts the stepping thread. It sends finished fragments into `out` (waiting while the
+/// queue is full) until `stop` fires or `out` closes; the partial fragment is then discarded.
+/// With `sync_rounds` it waits for a newer policy after each fragment.
+pub(crate) fn spawn(
+    mut stepper: Stepper,
+    out: mpsc::Sender<pb::RolloutFragment>,
+    stop: CancellationToken,
+    sync_rounds: bool,
+) -> Result<StepperThread, ActorError> {
+    let rt = Handle::current();
+    let (done_tx, done) = oneshot::channel();
+    let handle = std::thread::Builder::new()
+        .name("stride-stepper".into())
+        .spawn(move || {
+            let result = step_until_stopped(&mut stepper, &out, &stop, sync_rounds, &rt)
+                .map(|()| stepper.stats());
+            // The receiver is gone only if the session already ended; nobody needs the report.
+            let _ = done_tx.send(result);
+        })
+        .map_err(|e| ActorError::Stepper(format!("cannot start the stepping thread: {e}")))?;
+    Ok(StepperThread { handle, done })
+}
+
+fn step_until_stopped(
+    stepper: &mut Stepper,
+    out: &mpsc::Sender<pb::RolloutFragment>,
+    stop: &CancellationToken,
+    sync_rounds: bool,
+    rt: &Handle,
+) -> Result<(), ActorError> {
+    loop {
+        let Some(fragment) = stepper.next_fragment(&mut || !stop.is_cancelled())? else {
+            return Ok(());
+        };
+        let version = fragment.policy_version;
+        let message = fragment_to_pb(&fragment);
+        let queued = rt.block_on(async {
+            tokio::select! {
+                biased;
+                _ = stop.cancelled() => false,
+                r = out.send(message) => r.is_ok(),
+            }
+        });
+        if !queued || (sync_rounds && !stepper.wait_for_newer(version, stop, rt)) {
+            return Ok(());
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stride_common::policy::{ActorCritic, ObsNormalizer, PolicySpec};
+
+    pub(crate) fn bundle(version: u64, seed: u64, log_std: f32) -> PolicyBundle {
+        let mut policy = ActorCritic::new(PolicySpec::new(OBS_DIM, ACT_DIM, vec![16, 16]), seed)
+            .expect("valid spec");
+        policy.fill_log_std(log_std);
+        let mut norm = ObsNormalizer::new(OBS_DIM, 10.0, 1e-8);
+        let raw: Vec<f32> = (0..OBS_DIM * 4).map(|i| (i as f32 * 0.37).sin()).collect();
+        norm.update(&raw).expect("shape");
+        PolicyBundle {
+            version,
+            policy,
+            obs_norm: Some(norm),
+            return_stats: None,
+        }
+    }
+
+    fn update(b: PolicyBundle) -> Option<PolicyUpdate> {
+        Some(PolicyUpdate {
+            version: b.version,
+            bundle: Arc::new(b),
+        })
+    }
+
+    fn settings(steps: usize) -> StepperSettings {
+        StepperSettings {
+            actor_id: 3,
+            walker: WalkerConfig {
+                max_episode_steps: Some(6),
+                ..WalkerConfig::normal()
+            },
+            num_envs: 2,
+            fragment_steps: steps,
+            seed_start: 1000,
+            seed_count: 1 << 20,
+            sampling_seed: 11,
+            slots: vec![],
+        }
+    }
+
+    /// Log-probabilities of a fragment's actions under `b`, recomputed from its raw
+    /// observations.
+    fn log_probs_under(b: &PolicyBundle, f: &Fragment) -> Vec<f32> {
+        let mut obs = vec![0.0; f.observations.len()];
+        let norm = b.obs_norm.as_ref().expect("has stats");
+        norm.normalize(&f.observations, &mut obs).expect("shape");
+        let mut cache = PolicyCache::default();
+        b.policy.forward_actor(&obs, &mut cache).expect("shape");
+        let mut out = vec![0.0; f.log_probs.len()];
+        gaussian::log_probs(cache.means(), b.policy.log_std(), &f.actions, &mut out);
+        out
+    }
+
+    fn close(a: &[f32], b: &[f32]) -> bool {
+        a.iter()
+            .zip(b)
+            .all(|(x, y)| (x - y).abs() <= 1e-4 * (1.0 + y.abs()))
+    }
+
+    #[test]
+    fn a_newer_policy_is_adopted_only_at_a_fragment_boundary() {
+        let (tx, rx) = watch::channel(update(bundle(1, 5, 0.0)));
+        let mut s = Stepper::new(settings(4), rx).expect("stepper");
+        let mut calls = 0;
+        // Version 2 (other weights, much narrower Gaussian) arrives during the first step.
+        let first = s
+            .next_fragment(&mut || {
+                calls += 1;
+                if calls == 1 {
+                    tx.send_replace(update(bundle(2, 6, -2.0)));
+                }
+                true
+            })
+            .expect("steps")
+            .expect("not stopped");
+        let second = s
+            .next_fragment(&mut || true)
+            .expect("steps")
+            .expect("not stopped");
+        assert_eq!((first.sequence, first.policy_version), (0, 1));
+        assert_eq!((second.sequence, second.policy_version), (1, 2));
+        let (v1, v2) = (bundle(1, 5, 0.0), bundle(2, 6, -2.0));
+        assert!(
+            close(&first.log_probs, &log_probs_under(&v1, &first)),
+            "all of fragment 0 acted by v1"
+        );
+        assert!(!close(&first.log_probs, &log_probs_under(&v2, &first)));
+        assert!(
+            close(&second.log_probs, &log_probs_under(&v2, &second)),
+            "fragment 1 by v2"
+        );
+    }
+
+    #[test]
+    fn fragments_chain_validate_and_repeat_for_the_same_seeds() {
+        let run = || {
+            let (_tx, rx) = watch::channel(update(bundle(7, 5, 0.0)));
+            let mut s = Stepper::new(settings(4), rx).expect("stepper");
+            let first_obs = s.observations().to_vec();
+            let frags: Vec<Fragment> = (0..4)
+                .map(|_| {
+                    s.next_fragment(&mut || true)
+                        .expect("steps")
+                        .expect("not stopped")
+                })
+                .collect();
+            (first_obs, frags)
+        };
+        let (first_obs, frags) = run();
+        let reference = VecEnv::new(settings(4).walker, 2, 1000);
+        assert_eq!(
+            first_obs,
+            reference.observations(),
+            "envs start from seed_start"
+        );
+        assert_eq!(
+            &frags[0].observations[..2 * OBS_DIM],
+            reference.observations()
+        );
+        for (i, f) in frags.iter().enumerate() {
+            assert_eq!(f.validate(OBS_DIM, ACT_DIM, 8), Ok(()));
+            assert_eq!((f.actor_id, f.sequence, f.policy_version), (3, i as u64, 7));
+        }
+        for pair in frags.windows(2) {
+            assert_eq!(
+                pair[0].bootstrap_observations,
+                pair[1].observations[..2 * OBS_DIM],
+                "bootstrap = the next step's observations"
+            );
+        }
+        // 16 steps per copy under a 6-step limit: each copy ends episodes, with the seeds
+        // seed_start + j·N + k, and truncations carry final observations (validate checks
+        // that they are present exactly where needed).
+        let seeds: Vec<(usize, u64)> = frags
+            .iter()
+            .flat_map(|f| f.episodes.iter().map(|e| (e.env, e.seed)))
+            .collect();
+        assert!(
+            seeds.contains(&(0, 1000)) && seeds.contains(&(1, 1001)) && seeds.contains(&(0, 1002)),
+            "{seeds:?}"
+        );
+        assert!(frags.iter().any(|f| !f.final_observations.is_empty()));
+        assert_eq!(frags, run().1, "same seeds, same fragments");
+    }
+
+    #[test]
+    fn stopping_discards_the_partial_fragment_and_seeds_are_bounded() {
+        let (_tx, rx) = watch::channel(update(bundle(1, 5, 0.0)));
+        let mut s = Stepper::new(settings(4), rx).expect("stepper");
+        let mut budget = 2;
+        let stopped = s.next_fragment(&mut || {
+            budget -= 1;
+            budget >= 0
+        });
+        assert!(matches!(stopped, Ok(None)));
+        assert_eq!(s.stats().env_steps, 4, "two steps of two copies were taken");
+        let f = s.next_fragment(&mut || true).expect("steps").expect("full");
+        assert_eq!(f.sequence, 0, "the discarded fragment used no number");
+
+        // A range of 4 seeds covers two episodes per copy; the third reset runs out.
+        let (_tx, rx) = watch::channel(update(bundle(1, 5, 0.0)));
+        let tight = StepperSettings {
+            seed_count: 4,
+            ..settings(4)
+        };
+        let mut s = Stepper::new(tight, rx).expect("stepper");
+        let err = (0..10)
+            .find_map(|_| s.next_fragment(&mut || true).err())
+            .expect("runs out of seeds");
+        assert!(
+            matches!(
+                err,
+                ActorError::SeedsExhausted {
+                    start: 1000,
+                    end: 1004
+                }
+            ),
+            "{err}"
+        );
+        let (_tx, rx) = watch::channel(None);
+        assert!(Stepper::new(settings(4), rx).is_err(), "no policy yet");
+    }
+
+    #[test]
+    fn policies_of_the_wrong_shape_are_refused() {
+        let wrong = PolicyBundle {
+            version: 1,
+            policy: ActorCritic::new(PolicySpec::new(10, 4, vec![8]), 0).expect("spec"),
+            obs_norm: None,
+            return_stats: None,
+        };
+        assert!(matches!(
+            check_policy(&wrong),
+            Err(ActorError::IncompatiblePolicy(_))
+        ));
+        assert!(check_policy(&bundle(1, 0, 0.0)).is_ok());
+    }
+}

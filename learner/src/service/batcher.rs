@@ -1,0 +1,528 @@
+//! Turning accepted fragments into PPO batches, the way the serial trainer builds them:
+//! [`BatchAssembler`] normalises observations, scales rewards, runs GAE per fragment, calls
+//! [`PpoLearner::update`] when a batch is full and versions the result. Plain structs, no
+//! threads or clocks: the update thread in `worker` drives them.
+
+use std::collections::{HashMap, VecDeque};
+
+use stride_common::config::TrainConfig;
+use stride_common::policy::{
+    ActorCritic, ObsNormalizer, PolicyBundle, PolicyCache, RunningMeanStd,
+};
+use stride_common::rollout::Fragment;
+
+use crate::error::Error;
+use crate::ppo::{Batch, GaeInputs, PpoLearner, UpdateStats, compute_gae};
+
+/// Reward scaling as SB3's `VecNormalize` (and [`stride_common::policy::RewardScaler`]) does
+/// it, with one discounted-return stream per (actor, env column) and one set of return
+/// statistics shared by all streams, so every actor's rewards are scaled alike.
+#[derive(Clone, Debug)]
+pub struct ReturnScaler {
+    rms: RunningMeanStd,
+    streams: HashMap<u64, Vec<f64>>,
+    gamma: f64,
+    clip: f32,
+    epsilon: f32,
+}
+
+impl ReturnScaler {
+    /// A scaler with empty statistics.
+    pub fn new(gamma: f32, clip: f32, epsilon: f32) -> Self {
+        Self {
+            rms: RunningMeanStd::new(1),
+            streams: HashMap::new(),
+            gamma: f64::from(gamma),
+            clip,
+            epsilon,
+        }
+    }
+
+    /// The statistics of the discounted return.
+    pub fn stats(&self) -> &RunningMeanStd {
+        &self.rms
+    }
+
+    /// Scales one step of `actor`'s env columns in place: each column's return becomes
+    /// `γR + r`, the statistics take in the row, rewards are divided by `√(var + ε)` and
+    /// clipped, and `done[i]` restarts column `i`'s return. An actor whose column count
+    /// changes starts its streams over.
+    pub fn scale_row(
+        &mut self,
+        actor: u64,
+        rewards: &mut [f32],
+        done: &[bool],
+    ) -> Result<(), Error> {
+        if rewards.len() != done.len() {
+            return Err(Error::BadBatch(format!(
+                "{} rewards but {} done flags",
+                rewards.len(),
+                done.len()
+            )));
+        }
+        let returns = self.streams.entry(actor).or_default();
+        if returns.len() != rewards.len() {
+            *returns = vec![0.0; rewards.len()];
+        }
+        let mut row = Vec::with_capacity(rewards.len());
+        for (ret, &r) in returns.iter_mut().zip(rewards.iter()) {
+            *ret = *ret * self.gamma + f64::from(r);
+            row.push(*ret as f32);
+        }
+        self.rms.update(&row)?;
+        let inv = (1.0 / (self.rms.var()[0] + f64::from(self.epsilon)).sqrt()) as f32;
+        for ((r, ret), &d) in rewards.iter_mut().zip(returns.iter_mut()).zip(done) {
+            *r = (*r * inv).clamp(-self.clip, self.clip);
+            if d {
+                *ret = 0.0;
+            }
+        }
+        Ok(())
+    }
+
+    /// Forgets an actor's return streams (it left).
+    pub fn forget(&mut self, actor: u64) {
+        self.streams.remove(&actor);
+    }
+}
+
+/// What became of a fragment handed to [`BatchAssembler::add`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Verdict {
+    /// Its steps joined the batch.
+    Accepted {
+        /// Env steps added.
+        steps: u64,
+        /// Learner version minus the fragment's.
+        lag: u64,
+    },
+    /// Its policy was more than `max_policy_lag` versions old; nothing was used.
+    Stale {
+        /// Learner version minus the fragment's.
+        lag: u64,
+    },
+}
+
+/// The learner's training state between fragments: policy and optimiser, observation
+/// statistics (with a snapshot per recent version), reward scaling, the batch being filled,
+/// and the step budget.
+pub struct BatchAssembler {
+    learner: PpoLearner,
+    gamma: f32,
+    gae_lambda: f32,
+    batch_size: usize,
+    total_timesteps: u64,
+    max_lag: u64,
+    obs_norm: Option<ObsNormalizer>,
+    /// The normaliser each recent version was published with, oldest first: actors acting
+    /// with version `v` saw observations normalised by `snapshots[v]`, so the batch stores
+    /// them normalised the same way (as SB3 stores the observations it acted on).
+    snapshots: VecDeque<(u64, Option<ObsNormalizer>)>,
+    rewards: Option<ReturnScaler>,
+    batch: Batch,
+    version: u64,
+    env_steps: u64,
+    cache: PolicyCache,
+}
+
+impl BatchAssembler {
+    /// A fresh policy for an env of the given widths, initialised as the serial trainer does.
+    pub fn new(
+        cfg: &TrainConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        max_lag: u64,
+    ) -> Result<Self, Error> {
+        cfg.validate()?;
+        let mut policy = ActorCritic::new(cfg.policy_spec(obs_dim, act_dim), cfg.seed)?;
+        policy.fill_log_std(cfg.policy.log_std_init);
+        let learner = PpoLearner::new(policy, cfg.ppo.clone(), cfg.seed)?;
+        let nc = &cfg.normalize;
+        let obs_norm = nc
+            .obs
+            .then(|| ObsNormalizer::new(obs_dim, nc.clip_obs, nc.epsilon));
+        let rewards = nc
+            .reward
+            .then(|| ReturnScaler::new(cfg.ppo.gamma, nc.clip_reward, nc.epsilon));
+        Ok(Self {
+            learner,
+            gamma: cfg.ppo.gamma,
+            gae_lambda: cfg.ppo.gae_lambda,
+            batch_size: cfg.batch_size(),
+            total_timesteps: cfg.total_timesteps,
+            max_lag,
+            snapshots: VecDeque::from([(0, obs_norm.clone())]),
+            obs_norm,
+            rewards,
+            batch: Batch::new(obs_dim, act_dim),
+            version: 0,
+            env_steps: 0,
+            cache: PolicyCache::default(),
+        })
+    }
+
+    /// The current policy version (updates done).
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
+    /// Env steps accepted into training.
+    pub fn env_steps(&self) -> u64 {
+        self.env_steps
+    }
+
+    /// Samples in the batch being filled.
+    pub fn pending(&self) -> usize {
+        self.batch.len()
+    }
+
+    /// Whether the step budget is used up.
+    pub fn finished(&self) -> bool {
+        self.env_steps >= self.total_timesteps
+    }
+
+    /// Whether [`update`](Self::update) should run: the batch is full, or the budget is used
+    /// up and a partial batch remains.
+    pub fn ready(&self) -> bool {
+        self.batch.len() >= self.batch_size || (self.finished() && !self.batch.is_empty())
+    }
+
+    /// The current policy with the normalisation statistics actors must use with it.
+    pub fn bundle(&self) -> PolicyBundle {
+        PolicyBundle {
+            version: self.version,
+            policy: self.learner.policy().clone(),
+            obs_norm: self.obs_norm.clone(),
+            return_stats: self.rewards.as_ref().map(|r| r.stats().clone()),
+        }
+    }
+
+    /// Forgets an actor's reward-scaling streams.
+    pub fn forget_actor(&mut self, actor: u64) {
+        if let Some(r) = self.rewards.as_mut() {
+            r.forget(actor);
+        }
+    }
+
+    /// Adds a validated fragment (shapes checked by [`Fragment::validate`], version not in the
+    /// future) to the batch: observations normalised with its version's statistics, which
+    /// then take in its raw observations; rewards scaled per env column; values from the
+    /// current critic; GAE within the fragment, bootstrapping from the bootstrap observation
+    /// where an episode runs on, from the final observation at a time limit, and from nothing
+    /// at a termination.
+    pub fn add(&mut self, f: &Fragment) -> Result<Verdict, Error> {
+        let Some(lag) = self.version.checked_sub(f.policy_version) else {
+            return Err(Error::BadBatch(format!(
+                "fragment version {} is ahead of the learner's {}",
+                f.policy_version, self.version
+            )));
+        };
+        let snapshot = match self.snapshots.iter().find(|(v, _)| *v == f.policy_version) {
+            Some((_, s)) if lag <= self.max_lag => s,
+            _ => return Ok(Verdict::Stale { lag }),
+        };
+        let (n, ne) = (f.steps(), f.num_envs);
+        let od = self.batch.obs_dim;
+        let normalise = |raw: &[f32]| -> Result<Vec<f32>, Error> {
+            let mut out = raw.to_vec();
+            if let Some(norm) = snapshot {
+                norm.normalize(raw, &mut out)?;
+            }
+            Ok(out)
+        };
+        let obs = normalise(&f.observations)?;
+        let bootstrap = normalise(&f.bootstrap_observations)?;
+        let mut final_values = vec![0.0; n];
+        let policy = self.learner.policy();
+        for fo in &f.final_observations {
+            policy.forward_critic(&normalise(&fo.observation)?, &mut self.cache)?;
+            final_values[fo.step * ne + fo.env] = self.cache.values()[0];
+        }
+        policy.forward_critic(&bootstrap, &mut self.cache)?;
+        let last_values = self.cache.values().to_vec();
+        policy.forward_critic(&obs, &mut self.cache)?;
+        let values = self.cache.values().to_vec();
+
+        if let Some(norm) = self.obs_norm.as_mut() {
+            norm.update(&f.observations)?;
+        }
+        let mut rewards = f.rewards.clone();
+        if let Some(scaler) = self.rewards.as_mut() {
+            let mut done = vec![false; ne];
+            for t in 0..f.num_steps {
+                let row = t * ne..(t + 1) * ne;
+                for (d, (&term, &trunc)) in done.iter_mut().zip(
+                    f.terminated[row.clone()]
+                        .iter()
+                        .zip(&f.truncated[row.clone()]),
+                ) {
+                    *d = term || trunc;
+                }
+                scaler.scale_row(f.actor_id, &mut rewards[row], &done)?;
+            }
+        }
+        let (mut advantages, mut returns) = (vec![0.0; n], vec![0.0; n]);
+        let inp = GaeInputs {
+            num_envs: ne,
+            rewards: &rewards,
+            values: &values,
+            terminated: &f.terminated,
+            truncated: &f.truncated,
+            final_values: &final_values,
+            last_values: &last_values,
+        };
+        compute_gae(
+            &inp,
+            self.gamma,
+            self.gae_lambda,
+            &mut advantages,
+            &mut returns,
+        )?;
+        if obs.len() != n * od || f.actions.len() != n * self.batch.act_dim {
+            return Err(Error::BadBatch(format!(
+                "fragment of {n} steps has {} observation and {} action values",
+                obs.len(),
+                f.actions.len()
+            )));
+        }
+        let b = &mut self.batch;
+        b.obs.extend_from_slice(&obs);
+        b.actions.extend_from_slice(&f.actions);
+        b.log_probs.extend_from_slice(&f.log_probs);
+        b.values.extend_from_slice(&values);
+        b.advantages.extend_from_slice(&advantages);
+        b.returns.extend_from_slice(&returns);
+        self.env_steps += n as u64;
+        Ok(Verdict::Accepted {
+            steps: n as u64,
+            lag,
+        })
+    }
+
+    /// Runs one PPO update on the batch, empties it and moves to the next version, whose
+    /// observation statistics are the ones gathered so far.
+    pub fn update(&mut self) -> Result<UpdateStats, Error> {
+        let remaining = 1.0 - self.env_steps as f64 / self.total_timesteps as f64;
+        let stats = self
+            .learner
+            .update(&self.batch, remaining.max(0.0) as f32)?;
+        let (od, ad) = (self.batch.obs_dim, self.batch.act_dim);
+        self.batch = Batch::new(od, ad);
+        self.version += 1;
+        self.snapshots
+            .push_back((self.version, self.obs_norm.clone()));
+        while self.snapshots.len() as u64 > self.max_lag + 1 {
+            self.snapshots.pop_front();
+        }
+        Ok(stats)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stride_common::config::{NormalizeConfig, PolicyConfig, PpoConfig};
+    use stride_common::policy::RewardScaler;
+    use stride_common::policy::rng::{fill_standard_normal, rng_from_seed};
+    use stride_common::rollout::FinalObservation;
+
+    const OD: usize = 3;
+    const AD: usize = 2;
+
+    fn config() -> TrainConfig {
+        TrainConfig {
+            env_id: "BipedalWalker-v3".into(),
+            seed: 5,
+            total_timesteps: 1000,
+            num_envs: 2,
+            num_steps: 8,
+            policy: PolicyConfig {
+                hidden_sizes: vec![8],
+                log_std_init: 0.0,
+            },
+            ppo: PpoConfig {
+                n_epochs: 1,
+                minibatch_size: 8,
+                ..PpoConfig::default()
+            },
+            normalize: NormalizeConfig {
+                obs: true,
+                reward: true,
+                ..NormalizeConfig::default()
+            },
+        }
+    }
+
+    /// A fragment of `envs × steps` random values; env 0 falls at step 1, env 1 hits the time
+    /// limit at the last step.
+    fn fragment(actor: u64, version: u64, envs: usize, steps: usize, seed: u64) -> Fragment {
+        let n = envs * steps;
+        let mut rng = rng_from_seed(seed, 1);
+        let mut draw = |len: usize, offset: f32| {
+            let mut v = vec![0.0; len];
+            fill_standard_normal(&mut rng, &mut v);
+            v.iter_mut().for_each(|x| *x = 2.0 * *x + offset);
+            v
+        };
+        let mut terminated = vec![false; n];
+        let mut truncated = vec![false; n];
+        terminated[envs] = true;
+        truncated[(steps - 1) * envs + 1] = true;
+        Fragment {
+            actor_id: actor,
+            sequence: 0,
+            policy_version: version,
+            num_envs: envs,
+            num_steps: steps,
+            observations: draw(n * OD, 3.0),
+            actions: draw(n * AD, 0.0),
+            log_probs: vec![-2.0; n],
+            rewards: draw(n, 1.0),
+            terminated,
+            truncated,
+            final_observations: vec![FinalObservation {
+                step: steps - 1,
+                env: 1,
+                observation: draw(OD, 3.0),
+            }],
+            bootstrap_observations: draw(envs * OD, 3.0),
+            episodes: vec![],
+            slots: vec![],
+        }
+    }
+
+    #[test]
+    fn one_stream_scales_rewards_exactly_like_reward_scaler() {
+        let mut ours = ReturnScaler::new(0.9, 5.0, 1e-8);
+        let mut reference = RewardScaler::new(3, 0.9, 5.0, 1e-8);
+        let mut rng = rng_from_seed(1, 2);
+        for t in 0..50 {
+            let mut r = vec![0.0; 3];
+            fill_standard_normal(&mut rng, &mut r);
+            let done = [t % 7 == 0, t % 11 == 0, false];
+            let mut a = r.clone();
+            ours.scale_row(4, &mut a, &done).expect("shapes");
+            reference.scale(&mut r, &done).expect("shapes");
+            assert_eq!(a, r, "step {t}");
+        }
+        assert_eq!(ours.stats(), reference.stats());
+    }
+
+    #[test]
+    fn streams_of_different_actors_keep_their_own_returns() {
+        let mut s = ReturnScaler::new(1.0, 100.0, 0.0);
+        let (mut a, mut b) = ([1.0f32], [1.0f32]);
+        s.scale_row(1, &mut a, &[false]).expect("shapes");
+        s.scale_row(2, &mut b, &[false]).expect("shapes");
+        // Both streams have return 1 after one step; a shared stream would have reached 2.
+        assert_eq!(s.stats().mean(), &[1.0]);
+        assert!(s.scale_row(1, &mut [1.0, 2.0], &[false]).is_err());
+    }
+
+    #[test]
+    fn fragments_are_normalised_with_the_statistics_of_their_version() {
+        let mut asm = BatchAssembler::new(&config(), OD, AD, 1).expect("config");
+        let (f1, f2) = (fragment(1, 0, 2, 4, 1), fragment(1, 0, 2, 4, 2));
+        assert_eq!(
+            asm.add(&f1).expect("valid"),
+            Verdict::Accepted { steps: 8, lag: 0 }
+        );
+        assert_eq!(
+            asm.add(&f2).expect("valid"),
+            Verdict::Accepted { steps: 8, lag: 0 }
+        );
+        // Version 0's statistics are empty: the stored observations are the raw ones (up to
+        // ε), although the running statistics have moved since f1.
+        let stored = &asm.batch.obs[8 * OD..];
+        for (s, r) in stored.iter().zip(&f2.observations) {
+            assert!((s - r.clamp(-10.0, 10.0)).abs() < 1e-4);
+        }
+        assert!(asm.ready());
+        asm.update().expect("update");
+        assert_eq!((asm.version(), asm.pending()), (1, 0));
+
+        // Version 1 was published with the statistics of f1 and f2.
+        let mut want = ObsNormalizer::new(OD, 10.0, 1e-8);
+        want.update(&f1.observations).expect("shapes");
+        want.update(&f2.observations).expect("shapes");
+        assert_eq!(asm.bundle().obs_norm.as_ref(), Some(&want));
+        let f3 = fragment(1, 1, 2, 4, 3);
+        assert_eq!(
+            asm.add(&f3).expect("valid"),
+            Verdict::Accepted { steps: 8, lag: 0 }
+        );
+        let mut norm = vec![0.0; f3.observations.len()];
+        want.normalize(&f3.observations, &mut norm).expect("shapes");
+        assert_eq!(&asm.batch.obs[..], &norm[..]);
+        // A version-0 fragment is one version behind: still inside the lag limit of 1, and
+        // normalised with version 0's (empty) statistics.
+        let f4 = fragment(2, 0, 2, 4, 4);
+        assert_eq!(
+            asm.add(&f4).expect("valid"),
+            Verdict::Accepted { steps: 8, lag: 1 }
+        );
+        for (s, r) in asm.batch.obs[8 * OD..].iter().zip(&f4.observations) {
+            assert!((s - r.clamp(-10.0, 10.0)).abs() < 1e-4);
+        }
+        asm.update().expect("update");
+        assert_eq!(
+            asm.add(&fragment(1, 0, 2, 4, 5)).expect("valid"),
+            Verdict::Stale { lag: 2 }
+        );
+        assert_eq!(asm.env_steps(), 32, "stale steps are not counted");
+        assert!(asm.add(&fragment(1, 3, 2, 4, 6)).is_err(), "future version");
+    }
+
+    #[test]
+    fn advantages_follow_termination_truncation_and_bootstrap() {
+        let mut cfg = config();
+        cfg.normalize = NormalizeConfig::default();
+        let mut asm = BatchAssembler::new(&cfg, OD, AD, 1).expect("config");
+        let f = fragment(1, 0, 2, 4, 9);
+        asm.add(&f).expect("valid");
+        let policy = asm.learner.policy().clone();
+        let mut cache = PolicyCache::default();
+        let mut value = |obs: &[f32]| {
+            policy.forward_critic(obs, &mut cache).expect("shape");
+            cache.values().to_vec()
+        };
+        let v = value(&f.observations);
+        let boot = value(&f.bootstrap_observations);
+        let fin = value(&f.final_observations[0].observation)[0];
+        let (g, b) = (cfg.ppo.gamma, &asm.batch);
+        assert_eq!(b.values, v);
+        // Env 0 fell at step 1: no bootstrap there.
+        let i = 2;
+        assert!((b.advantages[i] - (f.rewards[i] - v[i])).abs() < 1e-5);
+        // Env 1 hit the time limit at the last step: bootstrap from the final observation.
+        let i = 7;
+        assert!((b.advantages[i] - (f.rewards[i] + g * fin - v[i])).abs() < 1e-5);
+        // Env 0 runs on past the fragment: bootstrap from the bootstrap observation.
+        let i = 6;
+        assert!((b.advantages[i] - (f.rewards[i] + g * boot[0] - v[i])).abs() < 1e-5);
+        for k in 0..b.len() {
+            assert!((b.returns[k] - b.advantages[k] - b.values[k]).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn the_budget_flushes_a_partial_batch_once() {
+        let mut cfg = config();
+        cfg.total_timesteps = 24;
+        let mut asm = BatchAssembler::new(&cfg, OD, AD, 1).expect("config");
+        for seed in 0..2 {
+            asm.add(&fragment(1, 0, 2, 4, seed)).expect("valid");
+        }
+        assert!(asm.ready() && !asm.finished());
+        asm.update().expect("update");
+        asm.add(&fragment(1, 1, 2, 4, 7)).expect("valid");
+        assert!(
+            asm.finished() && asm.ready(),
+            "8 leftover samples are trained on"
+        );
+        let stats = asm.update().expect("update");
+        assert!(stats.policy_loss.is_finite());
+        assert!(asm.finished() && !asm.ready());
+        assert_eq!(asm.bundle().version, 2);
+    }
+}

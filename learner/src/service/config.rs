@@ -1,0 +1,284 @@
+//! The learner service's configuration ([`LearnerConfig`]), the env it derives from the
+//! training config ([`EnvSpec`]), and the seed ranges it hands out; validated in one place.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use stride_common::config::TrainConfig;
+use stride_common::env::constants::{MAX_STEPS_HARDCORE, MAX_STEPS_NORMAL};
+use stride_common::env::{ACT_DIM, OBS_DIM};
+
+use crate::error::Error;
+
+/// Most env copies one actor may register; bounds the size of a fragment before its shape is
+/// checked against the registration.
+pub const MAX_ENVS_PER_ACTOR: u32 = 4096;
+
+/// Size of each actor's seed range: `2^32` episode seeds.
+pub const SEED_RANGE: u64 = 1 << 32;
+
+/// Paths of the PEM certificate chain and private key the learner serves TLS with.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TlsPaths {
+    /// PEM certificate chain, leaf first.
+    pub cert: PathBuf,
+    /// PEM private key of the leaf certificate.
+    pub key: PathBuf,
+}
+
+/// Everything the learner service needs. Build it with [`LearnerConfig::new`] and override
+/// fields as needed; [`crate::service::serve`] validates it before binding anything.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LearnerConfig {
+    /// Address to listen on (used by [`crate::service::run`]; [`crate::service::serve`] takes a
+    /// bound listener instead).
+    pub listen: SocketAddr,
+    /// The training run: env, PPO hyperparameters, batch size, step budget, seed.
+    pub train: TrainConfig,
+    /// Shared secret every Learner RPC must carry as `authorization: Bearer <token>`.
+    pub token: String,
+    /// Serve TLS with this certificate and key; plain-text HTTP/2 when absent.
+    pub tls: Option<TlsPaths>,
+    /// Fragments acted by a policy more than this many versions behind are dropped.
+    pub max_policy_lag: u64,
+    /// Steps per env in one fragment, told to actors at registration; longer fragments are
+    /// refused.
+    pub fragment_steps: u32,
+    /// Largest gRPC message, in bytes, the learner decodes or encodes.
+    pub max_message_bytes: usize,
+    /// Window over which steps per second are measured.
+    pub status_window: Duration,
+    /// Largest weights chunk, in bytes.
+    pub weights_chunk_bytes: usize,
+    /// Fragments that may wait for the update thread before uploads are slowed down.
+    pub queue_fragments: usize,
+    /// Interval of HTTP/2 keepalive pings.
+    pub keepalive_interval: Duration,
+    /// How long a keepalive ping may go unanswered before the connection is closed.
+    pub keepalive_timeout: Duration,
+    /// Most concurrent HTTP/2 streams per connection.
+    pub max_concurrent_streams: u32,
+    /// Write the newest policy bundle here (atomically, via a temporary file) after every
+    /// update.
+    pub checkpoint_path: Option<PathBuf>,
+}
+
+impl LearnerConfig {
+    /// A configuration with the defaults: policy lag 1, 256-step fragments, 64 MiB messages,
+    /// a 10 s status window, 1 MiB weight chunks, keepalive every 10 s with a 20 s timeout.
+    pub fn new(listen: SocketAddr, train: TrainConfig, token: impl Into<String>) -> Self {
+        Self {
+            listen,
+            train,
+            token: token.into(),
+            tls: None,
+            max_policy_lag: 1,
+            fragment_steps: 256,
+            max_message_bytes: 64 << 20,
+            status_window: Duration::from_secs(10),
+            weights_chunk_bytes: 1 << 20,
+            queue_fragments: 64,
+            keepalive_interval: Duration::from_secs(10),
+            keepalive_timeout: Duration::from_secs(20),
+            max_concurrent_streams: 256,
+            checkpoint_path: None,
+        }
+    }
+
+    /// Checks every field; the error names the first offending one.
+    pub fn validate(&self) -> Result<(), Error> {
+        self.train.validate()?;
+        EnvSpec::from_env_id(&self.train.env_id)?;
+        if self.token.trim().is_empty() {
+            return Err(invalid("token", "must not be empty".into()));
+        }
+        if self.token.chars().any(|c| !c.is_ascii_graphic()) {
+            return Err(invalid(
+                "token",
+                "must be printable ASCII without spaces (it travels in an HTTP header)".into(),
+            ));
+        }
+        if self.fragment_steps == 0 {
+            return Err(invalid("fragment_steps", "must be at least 1".into()));
+        }
+        if self.max_message_bytes < 1024 {
+            return Err(invalid(
+                "max_message_bytes",
+                format!("must be at least 1024, got {}", self.max_message_bytes),
+            ));
+        }
+        if self.weights_chunk_bytes == 0 || self.weights_chunk_bytes > self.max_message_bytes / 2 {
+            return Err(invalid(
+                "weights_chunk_bytes",
+                format!(
+                    "must be between 1 and half of max_message_bytes ({}), got {}",
+                    self.max_message_bytes / 2,
+                    self.weights_chunk_bytes
+                ),
+            ));
+        }
+        if self.queue_fragments == 0 {
+            return Err(invalid("queue_fragments", "must be at least 1".into()));
+        }
+        if self.status_window.is_zero() {
+            return Err(invalid("status_window", "must be positive".into()));
+        }
+        if self.keepalive_interval.is_zero() || self.keepalive_timeout.is_zero() {
+            return Err(invalid(
+                "keepalive",
+                "interval and timeout must be positive".into(),
+            ));
+        }
+        if self.max_concurrent_streams == 0 {
+            return Err(invalid(
+                "max_concurrent_streams",
+                "must be at least 1".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The environment actors step.
+    pub fn env_spec(&self) -> Result<EnvSpec, Error> {
+        EnvSpec::from_env_id(&self.train.env_id)
+    }
+}
+
+fn invalid(field: &str, reason: String) -> Error {
+    Error::Common(stride_common::Error::InvalidConfig {
+        field: field.into(),
+        reason,
+    })
+}
+
+/// The environment the learner trains, as actors are told at registration.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct EnvSpec {
+    /// `BipedalWalker-v3` or `BipedalWalkerHardcore-v3`.
+    pub env_id: String,
+    /// Hardcore terrain.
+    pub hardcore: bool,
+    /// Time limit in steps.
+    pub max_episode_steps: u32,
+    /// Observation width.
+    pub obs_dim: usize,
+    /// Action width.
+    pub act_dim: usize,
+}
+
+impl EnvSpec {
+    /// The spec of a known env id; other ids are a configuration error.
+    pub fn from_env_id(env_id: &str) -> Result<Self, Error> {
+        let hardcore = match env_id {
+            "BipedalWalker-v3" => false,
+            "BipedalWalkerHardcore-v3" => true,
+            other => {
+                return Err(invalid(
+                    "env_id",
+                    format!(
+                        "the learner service trains BipedalWalker-v3 or BipedalWalkerHardcore-v3, got {other:?}"
+                    ),
+                ));
+            }
+        };
+        Ok(Self {
+            env_id: env_id.into(),
+            hardcore,
+            max_episode_steps: if hardcore {
+                MAX_STEPS_HARDCORE
+            } else {
+                MAX_STEPS_NORMAL
+            },
+            obs_dim: OBS_DIM,
+            act_dim: ACT_DIM,
+        })
+    }
+}
+
+/// The first episode seed of an actor's range. Ranges are blocks of [`SEED_RANGE`] seeds at
+/// `seed · 2^40 + actor_id · 2^32` (mod `2^64`): disjoint for every actor of one run, since
+/// distinct ids give distinct, aligned blocks, and no range wraps past `2^64`.
+pub fn seed_start(run_seed: u64, actor_id: u64) -> u64 {
+    run_seed
+        .wrapping_shl(40)
+        .wrapping_add(actor_id.wrapping_mul(SEED_RANGE))
+}
+
+/// The seed an actor derives its action-sampling generators from: a SplitMix64 hash of the run
+/// seed and the actor id, so actors never share a sampling stream.
+pub fn sampling_seed(run_seed: u64, actor_id: u64) -> u64 {
+    let mut z = run_seed ^ actor_id.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config() -> LearnerConfig {
+        LearnerConfig::new(
+            "127.0.0.1:0".parse().expect("address"),
+            TrainConfig::default(),
+            "secret",
+        )
+    }
+
+    #[test]
+    fn defaults_are_valid_and_bad_fields_are_named() {
+        config().validate().expect("defaults");
+        let mut c = config();
+        c.token = String::new();
+        assert!(
+            c.validate()
+                .expect_err("empty")
+                .to_string()
+                .contains("token")
+        );
+        let mut c = config();
+        c.token = "two words".into();
+        assert!(c.validate().is_err());
+        let mut c = config();
+        c.train.env_id = "CartPole-v1".into();
+        let err = c.validate().expect_err("unknown env").to_string();
+        assert!(err.contains("env_id") && err.contains("CartPole"), "{err}");
+        let mut c = config();
+        c.weights_chunk_bytes = c.max_message_bytes;
+        assert!(c.validate().is_err());
+        let mut c = config();
+        c.fragment_steps = 0;
+        assert!(c.validate().is_err());
+    }
+
+    #[test]
+    fn env_spec_follows_the_env_id() {
+        let normal = EnvSpec::from_env_id("BipedalWalker-v3").expect("known");
+        assert_eq!((normal.hardcore, normal.max_episode_steps), (false, 1600));
+        assert_eq!((normal.obs_dim, normal.act_dim), (24, 4));
+        let hard = EnvSpec::from_env_id("BipedalWalkerHardcore-v3").expect("known");
+        assert_eq!((hard.hardcore, hard.max_episode_steps), (true, 2000));
+    }
+
+    #[test]
+    fn seed_ranges_are_disjoint_and_sampling_seeds_distinct() {
+        for run_seed in [0u64, 1, 7, u64::MAX] {
+            let mut starts: Vec<u64> = (1..=300).map(|id| seed_start(run_seed, id)).collect();
+            // No range wraps past 2^64.
+            assert!(
+                starts
+                    .iter()
+                    .all(|s| s.checked_add(SEED_RANGE - 1).is_some())
+            );
+            starts.sort_unstable();
+            assert!(starts.windows(2).all(|w| w[1] - w[0] >= SEED_RANGE));
+        }
+        assert_ne!(seed_start(0, 1), seed_start(1, 1));
+        let mut seeds: Vec<u64> = (1..=1000).map(|id| sampling_seed(3, id)).collect();
+        seeds.sort_unstable();
+        seeds.dedup();
+        assert_eq!(seeds.len(), 1000);
+    }
+}

@@ -1,0 +1,210 @@
+//! The learner's gRPC service: actors register, follow the weights and upload rollouts; the
+//! update thread turns them into PPO updates; operators query status.
+//!
+//! Layout:
+//! - [`config`]: [`LearnerConfig`] (listen address, training config, token, TLS, limits), the
+//!   env spec and the seed ranges handed out.
+//! - [`reject`]: [`Rejection`], why a request is refused, its one conversion to a gRPC status,
+//!   and the per-reason counters.
+//! - [`board`]: the books: actors, admission (actor, shape, version, sequence, lag) and every
+//!   figure status reports.
+//! - [`batcher`]: [`batcher::BatchAssembler`], fragments to normalised, scaled, GAE'd batches
+//!   and PPO updates, as the serial trainer does it.
+//! - `worker`: the dedicated update thread that drives the assembler and publishes weights.
+//! - `state`, `auth`, `rpc`: shared state, the bearer-token check, and the handlers.
+//!
+//! [`run`] binds the configured address; [`serve`] takes a bound listener (tests bind
+//! `127.0.0.1:0` and read the address from the listener). Both return once the token is
+//! cancelled, the server has stopped, every stream task has ended and the update thread has
+//! been joined.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::Context;
+use stride_proto::pb;
+use stride_proto::pb::learner_server::LearnerServer;
+use tokio::net::TcpListener;
+use tokio::sync::mpsc;
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+use tonic::codec::CompressionEncoding;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::server::TcpIncoming;
+use tonic::transport::{Identity, Server, ServerTlsConfig};
+use tracing::info;
+
+pub mod batcher;
+pub mod board;
+pub mod config;
+pub mod reject;
+
+mod auth;
+mod rpc;
+mod state;
+mod worker;
+
+pub use config::{EnvSpec, LearnerConfig, TlsPaths};
+pub use reject::Rejection;
+
+use auth::TokenCheck;
+use batcher::BatchAssembler;
+use board::Board;
+use rpc::LearnerService;
+use state::{Published, Settings, Shared};
+use worker::Work;
+
+/// Binds `config.listen` and serves until `shutdown` is cancelled; see [`serve`].
+pub async fn run(config: LearnerConfig, shutdown: CancellationToken) -> anyhow::Result<()> {
+    config.validate().context("invalid learner configuration")?;
+    let listener = TcpListener::bind(config.listen)
+        .await
+        .with_context(|| format!("cannot listen on {}", config.listen))?;
+    serve(listener, config, shutdown).await
+}
+
+/// Serves the learner on an already bound listener (`config.listen` is ignored) until
+/// `shutdown` is cancelled or the update thread fails. On the way out the health service
+/// reports NOT_SERVING, the server stops accepting and finishes open calls, the stream tasks
+/// end, and the update thread is joined; an update failure is returned as the error.
+pub async fn serve(
+    listener: TcpListener,
+    config: LearnerConfig,
+    shutdown: CancellationToken,
+) -> anyhow::Result<()> {
+    config.validate().context("invalid learner configuration")?;
+    let env = config.env_spec()?;
+    let addr = listener.local_addr().context("reading the bound address")?;
+    let assembler = BatchAssembler::new(
+        &config.train,
+        env.obs_dim,
+        env.act_dim,
+        config.max_policy_lag,
+    )?;
+    let initial = Published {
+        version: 0,
+        bytes: Arc::new(assembler.bundle().to_bytes()),
+    };
+    let board = Board::new(
+        &env.env_id,
+        config.train.total_timesteps,
+        config.max_policy_lag,
+        config.fragment_steps,
+        config.status_window,
+        Instant::now(),
+    );
+    let settings = Settings {
+        env,
+        seed: config.train.seed,
+        fragment_steps: config.fragment_steps,
+        max_policy_lag: config.max_policy_lag,
+        weights_chunk_bytes: config.weights_chunk_bytes,
+    };
+    let shared = Arc::new(Shared::new(settings, board, initial));
+
+    // One child token stops everything; the update thread cancels it if it fails.
+    let stop = shutdown.child_token();
+    let (work_tx, work_rx) = mpsc::channel(config.queue_fragments);
+    let worker = worker::spawn(
+        assembler,
+        Arc::clone(&shared),
+        work_rx,
+        stop.clone(),
+        config.checkpoint_path.clone(),
+    )
+    .context("starting the update thread")?;
+    let tasks = TaskTracker::new();
+    let service = LearnerService::new(
+        Arc::clone(&shared),
+        work_tx.clone(),
+        stop.clone(),
+        tasks.clone(),
+    );
+
+    let served = serve_grpc(
+        listener,
+        &config,
+        service,
+        Arc::clone(&shared),
+        stop.clone(),
+    )
+    .await;
+    stop.cancel();
+    tasks.close();
+    tasks.wait().await;
+    // The thread discards queued fragments now that `stop` is cancelled, then sees Stop. If
+    // it already ended, the send fails, which is fine.
+    let _ = work_tx.send(Work::Stop).await;
+    drop(work_tx);
+    let joined = tokio::task::spawn_blocking(move || worker.join())
+        .await
+        .context("joining the update thread")?;
+    info!(%addr, "learner stopped");
+    match joined {
+        Err(_) => anyhow::bail!("the update thread panicked"),
+        Ok(Err(e)) => Err(anyhow::Error::new(e).context("the update thread failed")),
+        Ok(Ok(())) => served,
+    }
+}
+
+async fn serve_grpc(
+    listener: TcpListener,
+    config: &LearnerConfig,
+    service: LearnerService,
+    shared: Arc<Shared>,
+    stop: CancellationToken,
+) -> anyhow::Result<()> {
+    let addr = listener.local_addr().context("reading the bound address")?;
+    let mut builder = Server::builder()
+        .http2_keepalive_interval(Some(config.keepalive_interval))
+        .http2_keepalive_timeout(Some(config.keepalive_timeout))
+        .tcp_nodelay(true)
+        .max_concurrent_streams(config.max_concurrent_streams);
+    if let Some(tls) = &config.tls {
+        let cert = tokio::fs::read(&tls.cert)
+            .await
+            .with_context(|| format!("reading the TLS certificate {}", tls.cert.display()))?;
+        let key = tokio::fs::read(&tls.key)
+            .await
+            .with_context(|| format!("reading the TLS key {}", tls.key.display()))?;
+        builder = builder
+            .tls_config(ServerTlsConfig::new().identity(Identity::from_pem(cert, key)))
+            .context("configuring TLS from the certificate and key")?;
+    }
+
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health.set_serving::<LearnerServer<LearnerService>>().await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .context("building the reflection service")?;
+    let limit = config.max_message_bytes;
+    let learner = LearnerServer::new(service)
+        .accept_compressed(CompressionEncoding::Zstd)
+        .send_compressed(CompressionEncoding::Zstd)
+        .max_decoding_message_size(limit)
+        .max_encoding_message_size(limit);
+    // The token check wraps the configured server (not `with_interceptor`), so the limits
+    // above stay in force; health and reflection stay outside it.
+    let learner = InterceptedService::new(learner, TokenCheck::new(&config.token, shared));
+
+    let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+    let signal = async move {
+        stop.cancelled().await;
+        health
+            .set_not_serving::<LearnerServer<LearnerService>>()
+            .await;
+    };
+    info!(%addr, tls = config.tls.is_some(), "learner listening");
+    builder
+        .add_service(health_service)
+        .add_service(reflection)
+        .add_service(learner)
+        .serve_with_incoming_shutdown(incoming, signal)
+        .await
+        .with_context(|| format!("serving on {addr}"))
+}
+
+#[cfg(test)]
+mod tests;

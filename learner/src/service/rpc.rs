@@ -1,0 +1,357 @@
+//! The `stride.v1.Learner` RPC handlers: registration, the weights stream, rollout upload
+//! (decode, validate, admit, queue for the update thread) and status. Streams run as tracked
+//! tasks that end when the client goes away or the learner shuts down.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use stride_common::rollout::Fragment;
+use stride_proto::convert::{fragment_from_pb, weights_to_chunks};
+use stride_proto::{PROTOCOL_VERSION, pb};
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+use tonic::{Request, Response, Status, Streaming};
+use tracing::{debug, info};
+
+use super::board::Admission;
+use super::config::{EnvSpec, MAX_ENVS_PER_ACTOR, SEED_RANGE, sampling_seed, seed_start};
+use super::reject::Rejection;
+use super::state::Shared;
+use super::worker::Work;
+
+/// Longest actor name kept; longer names are cut (they are only shown in status).
+const MAX_NAME_CHARS: usize = 200;
+
+/// The Learner service.
+#[derive(Clone)]
+pub struct LearnerService {
+    shared: Arc<Shared>,
+    work: mpsc::Sender<Work>,
+    stop: CancellationToken,
+    tasks: TaskTracker,
+}
+
+impl LearnerService {
+    /// Handlers over `shared`, queueing fragments on `work`; stream tasks are spawned on
+    /// `tasks` and end when `stop` is cancelled.
+    pub fn new(
+        shared: Arc<Shared>,
+        work: mpsc::Sender<Work>,
+        stop: CancellationToken,
+        tasks: TaskTracker,
+    ) -> Self {
+        Self {
+            shared,
+            work,
+            stop,
+            tasks,
+        }
+    }
+
+    fn refuse(&self, r: Rejection) -> Status {
+        self.shared.refuse(r)
+    }
+}
+
+/// Converts and validates one uploaded fragment against the env's widths.
+pub fn decode_fragment(
+    m: pb::RolloutFragment,
+    env: &EnvSpec,
+    fragment_steps: u32,
+) -> Result<Fragment, Rejection> {
+    let f = fragment_from_pb(m)?;
+    let max_steps = fragment_steps as usize * MAX_ENVS_PER_ACTOR as usize;
+    f.validate(env.obs_dim, env.act_dim, max_steps)?;
+    Ok(f)
+}
+
+/// Marks an actor's rollout stream as open until dropped.
+struct StreamGuard {
+    shared: Arc<Shared>,
+    actors: Vec<u64>,
+}
+
+impl StreamGuard {
+    fn note(&mut self, actor: u64) {
+        if !self.actors.contains(&actor) {
+            self.actors.push(actor);
+            self.shared.board().stream_opened(actor, true);
+        }
+    }
+}
+
+impl Drop for StreamGuard {
+    fn drop(&mut self) {
+        let mut board = self.shared.board();
+        for &id in &self.actors {
+            board.stream_opened(id, false);
+        }
+    }
+}
+
+#[tonic::async_trait]
+impl pb::learner_server::Learner for LearnerService {
+    async fn get_info(
+        &self,
+        _request: Request<pb::InfoRequest>,
+    ) -> Result<Response<pb::InfoReply>, Status> {
+        Ok(Response::new(pb::InfoReply {
+            protocol_version: PROTOCOL_VERSION,
+            env_id: self.shared.settings.env.env_id.clone(),
+        }))
+    }
+
+    async fn register(
+        &self,
+        request: Request<pb::RegisterRequest>,
+    ) -> Result<Response<pb::RegisterReply>, Status> {
+        let peer = request
+            .remote_addr()
+            .map_or_else(|| "unknown".to_string(), |a| a.to_string());
+        let req = request.into_inner();
+        if req.protocol_version != PROTOCOL_VERSION {
+            return Err(self.refuse(Rejection::WrongProtocol {
+                got: req.protocol_version,
+                supported: PROTOCOL_VERSION,
+            }));
+        }
+        if req.num_envs == 0 || req.num_envs > MAX_ENVS_PER_ACTOR {
+            return Err(self.refuse(Rejection::Invalid(format!(
+                "num_envs must be between 1 and {MAX_ENVS_PER_ACTOR}, got {}",
+                req.num_envs
+            ))));
+        }
+        let name: String = req.name.chars().take(MAX_NAME_CHARS).collect();
+        let s = &self.shared.settings;
+        let id =
+            self.shared
+                .board()
+                .register(name.clone(), peer.clone(), req.num_envs, Instant::now());
+        info!(
+            actor = id,
+            name,
+            peer,
+            num_envs = req.num_envs,
+            "actor registered"
+        );
+        Ok(Response::new(pb::RegisterReply {
+            actor_id: id,
+            env: Some(pb::EnvSpec {
+                env_id: s.env.env_id.clone(),
+                hardcore: s.env.hardcore,
+                max_episode_steps: s.env.max_episode_steps,
+                obs_dim: s.env.obs_dim as u32,
+                act_dim: s.env.act_dim as u32,
+            }),
+            rollout: Some(pb::RolloutSettings {
+                fragment_steps: s.fragment_steps,
+                max_policy_lag: s.max_policy_lag,
+            }),
+            seed_start: seed_start(s.seed, id),
+            seed_count: SEED_RANGE,
+            slots: Vec::new(),
+            reproducible: false,
+            num_envs: req.num_envs,
+            sampling_seed: sampling_seed(s.seed, id),
+        }))
+    }
+
+    async fn deregister(
+        &self,
+        request: Request<pb::DeregisterRequest>,
+    ) -> Result<Response<pb::DeregisterReply>, Status> {
+        let id = request.into_inner().actor_id;
+        let gone = self.shared.board().deregister(id);
+        gone.map_err(|r| self.refuse(r))?;
+        // Only memory is at stake, so a full queue is not worth waiting for.
+        let _ = self.work.try_send(Work::ActorLeft(id));
+        info!(actor = id, "actor deregistered");
+        Ok(Response::new(pb::DeregisterReply {}))
+    }
+
+    type SubscribeWeightsStream = ReceiverStream<Result<pb::WeightsChunk, Status>>;
+
+    async fn subscribe_weights(
+        &self,
+        request: Request<pb::SubscribeWeightsRequest>,
+    ) -> Result<Response<Self::SubscribeWeightsStream>, Status> {
+        let req = request.into_inner();
+        let seen = self.shared.board().touch(req.actor_id, Instant::now());
+        seen.map_err(|r| self.refuse(r))?;
+        let (tx, rx) = mpsc::channel(2);
+        let mut versions = self.shared.weights.subscribe();
+        let (stop, chunk_bytes) = (self.stop.clone(), self.shared.settings.weights_chunk_bytes);
+        // Version 0 is the initial policy, which an actor with nothing ("0") still needs.
+        let (actor, mut have) = (req.actor_id, req.have_version);
+        let mut first = true;
+        self.tasks.spawn(async move {
+            loop {
+                let latest = versions.borrow_and_update().clone();
+                if latest.version > have || (first && have == 0) {
+                    first = false;
+                    have = latest.version;
+                    for chunk in weights_to_chunks(latest.version, &latest.bytes, chunk_bytes) {
+                        tokio::select! {
+                            _ = stop.cancelled() => return,
+                            sent = tx.send(Ok(chunk)) => if sent.is_err() { return },
+                        }
+                    }
+                    debug!(actor, version = have, "sent weights");
+                }
+                tokio::select! {
+                    _ = stop.cancelled() => return,
+                    _ = tx.closed() => return,
+                    changed = versions.changed() => if changed.is_err() { return },
+                }
+            }
+        });
+        Ok(Response::new(ReceiverStream::new(rx)))
+    }
+
+    async fn push_rollouts(
+        &self,
+        request: Request<Streaming<pb::RolloutFragment>>,
+    ) -> Result<Response<pb::PushRolloutsReply>, Status> {
+        let mut stream = request.into_inner();
+        let mut guard = StreamGuard {
+            shared: Arc::clone(&self.shared),
+            actors: Vec::new(),
+        };
+        let s = &self.shared.settings;
+        let (mut accepted, mut dropped_stale) = (0u64, 0u64);
+        loop {
+            let next = tokio::select! {
+                _ = self.stop.cancelled() => return Err(Status::from(Rejection::ShuttingDown)),
+                next = stream.message() => next,
+            };
+            let m = match next {
+                Ok(Some(m)) => m,
+                Ok(None) => break,
+                Err(status) => match Rejection::from_transport(&status) {
+                    Some(r) => return Err(self.refuse(r)),
+                    None => {
+                        debug!("rollout stream ended: {status}");
+                        return Err(status);
+                    }
+                },
+            };
+            let f = decode_fragment(m, &s.env, s.fragment_steps).map_err(|r| self.refuse(r))?;
+            let admission = self.shared.board().admit(&f, Instant::now());
+            match admission.map_err(|r| self.refuse(r))? {
+                Admission::Stale { lag } => {
+                    debug!(actor = f.actor_id, lag, "dropped a stale fragment");
+                    dropped_stale += 1;
+                }
+                Admission::Queue { .. } => {
+                    guard.note(f.actor_id);
+                    tokio::select! {
+                        _ = self.stop.cancelled() => {
+                            return Err(Status::from(Rejection::ShuttingDown));
+                        }
+                        sent = self.work.send(Work::Fragment(Box::new(f))) => {
+                            if sent.is_err() {
+                                return Err(Status::from(Rejection::ShuttingDown));
+                            }
+                        }
+                    }
+                    accepted += 1;
+                }
+            }
+        }
+        Ok(Response::new(pb::PushRolloutsReply {
+            accepted,
+            dropped_stale,
+        }))
+    }
+
+    async fn get_status(
+        &self,
+        _request: Request<pb::StatusRequest>,
+    ) -> Result<Response<pb::TrainingStatus>, Status> {
+        Ok(Response::new(self.shared.board().snapshot(Instant::now())))
+    }
+
+    type WatchStatusStream = ReceiverStream<Result<pb::TrainingStatus, Status>>;
+
+    async fn watch_status(
+        &self,
+        request: Request<pb::WatchStatusRequest>,
+    ) -> Result<Response<Self::WatchStatusStream>, Status> {
+        let interval = match request.into_inner().interval_ms {
+            0 => 1000,
+            ms => ms.max(100),
+        };
+        let (tx, rx) = mpsc::channel(1);
+        let (shared, stop) = (Arc::clone(&self.shared), self.stop.clone());
+        self.tasks.spawn(async move {
+            let mut tick = tokio::time::interval(Duration::from_millis(u64::from(interval)));
+            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+            loop {
+                tokio::select! {
+                    _ = stop.cancelled() => return,
+                    _ = tx.closed() => return,
+                    _ = tick.tick() => {}
+                }
+                let status = shared.board().snapshot(Instant::now());
+                tokio::select! {
+                    _ = stop.cancelled() => return,
+                    sent = tx.send(Ok(status)) => if sent.is_err() { return },
+                }
+            }
+        });
+        Ok(Response::new(ReceiverStream::new(rx)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stride_proto::convert::fragment_to_pb;
+
+    fn valid(envs: usize, steps: usize) -> Fragment {
+        let n = envs * steps;
+        Fragment {
+            actor_id: 1,
+            num_envs: envs,
+            num_steps: steps,
+            observations: vec![0.5; n * 24],
+            actions: vec![0.1; n * 4],
+            log_probs: vec![-3.0; n],
+            rewards: vec![0.2; n],
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            bootstrap_observations: vec![0.5; envs * 24],
+            ..Fragment::default()
+        }
+    }
+
+    #[test]
+    fn decoding_sorts_damage_into_shape_and_value() {
+        let env = EnvSpec::from_env_id("BipedalWalker-v3").expect("known");
+        let f = valid(2, 3);
+        assert_eq!(decode_fragment(fragment_to_pb(&f), &env, 8), Ok(f.clone()));
+        let mut short = fragment_to_pb(&f);
+        short.observations.pop();
+        assert!(matches!(
+            decode_fragment(short, &env, 8),
+            Err(Rejection::BadShape(m)) if m.contains("observations has 143 values")
+        ));
+        let mut nan = fragment_to_pb(&f);
+        nan.log_probs[4] = f32::NAN;
+        assert!(matches!(
+            decode_fragment(nan, &env, 8),
+            Err(Rejection::NonFinite(m)) if m.contains("log_probs[4]")
+        ));
+        let mut outcome = fragment_to_pb(&f);
+        outcome.episodes.push(pb::EpisodeSummary {
+            outcome: 0,
+            ..Default::default()
+        });
+        assert!(matches!(
+            decode_fragment(outcome, &env, 8),
+            Err(Rejection::BadShape(_))
+        ));
+    }
+}

@@ -1,0 +1,73 @@
+//! What the RPC handlers, the auth check and the update thread share: the books behind one
+//! mutex, the weights broadcast, and the env the learner trains.
+
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use tokio::sync::watch;
+use tonic::Status;
+use tracing::warn;
+
+use super::board::Board;
+use super::config::EnvSpec;
+use super::reject::Rejection;
+
+/// A published policy version: the encoded bundle, shared by every subscriber.
+#[derive(Clone, Debug)]
+pub struct Published {
+    /// Policy version.
+    pub version: u64,
+    /// [`stride_common::policy::PolicyBundle::to_bytes`] of that version.
+    pub bytes: Arc<Vec<u8>>,
+}
+
+/// Settings the handlers need at every call.
+#[derive(Clone, Debug)]
+pub struct Settings {
+    /// The env actors step.
+    pub env: EnvSpec,
+    /// The run's master seed (seed ranges, sampling seeds).
+    pub seed: u64,
+    /// Steps per env in one fragment.
+    pub fragment_steps: u32,
+    /// Fragments older than this many versions are dropped.
+    pub max_policy_lag: u64,
+    /// Largest weights chunk.
+    pub weights_chunk_bytes: usize,
+}
+
+/// State shared by all tasks of one learner.
+#[derive(Debug)]
+pub struct Shared {
+    /// Fixed settings.
+    pub settings: Settings,
+    board: Mutex<Board>,
+    /// The newest policy; subscribers see only the latest value, so slow ones skip versions.
+    pub weights: watch::Sender<Published>,
+}
+
+impl Shared {
+    /// Shared state around fresh books and the initial weights.
+    pub fn new(settings: Settings, board: Board, initial: Published) -> Self {
+        Self {
+            settings,
+            board: Mutex::new(board),
+            weights: watch::Sender::new(initial),
+        }
+    }
+
+    /// The books. Critical sections are short and never span an `.await`. A panic while the
+    /// lock was held leaves counters at worst half-updated, so a poisoned lock is still used.
+    pub fn board(&self) -> MutexGuard<'_, Board> {
+        self.board
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+    }
+
+    /// Refuses a request: counts it under its reason, logs it, and returns the status to
+    /// send. Every refusal of the service goes through here.
+    pub fn refuse(&self, r: Rejection) -> Status {
+        self.board().count(&r);
+        warn!(code = ?r.code(), "refused: {r}");
+        Status::from(r)
+    }
+}
