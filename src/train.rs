@@ -1,9 +1,16 @@
 //! `stride train`: PPO on BipedalWalker with the serial in-process trainer. Writes per-update
-//! metrics and the final and best policy bundles, then evaluates both.
+//! metrics and the final and best policy bundles, then evaluates both on test seeds.
+//!
+//! The best bundle is chosen as rl-baselines3-zoo chooses it (SB3's `EvalCallback`): every
+//! `--eval-every` updates a short deterministic evaluation runs on validation seeds, and the
+//! bundle with the best validation mean is kept. Training, validation and test episodes draw
+//! their seeds from three disjoint ranges (see [`SeedPlan`]), so the final test figures are
+//! not biased by the choice of the bundle.
 
 use std::collections::VecDeque;
 use std::fs::{self, File};
 use std::io::{BufWriter, Write};
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
@@ -23,11 +30,15 @@ const WALKER_ID: &str = "BipedalWalker-v3";
 const HARDCORE_ID: &str = "BipedalWalkerHardcore-v3";
 /// Gymnasium's "solved" bar for both variants: a mean return of 300 over 100 episodes.
 const SOLVED_RETURN: f64 = 300.0;
-/// Episodes in the window behind the "recent return" and the choice of the best bundle.
+/// Episodes in the window behind the "recent return" of metrics.csv.
 const RECENT_EPISODES: usize = 100;
-/// Evaluation resets start from `seed + EVAL_SEED_OFFSET`. A training run resets with seeds
-/// `seed, seed + 1, …` (one per episode), far below this, so evaluation terrains are fresh.
-const EVAL_SEED_OFFSET: u64 = 1 << 40;
+/// The final test evaluation resets from base seed `seed + TEST_SEED_OFFSET` (wrapping).
+const TEST_SEED_OFFSET: u64 = 1 << 40;
+/// Every validation evaluation resets from base seed `seed + VALIDATION_SEED_OFFSET`
+/// (wrapping): the same episodes each time, so that eval points differ by the policy alone
+/// and not by the luck of the terrain. (SB3's `EvalCallback` instead lets its eval env run
+/// on; fixed seeds are the validation set of supervised learning.)
+const VALIDATION_SEED_OFFSET: u64 = 1 << 41;
 
 /// Options of `stride train`.
 #[derive(Args, Debug, Clone)]
@@ -52,14 +63,32 @@ pub struct TrainArgs {
     /// Evaluation episodes for each of the best and final bundles (0 skips evaluation).
     #[arg(long, default_value_t = 100)]
     eval_episodes: usize,
-    /// Env copies that share the evaluation episodes.
+    /// Env copies that share the evaluation episodes (test and validation).
     #[arg(long, default_value_t = 10)]
     eval_envs: usize,
+    /// Updates between validation evaluations, which choose best.bundle; the last update is
+    /// always evaluated. 0 turns validation off, and then no best.bundle is written.
+    #[arg(long, default_value_t = 5)]
+    eval_every: u64,
+    /// Episodes in each validation evaluation: mean action, frozen normalisation, on
+    /// validation seeds disjoint from the training and test seeds (0 turns validation off).
+    #[arg(long, default_value_t = 20)]
+    eval_during_episodes: usize,
+}
+
+impl TrainArgs {
+    /// Whether update `update` (counted from 1) gets a validation evaluation.
+    fn validates(&self, update: u64, last: bool) -> bool {
+        self.eval_every > 0
+            && self.eval_during_episodes > 0
+            && (last || update.is_multiple_of(self.eval_every))
+    }
 }
 
 /// Trains, writes the outputs and prints the evaluation of the best and final bundles.
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let (cfg, walker) = resolve_config(args)?;
+    SeedPlan::new(&cfg, walker.time_limit(), args)?.check()?;
     let out = args.out.clone().unwrap_or_else(|| default_out_dir(&cfg));
     fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let cfg_text = toml::to_string(&cfg).context("serialising the config")?;
@@ -82,26 +111,44 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
 
     let (final_path, best_path) = (out.join("final.bundle"), out.join("best.bundle"));
     let mut recent = RecentEpisodes::new(RECENT_EPISODES);
-    let mut best: Option<(f64, PolicyBundle)> = None;
+    let validation_seed = cfg.seed.wrapping_add(VALIDATION_SEED_OFFSET);
+    let mut validation_env = WalkerVecEnv::new(walker, args.eval_envs.max(1));
+    let mut best = BestBundle::default();
     let start = Instant::now();
     while !trainer.is_done() {
         let report = trainer.train_iteration().context("training iteration")?;
         recent.extend(trainer.env_mut().take_episodes());
+        let update = trainer.learner().num_updates();
+        let bundle = trainer.bundle();
+        let validation = if args.validates(update, trainer.is_done()) {
+            let episodes = evaluate(
+                &bundle,
+                &mut validation_env,
+                args.eval_during_episodes,
+                validation_seed,
+            )
+            .with_context(|| format!("validating update {update}"))?;
+            Some(EvalSummary::of(&episodes))
+        } else {
+            None
+        };
         let elapsed = start.elapsed().as_secs_f64();
         let row = Row {
             global_step: report.global_step,
-            update: trainer.learner().num_updates(),
+            update,
             episodes: recent.total,
             recent_return: recent.mean_return(),
             recent_length: recent.mean_length(),
             recent_finished: recent.finished_fraction(),
             stats: report.update,
             sps: report.global_step as f64 / elapsed.max(1e-9),
+            validation,
         };
         metrics.write(&row)?;
         debug!(
             global_step = row.global_step,
             charts_episodic_return = row.recent_return,
+            eval_mean_return = row.validation.as_ref().map(|v| v.mean),
             losses_policy_loss = row.stats.policy_loss,
             losses_value_loss = row.stats.value_loss,
             losses_approx_kl = row.stats.approx_kl,
@@ -113,15 +160,12 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
             progress_line(&row, updates, cfg.total_timesteps, elapsed)
         );
 
-        let bundle = trainer.bundle();
         write_atomic(&final_path, &bundle.to_bytes())?;
-        if let Some(mean) = row
-            .recent_return
-            .filter(|m| best.as_ref().is_none_or(|b| *m > b.0))
+        if let Some(mean) = row.validation.as_ref().map(|v| v.mean)
+            && let Some(kept) = best.offer(mean, bundle)
         {
-            write_atomic(&best_path, &bundle.to_bytes())?;
-            debug!(update = row.update, recent_return = mean, "new best bundle");
-            best = Some((mean, bundle));
+            write_atomic(&best_path, &kept.to_bytes())?;
+            info!(update, eval_mean_return = mean, "new best bundle");
         }
     }
     let wall = start.elapsed().as_secs_f64();
@@ -139,12 +183,12 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     }
     let final_bundle = trainer.bundle();
     let mut eval_csv = String::from("bundle,episode,return,length\n");
-    let eval_seed = cfg.seed.wrapping_add(EVAL_SEED_OFFSET);
+    let eval_seed = cfg.seed.wrapping_add(TEST_SEED_OFFSET);
     let mut candidates = vec![("final", &final_bundle, None)];
-    if let Some((mean, bundle)) = &best {
+    if let Some((mean, bundle)) = &best.0 {
         candidates.insert(0, ("best", bundle, Some(*mean)));
     }
-    for (name, bundle, train_mean) in candidates {
+    for (name, bundle, validation_mean) in candidates {
         let mut env = WalkerVecEnv::new(walker, args.eval_envs.max(1));
         let episodes = evaluate(bundle, &mut env, args.eval_episodes, eval_seed)
             .with_context(|| format!("evaluating the {name} bundle"))?;
@@ -155,8 +199,11 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
             ));
         }
         let s = EvalSummary::of(&episodes);
-        let when = match train_mean {
-            Some(m) => format!(" (update {}, training return(100) {m:.1})", bundle.version),
+        let when = match validation_mean {
+            Some(m) => format!(
+                " (update {}, validation return({}) {m:.1})",
+                bundle.version, args.eval_during_episodes
+            ),
             None => format!(" (update {})", bundle.version),
         };
         println!(
@@ -243,6 +290,23 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
         .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
 }
 
+/// The validated bundle with the best validation mean so far, and that mean.
+#[derive(Default)]
+struct BestBundle(Option<(f64, PolicyBundle)>);
+
+impl BestBundle {
+    /// Keeps `bundle` if its validation `mean` beats every earlier one (an equal mean keeps
+    /// the earlier bundle, a NaN never wins) and returns it; `None` if it was not kept.
+    fn offer(&mut self, mean: f64, bundle: PolicyBundle) -> Option<&PolicyBundle> {
+        let better = !mean.is_nan() && self.0.as_ref().is_none_or(|(m, _)| mean > *m);
+        if !better {
+            return None;
+        }
+        self.0 = Some((mean, bundle));
+        self.0.as_ref().map(|(_, b)| b)
+    }
+}
+
 /// The last `cap` finished training episodes, plus a count of all of them.
 struct RecentEpisodes {
     cap: usize,
@@ -297,6 +361,8 @@ struct Row {
     recent_finished: Option<f64>,
     stats: UpdateStats,
     sps: f64,
+    /// The validation evaluation of this update's bundle, on updates that have one.
+    validation: Option<EvalSummary>,
 }
 
 /// metrics.csv, one row per update, flushed as it goes so a running job can be watched.
@@ -306,11 +372,13 @@ struct MetricsCsv {
 }
 
 /// Column names follow CleanRL's TensorBoard tags; the `charts/episodic_*` columns are means
-/// over the last 100 finished training episodes (empty before the first one).
+/// over the last 100 finished training episodes (empty before the first one). The `eval/*`
+/// columns (named after SB3's `EvalCallback` tags) hold the validation evaluation, empty on
+/// updates without one.
 const CSV_HEADER: &str = "global_step,update,episodes,charts/episodic_return,\
 charts/episodic_length,charts/finished_fraction,losses/policy_loss,losses/value_loss,\
 losses/entropy,losses/approx_kl,losses/clipfrac,losses/explained_variance,losses/grad_norm,\
-charts/learning_rate,charts/SPS";
+charts/learning_rate,charts/SPS,eval/mean_return,eval/std_return,eval/mean_length";
 
 impl MetricsCsv {
     fn create(path: &Path) -> anyhow::Result<Self> {
@@ -326,8 +394,9 @@ impl MetricsCsv {
     fn write(&mut self, r: &Row) -> anyhow::Result<()> {
         let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
         let s = &r.stats;
+        let v = r.validation.as_ref();
         let line = format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.1}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.1},{},{},{}",
             r.global_step,
             r.update,
             r.episodes,
@@ -342,7 +411,10 @@ impl MetricsCsv {
             s.explained_variance,
             s.grad_norm,
             s.learning_rate,
-            r.sps
+            r.sps,
+            opt(v.map(|v| v.mean)),
+            opt(v.map(|v| v.std)),
+            opt(v.map(|v| v.mean_length)),
         );
         self.line(&line)
     }
@@ -357,9 +429,12 @@ impl MetricsCsv {
 fn progress_line(r: &Row, updates: u64, total: u64, elapsed: f64) -> String {
     let fmt = |v: Option<f64>, prec: usize| v.map_or("-".into(), |v| format!("{v:.prec$}"));
     let eta = (total.saturating_sub(r.global_step)) as f64 / r.sps.max(1e-9);
+    let validation = r.validation.as_ref().map_or(String::new(), |v| {
+        format!("  validation({}) {:.1}", v.episodes, v.mean)
+    });
     format!(
         "update {}/{updates}  step {}/{total}  {:.0} SPS  return(100) {}  length {}  \
-         finished {}%  ev {:.2}  kl {:.4}  clip {:.3}  elapsed {:.0}s  eta {:.0}s",
+         finished {}%  ev {:.2}  kl {:.4}  clip {:.3}  elapsed {:.0}s  eta {:.0}s{validation}",
         r.update,
         r.global_step,
         r.sps,
@@ -372,6 +447,79 @@ fn progress_line(r: &Row, updates: u64, total: u64, elapsed: f64) -> String {
         elapsed,
         eta
     )
+}
+
+/// Where every episode's seed comes from, as offsets from the master seed `cfg.seed`: the
+/// seed itself is `cfg.seed + offset`, wrapping like [`stride_common::env::VecEnv`]'s, which
+/// gives episode `j` of copy `k` of an `N`-copy env with base seed `b` the seed `b + j·N + k`.
+///
+/// - training: base offset 0, so offsets `[0, (S + 1)·N)` for `S` steps per copy (each step
+///   ends at most one episode, and each copy starts one more than it ends);
+/// - test (the final evaluation of best and final): base [`TEST_SEED_OFFSET`] = 2^40;
+/// - validation (choosing best.bundle): base [`VALIDATION_SEED_OFFSET`] = 2^41.
+///
+/// An evaluation of `E` episodes on `N` copies ends within `⌈E/N⌉·L` steps for a time limit
+/// `L`, so it stays below `(⌈E/N⌉·L + 1)·N` past its base. The ranges are disjoint unless a
+/// run asks for about 2^40 steps, which [`SeedPlan::check`] refuses.
+#[derive(Clone, Debug, PartialEq)]
+struct SeedPlan {
+    training: Range<u64>,
+    validation: Range<u64>,
+    test: Range<u64>,
+}
+
+impl SeedPlan {
+    fn new(cfg: &TrainConfig, time_limit: u32, args: &TrainArgs) -> anyhow::Result<Self> {
+        let lane = |base: u64, span: Option<u64>| {
+            span.and_then(|s| base.checked_add(s).map(|end| base..end))
+                .context("seed range overflows u64: too many steps or episodes")
+        };
+        let envs = args.eval_envs.max(1);
+        Ok(Self {
+            training: lane(0, training_seed_span(cfg))?,
+            validation: lane(
+                VALIDATION_SEED_OFFSET,
+                eval_seed_span(args.eval_during_episodes, envs, time_limit),
+            )?,
+            test: lane(
+                TEST_SEED_OFFSET,
+                eval_seed_span(args.eval_episodes, envs, time_limit),
+            )?,
+        })
+    }
+
+    /// Fails if any two of the ranges share a seed.
+    fn check(&self) -> anyhow::Result<()> {
+        let meet = |a: &Range<u64>, b: &Range<u64>| a.start < b.end && b.start < a.end;
+        for (name, a, b) in [
+            ("training and validation", &self.training, &self.validation),
+            ("training and test", &self.training, &self.test),
+            ("validation and test", &self.validation, &self.test),
+        ] {
+            if meet(a, b) {
+                bail!(
+                    "the {name} seeds overlap ({a:?} and {b:?} past the seed): run fewer steps or episodes"
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Seeds (counted from the base) a training run may reset with: see [`SeedPlan`].
+fn training_seed_span(cfg: &TrainConfig) -> Option<u64> {
+    let updates = cfg.total_timesteps.div_ceil(cfg.batch_size() as u64);
+    let steps_per_copy = updates.checked_mul(cfg.num_steps as u64)?;
+    steps_per_copy
+        .checked_add(1)?
+        .checked_mul(cfg.num_envs as u64)
+}
+
+/// Seeds (counted from the base) an evaluation of `episodes` episodes on `envs` copies may
+/// reset with, under a time limit of `time_limit` steps: see [`SeedPlan`].
+fn eval_seed_span(episodes: usize, envs: usize, time_limit: u32) -> Option<u64> {
+    let per_copy = (episodes.div_ceil(envs) as u64).checked_mul(u64::from(time_limit))?;
+    per_copy.checked_add(1)?.checked_mul(envs as u64)
 }
 
 /// Mean, population standard deviation, min and max of evaluation returns.
@@ -408,6 +556,7 @@ impl EvalSummary {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use stride_learner::trainer::SerialTrainer;
 
     fn args() -> TrainArgs {
         TrainArgs {
@@ -418,6 +567,8 @@ mod tests {
             out: None,
             eval_episodes: 100,
             eval_envs: 10,
+            eval_every: 5,
+            eval_during_episodes: 20,
         }
     }
 
@@ -504,6 +655,109 @@ mod tests {
         assert_eq!(recent.finished_fraction(), Some(0.5));
     }
 
+    /// The seed formulas of [`SeedPlan`]: validation seeds never meet training or test seeds,
+    /// for both presets, default and large evaluation settings, and a master seed near
+    /// `u64::MAX` (where the seeds wrap).
+    #[test]
+    fn validation_seeds_never_meet_training_or_test_seeds() {
+        let meet = |a: &Range<u64>, b: &Range<u64>| a.start < b.end && b.start < a.end;
+        for hardcore in [false, true] {
+            for seed in [0, 1, 2, 3, u64::MAX - 5] {
+                for (eval_episodes, eval_during_episodes, eval_envs) in
+                    [(100, 20, 10), (10_000, 10_000, 1), (0, 0, 0)]
+                {
+                    let a = TrainArgs {
+                        seed: Some(seed),
+                        hardcore,
+                        total_steps: Some(100_000_000),
+                        eval_episodes,
+                        eval_during_episodes,
+                        eval_envs,
+                        ..args()
+                    };
+                    let (cfg, walker) = resolve_config(&a).expect("preset");
+                    let plan = SeedPlan::new(&cfg, walker.time_limit(), &a).expect("plan");
+                    plan.check().expect("disjoint");
+                    assert!(!meet(&plan.validation, &plan.training), "{plan:?}");
+                    assert!(!meet(&plan.validation, &plan.test), "{plan:?}");
+                    assert!(!meet(&plan.training, &plan.test), "{plan:?}");
+                    // The test seeds are those the final evaluation has always used.
+                    assert_eq!(plan.test.start, 1 << 40);
+                }
+            }
+        }
+        // 2^40 training steps would run into the test seeds, and are refused.
+        let a = TrainArgs {
+            total_steps: Some(1 << 40),
+            ..args()
+        };
+        let (cfg, walker) = resolve_config(&a).expect("preset");
+        let err = SeedPlan::new(&cfg, walker.time_limit(), &a)
+            .and_then(|p| p.check())
+            .expect_err("overlap");
+        assert!(format!("{err:#}").contains("training and test"), "{err:#}");
+    }
+
+    /// The spans of [`SeedPlan`] cover the seeds the trainer and `evaluate` really use: every
+    /// finished episode's seed lies in its range (with a 30-step limit, so that episodes end).
+    #[test]
+    fn the_seed_spans_cover_the_seeds_actually_used() {
+        let walker = WalkerConfig {
+            max_episode_steps: Some(30),
+            ..WalkerConfig::normal()
+        };
+        let cfg = TrainConfig::from_toml_str(
+            "seed = 11\ntotal_timesteps = 256\nnum_envs = 2\nnum_steps = 64\n\
+             [ppo]\nn_epochs = 1\nminibatch_size = 64\n",
+        )
+        .expect("config");
+        let mut trainer =
+            SerialTrainer::new(WalkerVecEnv::new(walker, 2), cfg.clone()).expect("trainer");
+        let mut records = Vec::new();
+        while !trainer.is_done() {
+            trainer.train_iteration().expect("iteration");
+            records.extend(trainer.env_mut().take_episodes());
+        }
+        let span = training_seed_span(&cfg).expect("span");
+        assert!(records.len() >= 4, "{records:?}");
+        assert!(
+            records.iter().all(|r| r.seed.wrapping_sub(cfg.seed) < span),
+            "{records:?}"
+        );
+
+        let base = cfg.seed.wrapping_add(VALIDATION_SEED_OFFSET);
+        let mut env = WalkerVecEnv::new(walker, 3);
+        let episodes = evaluate(&trainer.bundle(), &mut env, 7, base).expect("eval");
+        assert_eq!(episodes.len(), 7);
+        let records = env.take_episodes();
+        let span = eval_seed_span(7, 3, 30).expect("span");
+        assert!(records.len() >= 7, "{records:?}");
+        assert!(
+            records.iter().all(|r| r.seed.wrapping_sub(base) < span),
+            "{records:?}"
+        );
+    }
+
+    #[test]
+    fn the_best_bundle_is_the_one_with_the_best_validation_mean() {
+        let trainer = SerialTrainer::new(
+            WalkerVecEnv::new(WalkerConfig::normal(), 2),
+            TrainConfig::from_toml_str("num_envs = 2\nnum_steps = 64\n").expect("config"),
+        )
+        .expect("trainer");
+        let version = |v| PolicyBundle {
+            version: v,
+            ..trainer.bundle()
+        };
+        let mut best = BestBundle::default();
+        let kept: Vec<Option<u64>> = [(1, -5.0), (2, 7.0), (3, 3.0), (4, 7.0), (5, f64::NAN)]
+            .into_iter()
+            .map(|(v, mean)| best.offer(mean, version(v)).map(|b| b.version))
+            .collect();
+        assert_eq!(kept, [Some(1), Some(2), None, None, None]);
+        assert_eq!(best.0.map(|(m, b)| (m, b.version)), Some((7.0, 2)));
+    }
+
     /// A whole tiny run: metrics rows, loadable bundles, evaluation output.
     #[test]
     fn a_tiny_run_writes_metrics_bundles_and_evaluation() {
@@ -515,31 +769,60 @@ mod tests {
         )
         .expect("write");
         let out = dir.join("run");
+        // Three updates, validated at update 2 (the --eval-every multiple) and 3 (the last).
         run(&TrainArgs {
             config: Some(config),
-            total_steps: Some(256),
+            total_steps: Some(384),
             seed: Some(3),
             out: Some(out.clone()),
             eval_episodes: 2,
             eval_envs: 2,
+            eval_every: 2,
+            eval_during_episodes: 2,
             ..args()
         })
         .expect("run");
         let csv = fs::read_to_string(out.join("metrics.csv")).expect("metrics");
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines[0], CSV_HEADER);
-        assert_eq!(lines.len(), 3, "header and one row per update: {csv}");
-        assert!(lines[2].starts_with("256,2,"), "{csv}");
-        let columns = CSV_HEADER.split(',').count();
-        assert!(lines[1..].iter().all(|l| l.split(',').count() == columns));
+        assert_eq!(lines.len(), 4, "header and one row per update: {csv}");
+        assert!(lines[3].starts_with("384,3,"), "{csv}");
+        let columns: Vec<&str> = CSV_HEADER.split(',').collect();
+        assert!(
+            lines[1..]
+                .iter()
+                .all(|l| l.split(',').count() == columns.len())
+        );
+        let eval_col = columns
+            .iter()
+            .position(|c| *c == "eval/mean_return")
+            .expect("eval column");
+        let validation: Vec<Option<f64>> = lines[1..]
+            .iter()
+            .map(|l| {
+                let cell = l.split(',').nth(eval_col).expect("cell");
+                (!cell.is_empty()).then(|| cell.parse().expect("a number"))
+            })
+            .collect();
+        assert!(validation[0].is_none(), "update 1 is not validated: {csv}");
+        let (v2, v3) = (
+            validation[1].expect("update 2 is validated"),
+            validation[2].expect("the last update is validated"),
+        );
         let fin = PolicyBundle::from_bytes(&fs::read(out.join("final.bundle")).expect("final"))
             .expect("final bundle parses");
-        assert_eq!(fin.version, 2);
+        assert_eq!(fin.version, 3);
         assert!(fin.obs_norm.is_some());
+        // best.bundle is the validated bundle with the best validation mean (the earlier on
+        // a tie), written on its eval update.
+        let best = PolicyBundle::from_bytes(&fs::read(out.join("best.bundle")).expect("best"))
+            .expect("best bundle parses");
+        assert_eq!(best.version, if v3 > v2 { 3 } else { 2 }, "{csv}");
         let eval = fs::read_to_string(out.join("eval.csv")).expect("eval");
         assert_eq!(eval.lines().filter(|l| l.starts_with("final,")).count(), 2);
+        assert_eq!(eval.lines().filter(|l| l.starts_with("best,")).count(), 2);
         let cfg = fs::read_to_string(out.join("config.toml")).expect("config");
-        assert!(cfg.contains("total_timesteps = 256"), "{cfg}");
+        assert!(cfg.contains("total_timesteps = 384"), "{cfg}");
         fs::remove_dir_all(&dir).ok();
     }
 }
