@@ -147,17 +147,19 @@ async fn session(
         "registered"
     );
     let ended = follow(config, &mut client, registration, shutdown, exit).await;
-    let clean = matches!(ended, Ended::Shutdown);
-    let deadline = config.deregister_timeout;
-    let request = with_deadline(pb::DeregisterRequest { actor_id }, deadline);
-    match within("Deregister", deadline, client.deregister(request)).await {
-        Ok(_) => {
-            info!(actor_id, "deregistered");
-            exit.deregistered = clean;
+    // Only a clean shutdown deregisters. After a lost session the learner has seen the
+    // upload end already, and a learner that restarted may have given this id to another
+    // actor, which a late Deregister would then remove.
+    if matches!(ended, Ended::Shutdown) {
+        let deadline = config.deregister_timeout;
+        let request = with_deadline(pb::DeregisterRequest { actor_id }, deadline);
+        match within("Deregister", deadline, client.deregister(request)).await {
+            Ok(_) => {
+                info!(actor_id, "deregistered");
+                exit.deregistered = true;
+            }
+            Err(e) => warn!(actor_id, error = %e, "deregistration failed"),
         }
-        // After a lost learner this is expected to fail; on shutdown it deserves a warning.
-        Err(e) if clean => warn!(actor_id, error = %e, "deregistration failed"),
-        Err(e) => debug!(actor_id, error = %e, "deregistration after a lost session failed"),
     }
     Ok(ended)
 }
