@@ -81,18 +81,17 @@ impl From<FragmentError> for Rejection {
 
 impl Rejection {
     /// Recognises the transport's own refusals of a streamed message: tonic reports a message
-    /// over `max_decoding_message_size` as OUT_OF_RANGE and an undecodable one as INTERNAL.
-    /// Anything else (a client that went away, a reset stream) is not a rejection.
+    /// over `max_decoding_message_size` as OUT_OF_RANGE ("too large") before decompression
+    /// and RESOURCE_EXHAUSTED after it, and an undecodable one as INTERNAL. Anything else (a
+    /// client that went away, a reset stream) is not a rejection.
     pub fn from_transport(status: &Status) -> Option<Self> {
+        let msg = status.message();
         match status.code() {
-            Code::OutOfRange | Code::ResourceExhausted
-                if status.message().contains("too large") =>
-            {
-                Some(Rejection::Oversized(status.message().to_string()))
+            Code::OutOfRange if msg.contains("too large") => Some(Rejection::Oversized(msg.into())),
+            Code::ResourceExhausted => Some(Rejection::Oversized(msg.into())),
+            Code::Internal if msg.contains("decode") || msg.contains("decompress") => {
+                Some(Rejection::Invalid(format!("undecodable message: {msg}")))
             }
-            Code::Internal if status.message().contains("decode") => Some(Rejection::Invalid(
-                format!("undecodable message: {}", status.message()),
-            )),
             _ => None,
         }
     }
@@ -246,6 +245,13 @@ mod tests {
         );
         assert!(matches!(
             Rejection::from_transport(&big),
+            Some(Rejection::Oversized(_))
+        ));
+        let inflated = Status::resource_exhausted(
+            "Error decompressing: size limit, of 10 bytes, exceeded while decompressing message",
+        );
+        assert!(matches!(
+            Rejection::from_transport(&inflated),
             Some(Rejection::Oversized(_))
         ));
         assert_eq!(
