@@ -693,3 +693,70 @@ async fn the_budget_finishes_training_and_shutdown_ends_open_streams() {
     .await;
     assert!(ended.is_ok(), "open streams end with the server");
 }
+
+/// `testdata/` holds a test-only CA (`ca.pem`, its key discarded) and a P-256 server
+/// certificate for `localhost` and 127.0.0.1 signed by it (`server.pem`, `server.key`), made
+/// with `openssl req -x509 ...` and `openssl x509 -req ...`, valid for 100 years.
+fn testdata(name: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("src/service/testdata")
+        .join(name)
+}
+
+#[tokio::test]
+async fn tls_serves_with_the_configured_certificate() {
+    use tonic::transport::{Certificate, ClientTlsConfig};
+    let mut config = learner_config(10_000);
+    config.tls = Some(super::TlsPaths {
+        cert: testdata("server.pem"),
+        key: testdata("server.key"),
+    });
+    let server = start(config).await;
+    let ca = std::fs::read(testdata("ca.pem")).expect("test CA");
+    let tls = ClientTlsConfig::new()
+        .ca_certificate(Certificate::from_pem(ca))
+        .domain_name("localhost");
+    let ch = Endpoint::from_shared(format!("https://{}", server.addr))
+        .expect("uri")
+        .tls_config(tls)
+        .expect("client TLS")
+        .connect_timeout(DEADLINE)
+        .connect()
+        .await
+        .expect("TLS handshake");
+    let bearer = format!("Bearer {TOKEN}").parse().expect("ascii");
+    let mut c = LearnerClient::with_interceptor(ch, Bearer(Some(bearer)));
+    let info = c.get_info(pb::InfoRequest {}).await.expect("info over TLS");
+    assert_eq!(info.into_inner().protocol_version, 1);
+    // A plain-text client gets nowhere.
+    let plain = async {
+        let ch = Endpoint::from_shared(format!("http://{}", server.addr))
+            .expect("uri")
+            .connect()
+            .await?;
+        let mut c = LearnerClient::new(ch);
+        c.get_info(pb::InfoRequest {}).await?;
+        Ok::<_, Box<dyn std::error::Error>>(())
+    };
+    assert!(
+        timeout(DEADLINE, plain)
+            .await
+            .expect("fails in time")
+            .is_err()
+    );
+    server.stop().await;
+}
+
+#[tokio::test]
+async fn a_missing_certificate_is_named() {
+    let mut config = learner_config(10_000);
+    config.tls = Some(super::TlsPaths {
+        cert: testdata("absent.pem"),
+        key: testdata("server.key"),
+    });
+    let listener = TcpListener::bind("127.0.0.1:0").await.expect("bind");
+    let err = serve(listener, config, CancellationToken::new())
+        .await
+        .expect_err("no certificate");
+    assert!(format!("{err:#}").contains("absent.pem"), "{err:#}");
+}
