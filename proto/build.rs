@@ -15,6 +15,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     tonic_prost_build::configure()
         .build_server(true)
         .build_client(true)
+        // Status messages are printed as JSON by `stride status --json`.
+        .message_attribute(".stride.v1.TrainingStatus", "#[derive(serde::Serialize)]")
+        .message_attribute(".stride.v1.EpisodeWindow", "#[derive(serde::Serialize)]")
+        .message_attribute(".stride.v1.UpdateMetrics", "#[derive(serde::Serialize)]")
+        .message_attribute(".stride.v1.ActorStatus", "#[derive(serde::Serialize)]")
+        .message_attribute(".stride.v1.RejectionCounts", "#[derive(serde::Serialize)]")
+        .message_attribute(".stride.v1.LagHistogram", "#[derive(serde::Serialize)]")
         .compile_fds(descriptors)?;
     println!("cargo:rerun-if-changed=proto");
     Ok(())

@@ -1,6 +1,11 @@
 //! The `stride` command line: parses arguments, sets up logging and calls into the libraries.
 
+mod actor_cmd;
 mod bench;
+mod launch;
+mod learner_cmd;
+mod service_cli;
+mod status_cmd;
 mod train;
 
 use std::path::PathBuf;
@@ -25,8 +30,18 @@ enum Command {
     /// Print performance figures (not a test).
     #[command(subcommand)]
     Bench(BenchCommand),
-    /// Train PPO on BipedalWalker serially in-process, then evaluate the best and final policies.
-    Train(train::TrainArgs),
+    /// The main job: a learner plus N local actor processes train BipedalWalker-v3 with the
+    /// default preset; the final policy is evaluated at the end.
+    Train(launch::TrainArgs),
+    /// Serve the learner: receive rollouts, run PPO updates, broadcast weights.
+    Learner(learner_cmd::LearnerArgs),
+    /// Step env copies with the learner's current policy and stream rollouts to it.
+    Actor(actor_cmd::ActorArgs),
+    /// Show a learner's training status.
+    Status(status_cmd::StatusArgs),
+    /// Train PPO serially in this process (no service), then evaluate the best and final
+    /// policies; for debugging and comparison.
+    TrainSerial(train::TrainArgs),
 }
 
 #[derive(Args)]
@@ -52,18 +67,53 @@ enum BenchCommand {
 }
 
 fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    // `stride train` prints its own progress lines; the services log at info by default.
+    let default_filter = match cli.command {
+        Command::Train(_) => "warn",
+        _ => "info",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter));
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_env_filter(filter)
         .with_writer(std::io::stderr)
         .init();
-    match Cli::parse().command {
+    match cli.command {
         Command::RenderEnv(args) => render_env(&args),
-        Command::Train(args) => train::run(&args),
+        Command::TrainSerial(args) => train::run(&args),
+        Command::Train(args) => {
+            service(|shutdown| async move { launch::run(&args, shutdown).await })
+        }
+        Command::Learner(args) => {
+            service(|shutdown| async move { learner_cmd::run(&args, shutdown).await })
+        }
+        Command::Actor(args) => {
+            service(|shutdown| async move { actor_cmd::run(&args, shutdown).await })
+        }
+        Command::Status(args) => service(|_| async move { status_cmd::run(&args).await }),
         Command::Bench(BenchCommand::Env(args)) => {
             bench::env(&args);
             Ok(())
         }
     }
+}
+
+/// Runs an async command on a multi-threaded runtime with a shutdown token that ctrl-c and
+/// SIGTERM cancel.
+fn service<F, Fut>(command: F) -> anyhow::Result<()>
+where
+    F: FnOnce(tokio_util::sync::CancellationToken) -> Fut,
+    Fut: Future<Output = anyhow::Result<()>>,
+{
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(async move {
+        let shutdown = service_cli::shutdown_on_signals()?;
+        command(shutdown).await
+    })
 }
 
 fn render_env(args: &RenderEnvArgs) -> anyhow::Result<()> {

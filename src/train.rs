@@ -29,11 +29,11 @@ const HARDCORE_PRESET: &str = include_str!("../deploy/configs/bipedal-walker-har
 const WALKER_ID: &str = "BipedalWalker-v3";
 const HARDCORE_ID: &str = "BipedalWalkerHardcore-v3";
 /// Gymnasium's "solved" bar for both variants: a mean return of 300 over 100 episodes.
-const SOLVED_RETURN: f64 = 300.0;
+pub(crate) const SOLVED_RETURN: f64 = 300.0;
 /// Episodes in the window behind the "recent return" of metrics.csv.
 const RECENT_EPISODES: usize = 100;
 /// The final test evaluation resets from base seed `seed + TEST_SEED_OFFSET` (wrapping).
-const TEST_SEED_OFFSET: u64 = 1 << 40;
+pub(crate) const TEST_SEED_OFFSET: u64 = 1 << 40;
 /// Every validation evaluation resets from base seed `seed + VALIDATION_SEED_OFFSET`
 /// (wrapping): the same episodes each time, so that eval points differ by the policy alone
 /// and not by the luck of the terrain. (SB3's `EvalCallback` instead lets its eval env run
@@ -523,17 +523,17 @@ fn eval_seed_span(episodes: usize, envs: usize, time_limit: u32) -> Option<u64> 
 }
 
 /// Mean, population standard deviation, min and max of evaluation returns.
-struct EvalSummary {
-    episodes: usize,
-    mean: f64,
-    std: f64,
-    min: f64,
-    max: f64,
-    mean_length: f64,
+pub(crate) struct EvalSummary {
+    pub(crate) episodes: usize,
+    pub(crate) mean: f64,
+    pub(crate) std: f64,
+    pub(crate) min: f64,
+    pub(crate) max: f64,
+    pub(crate) mean_length: f64,
 }
 
 impl EvalSummary {
-    fn of(episodes: &[EpisodeStats]) -> Self {
+    pub(crate) fn of(episodes: &[EpisodeStats]) -> Self {
         let n = episodes.len().max(1) as f64;
         let returns = episodes.iter().map(|e| e.episodic_return);
         let mean = returns.clone().sum::<f64>() / n;

@@ -36,7 +36,15 @@ fn render_env_gives_the_same_frame_in_separate_processes() {
 fn help_lists_the_commands() {
     let out = run_stride(STRIDE, &["--help"]);
     let text = String::from_utf8_lossy(&out.stdout);
-    for command in ["render-env", "bench", "train"] {
+    for command in [
+        "render-env",
+        "bench",
+        "train",
+        "learner",
+        "actor",
+        "status",
+        "train-serial",
+    ] {
         assert!(text.contains(command), "--help lacks {command}: {text}");
     }
 }

@@ -1,0 +1,56 @@
+//! `stride actor`: steps env copies and streams rollouts to a learner until stopped.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::Args;
+use stride_actor::ActorConfig;
+use tokio_util::sync::CancellationToken;
+
+use crate::service_cli::TokenArgs;
+
+/// Options of `stride actor`.
+#[derive(Args, Clone, Debug)]
+pub struct ActorArgs {
+    /// The learner's URL, e.g. http://10.0.0.5:50051 (https:// with TLS).
+    #[arg(long)]
+    pub learner: String,
+    /// Env copies to step.
+    #[arg(long, default_value_t = 8)]
+    pub envs: usize,
+    /// Name shown in the learner's status; default: host name and process id.
+    #[arg(long)]
+    pub name: Option<String>,
+    #[command(flatten)]
+    pub token: TokenArgs,
+    /// PEM CA certificate that signed the learner's TLS certificate.
+    #[arg(long)]
+    pub ca_cert: Option<PathBuf>,
+    /// Give up after this many seconds without reaching the learner (default: retry forever).
+    #[arg(long)]
+    pub give_up_after: Option<u64>,
+}
+
+/// Runs the actor until ctrl-c or SIGTERM (exit status 0), or a fatal error.
+pub async fn run(args: &ActorArgs, shutdown: CancellationToken) -> anyhow::Result<()> {
+    let mut config = ActorConfig::new(args.learner.clone(), args.token.resolve()?);
+    config.num_envs = args.envs;
+    config.name = args.name.clone().unwrap_or_else(default_name);
+    config.ca_cert = args.ca_cert.clone();
+    config.give_up_after = args.give_up_after.map(Duration::from_secs);
+    let exit = stride_actor::run(config, shutdown).await?;
+    tracing::info!(
+        registrations = exit.registrations,
+        fragments_sent = exit.fragments_sent,
+        deregistered = exit.deregistered,
+        "actor stopped"
+    );
+    Ok(())
+}
+
+fn default_name() -> String {
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|h| h.trim().to_owned())
+        .unwrap_or_else(|_| "host".to_owned());
+    format!("{host}/pid-{}", std::process::id())
+}

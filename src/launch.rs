@@ -1,0 +1,246 @@
+//! `stride train`: the main job. Starts a learner in this process and N actor processes (this
+//! same binary, `stride actor`) on loopback, shows progress, and stops them all cleanly when
+//! the step budget is reached or on ctrl-c / SIGTERM; then evaluates the final policy.
+
+use std::io::Read;
+use std::path::PathBuf;
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use clap::Args;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use stride_common::env::WalkerConfig;
+use stride_common::policy::PolicyBundle;
+use stride_learner::trainer::evaluate;
+use stride_learner::walker_env::WalkerVecEnv;
+use stride_proto::pb;
+use tokio::process::{Child, Command};
+use tokio_util::sync::CancellationToken;
+
+use crate::learner_cmd::RunArgs;
+use crate::status_cmd;
+use crate::train::{EvalSummary, SOLVED_RETURN, TEST_SEED_OFFSET};
+
+/// Options of `stride train`.
+#[derive(Args, Clone, Debug)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// Actor processes to start (default: the number of CPU cores).
+    #[arg(long)]
+    pub actors: Option<usize>,
+    /// Env copies per actor (default: the config's num_envs shared among the actors).
+    #[arg(long)]
+    pub envs_per_actor: Option<usize>,
+    /// Output folder for config.toml and final.bundle; default runs/<env>-seed<S>-<unix time>.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Episodes of the final evaluation (mean action, frozen normalisation); 0 skips it.
+    #[arg(long, default_value_t = 100)]
+    pub eval_episodes: usize,
+}
+
+/// Runs the whole job; returns once every process has stopped.
+pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Result<()> {
+    let train = args.run.train_config()?;
+    let actors = args
+        .actors
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if actors == 0 {
+        bail!("--actors must be at least 1");
+    }
+    let envs = args
+        .envs_per_actor
+        .unwrap_or_else(|| train.num_envs.div_ceil(actors).max(1));
+    let out = args.out.clone().unwrap_or_else(|| {
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        PathBuf::from("runs").join(format!("{}-seed{}-{secs}", train.env_id, train.seed))
+    });
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let config_text = toml::to_string(&train).context("serialising the config")?;
+    std::fs::write(out.join("config.toml"), config_text)
+        .with_context(|| format!("writing {}", out.join("config.toml").display()))?;
+    let checkpoint = args
+        .run
+        .checkpoint
+        .clone()
+        .unwrap_or_else(|| out.join("final.bundle"));
+
+    let token = random_token()?;
+    let listen = "127.0.0.1:0".parse().context("loopback address")?;
+    let mut run = args.run.clone();
+    run.checkpoint = Some(checkpoint.clone());
+    let config = run.learner_config(listen, token.clone())?;
+    let listener = tokio::net::TcpListener::bind(listen)
+        .await
+        .context("binding a loopback port for the learner")?;
+    let addr = listener
+        .local_addr()
+        .context("reading the learner's address")?;
+    let url = format!("http://{addr}");
+    let learner_stop = CancellationToken::new();
+    let mut learner = tokio::spawn(stride_learner::service::serve(
+        listener,
+        config,
+        learner_stop.clone(),
+    ));
+    eprintln!(
+        "stride train: learner on {addr}, {actors} actors x {envs} envs, {} steps, output {}",
+        train.total_timesteps,
+        out.display()
+    );
+
+    let exe = std::env::current_exe().context("locating the stride binary")?;
+    let mut children = Vec::with_capacity(actors);
+    for i in 0..actors {
+        let child = Command::new(&exe)
+            .args(["actor", "--learner", &url, "--envs", &envs.to_string()])
+            .args(["--name", &format!("local-{i}")])
+            .env("STRIDE_TOKEN", &token)
+            // Keep the actors' logs to warnings so the progress lines stay readable.
+            .env(
+                "RUST_LOG",
+                std::env::var("RUST_LOG").unwrap_or_else(|_| "warn".into()),
+            )
+            .stdin(Stdio::null())
+            .kill_on_drop(true)
+            .spawn()
+            .context("starting an actor process")?;
+        children.push(child);
+    }
+
+    let outcome = follow(&url, &token, &mut learner, &shutdown).await;
+    stop_actors(&mut children).await;
+    learner_stop.cancel();
+    if !learner.is_finished() {
+        match learner.await {
+            Ok(result) => result.context("the learner failed")?,
+            Err(e) => bail!("the learner task panicked: {e}"),
+        }
+    }
+    outcome?;
+
+    if args.eval_episodes > 0 && checkpoint.exists() {
+        let bytes = std::fs::read(&checkpoint)
+            .with_context(|| format!("reading {}", checkpoint.display()))?;
+        let bundle = PolicyBundle::from_bytes(&bytes).context("decoding the final bundle")?;
+        let walker = if train.env_id.contains("Hardcore") {
+            WalkerConfig::hardcore()
+        } else {
+            WalkerConfig::normal()
+        };
+        let mut env = WalkerVecEnv::new(walker, 10);
+        let episodes = evaluate(
+            &bundle,
+            &mut env,
+            args.eval_episodes,
+            train.seed.wrapping_add(TEST_SEED_OFFSET),
+        )
+        .context("evaluating the final bundle")?;
+        let s = EvalSummary::of(&episodes);
+        println!(
+            "eval final (version {}): {} episodes, mean {:.1} ± {:.1}, min {:.1}, max {:.1}: {}",
+            bundle.version,
+            s.episodes,
+            s.mean,
+            s.std,
+            s.min,
+            s.max,
+            if s.mean >= SOLVED_RETURN {
+                format!("solved (≥ {SOLVED_RETURN})")
+            } else {
+                format!("below the {SOLVED_RETURN} threshold")
+            }
+        );
+    }
+    Ok(())
+}
+
+/// Prints a progress line every two seconds until the run finishes, the learner stops, or
+/// `shutdown` is cancelled.
+async fn follow(
+    url: &str,
+    token: &str,
+    learner: &mut tokio::task::JoinHandle<anyhow::Result<()>>,
+    shutdown: &CancellationToken,
+) -> anyhow::Result<()> {
+    let mut client = status_cmd::connect(url, token, None).await?;
+    let started = Instant::now();
+    let mut ticker = tokio::time::interval(Duration::from_secs(2));
+    loop {
+        tokio::select! {
+            _ = shutdown.cancelled() => {
+                eprintln!("stride train: interrupted, stopping");
+                return Ok(());
+            }
+            result = &mut *learner => {
+                return match result {
+                    Ok(Ok(())) => bail!("the learner stopped unexpectedly"),
+                    Ok(Err(e)) => Err(e.context("the learner failed")),
+                    Err(e) => bail!("the learner task panicked: {e}"),
+                };
+            }
+            _ = ticker.tick() => {
+                let Ok(status) = client.get_status(pb::StatusRequest {}).await else {
+                    continue;
+                };
+                let s = status.into_inner();
+                eprintln!("{}", progress_line(&s, started.elapsed()));
+                if s.finished {
+                    return Ok(());
+                }
+            }
+        }
+    }
+}
+
+fn progress_line(s: &pb::TrainingStatus, elapsed: Duration) -> String {
+    let (ret, eps) = s
+        .episodes
+        .as_ref()
+        .map_or((f64::NAN, 0), |e| (e.mean_return, e.total));
+    let connected = s.actors.iter().filter(|a| a.connected).count();
+    format!(
+        "steps {}/{}  version {}  {:.0} SPS  return(100) {ret:.1}  episodes {eps}  actors {connected}  {:.0}s",
+        s.env_steps,
+        s.total_steps,
+        s.policy_version,
+        s.steps_per_second,
+        elapsed.as_secs_f64()
+    )
+}
+
+/// SIGTERM to every actor (they deregister and exit 0), then up to 10 s for them to exit
+/// before they are killed.
+async fn stop_actors(children: &mut [Child]) {
+    for child in children.iter() {
+        if let Some(pid) = child.id() {
+            let _ = kill(Pid::from_raw(pid as i32), Signal::SIGTERM);
+        }
+    }
+    for child in children.iter_mut() {
+        match tokio::time::timeout(Duration::from_secs(10), child.wait()).await {
+            Ok(Ok(status)) if !status.success() => {
+                tracing::warn!(%status, "an actor exited with an error")
+            }
+            Ok(_) => {}
+            Err(_) => {
+                tracing::warn!("an actor did not stop within 10 s; killing it");
+                let _ = child.kill().await;
+            }
+        }
+    }
+}
+
+/// 32 random hex digits from the operating system, for the run's private token.
+fn random_token() -> anyhow::Result<String> {
+    let mut bytes = [0u8; 16];
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut bytes))
+        .context("reading /dev/urandom for a token")?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}

@@ -1,0 +1,113 @@
+//! `stride learner`: serves the learner on an address until stopped.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use stride_common::config::TrainConfig;
+use stride_learner::service::{LearnerConfig, TlsPaths};
+use tokio_util::sync::CancellationToken;
+
+use crate::service_cli::TokenArgs;
+
+/// The preset `stride learner` and `stride train` use without `--config`.
+pub const DEFAULT_CONFIG: &str = include_str!("../deploy/configs/bipedal-walker.toml");
+
+/// Options of `stride learner`.
+#[derive(Args, Clone, Debug)]
+pub struct LearnerArgs {
+    /// Address to listen on; port 0 picks a free port (the bound address is printed).
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    pub listen: SocketAddr,
+    #[command(flatten)]
+    pub run: RunArgs,
+    #[command(flatten)]
+    pub token: TokenArgs,
+    /// PEM certificate chain for TLS (with --tls-key); without it the learner speaks plain
+    /// HTTP/2.
+    #[arg(long, requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key for TLS.
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+}
+
+/// Training options shared by `stride learner` and `stride train`.
+#[derive(Args, Clone, Debug)]
+pub struct RunArgs {
+    /// TOML training config; default: the embedded deploy/configs/bipedal-walker.toml.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Env steps to train for (overrides the config's total_timesteps).
+    #[arg(long)]
+    pub total_steps: Option<u64>,
+    /// Run seed (overrides the config's seed).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Fragments from a policy more than this many versions old are dropped.
+    #[arg(long, default_value_t = 1)]
+    pub max_policy_lag: u64,
+    /// Steps per env in one rollout fragment.
+    #[arg(long, default_value_t = 256)]
+    pub fragment_steps: u32,
+    /// Write the newest policy bundle here after every update.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+}
+
+impl RunArgs {
+    /// The training config: the file (or the embedded preset) with the overrides applied.
+    pub fn train_config(&self) -> anyhow::Result<TrainConfig> {
+        let text = match &self.config {
+            Some(path) => std::fs::read_to_string(path)
+                .with_context(|| format!("reading the config {}", path.display()))?,
+            None => DEFAULT_CONFIG.to_owned(),
+        };
+        let mut config = TrainConfig::from_toml_str(&text).with_context(|| match &self.config {
+            Some(path) => format!("in {}", path.display()),
+            None => "in the embedded bipedal-walker.toml".to_owned(),
+        })?;
+        if let Some(steps) = self.total_steps {
+            config.total_timesteps = steps;
+        }
+        if let Some(seed) = self.seed {
+            config.seed = seed;
+        }
+        config.validate().context("invalid training config")?;
+        Ok(config)
+    }
+
+    /// The learner configuration for `listen` and `token`.
+    pub fn learner_config(
+        &self,
+        listen: SocketAddr,
+        token: String,
+    ) -> anyhow::Result<LearnerConfig> {
+        let mut config = LearnerConfig::new(listen, self.train_config()?, token);
+        config.max_policy_lag = self.max_policy_lag;
+        config.fragment_steps = self.fragment_steps;
+        config.checkpoint_path = self.checkpoint.clone();
+        config.validate().context("invalid learner options")?;
+        Ok(config)
+    }
+}
+
+/// Runs the learner until ctrl-c, SIGTERM, or the update thread fails.
+pub async fn run(args: &LearnerArgs, shutdown: CancellationToken) -> anyhow::Result<()> {
+    let mut config = args
+        .run
+        .learner_config(args.listen, args.token.resolve()?)?;
+    if let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) {
+        config.tls = Some(TlsPaths {
+            cert: cert.clone(),
+            key: key.clone(),
+        });
+    }
+    let listener = tokio::net::TcpListener::bind(args.listen)
+        .await
+        .with_context(|| format!("cannot listen on {}", args.listen))?;
+    let addr = listener.local_addr().context("reading the bound address")?;
+    println!("learner listening on {addr}");
+    stride_learner::service::serve(listener, config, shutdown).await
+}
