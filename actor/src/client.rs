@@ -59,10 +59,6 @@ impl Connector {
     /// Builds the endpoint from a validated config; `ca_pem` is the CA certificate for TLS.
     pub(crate) fn new(config: &ActorConfig, ca_pem: Option<Vec<u8>>) -> Result<Self, ActorError> {
         let url = config.learner_url.clone();
-        let connect_err = |source| ActorError::Connect {
-            url: url.clone(),
-            source,
-        };
         let mut endpoint = Endpoint::from_shared(url.clone())
             .map_err(|e| ActorError::InvalidConfig(format!("learner_url `{url}`: {e}")))?
             .connect_timeout(config.connect_timeout)
@@ -77,7 +73,9 @@ impl Connector {
             if let Some(domain) = &config.tls_domain {
                 tls = tls.domain_name(domain.clone());
             }
-            endpoint = endpoint.tls_config(tls).map_err(connect_err)?;
+            endpoint = endpoint
+                .tls_config(tls)
+                .map_err(|e| ActorError::connect(&url, &e))?;
         }
         Ok(Self {
             endpoint,
@@ -97,10 +95,7 @@ impl Connector {
                 call: "connect",
                 after: self.connect_timeout * 2,
             })?
-            .map_err(|source| ActorError::Connect {
-                url: self.url.clone(),
-                source,
-            })?;
+            .map_err(|e| ActorError::connect(&self.url, &e))?;
         Ok(LearnerClient::with_interceptor(channel, self.token.clone())
             .send_compressed(CompressionEncoding::Zstd)
             .accept_compressed(CompressionEncoding::Zstd)

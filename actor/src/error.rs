@@ -22,12 +22,13 @@ pub enum ActorError {
         source: std::io::Error,
     },
     /// The channel to the learner could not be set up or connected.
-    #[error("cannot connect to the learner at {url}: {source}")]
+    #[error("cannot connect to the learner at {url}: {reason}")]
     Connect {
         /// The learner's URL.
         url: String,
-        /// The transport's reason.
-        source: tonic::transport::Error,
+        /// The transport's reason with its causes (tonic's own message is only "transport
+        /// error"; the cause says refused, unreachable, or which certificate check failed).
+        reason: String,
     },
     /// A call to the learner returned an error status (boxed: `Status` is large).
     #[error("{call} failed: {status}")]
@@ -98,6 +99,21 @@ pub enum ActorError {
 }
 
 impl ActorError {
+    /// Wraps a transport error, keeping its chain of causes in the message.
+    pub fn connect(url: &str, error: &tonic::transport::Error) -> Self {
+        let mut reason = error.to_string();
+        let mut cause = std::error::Error::source(error);
+        while let Some(c) = cause {
+            reason.push_str(": ");
+            reason.push_str(&c.to_string());
+            cause = c.source();
+        }
+        ActorError::Connect {
+            url: url.to_owned(),
+            reason,
+        }
+    }
+
     /// Wraps a status returned by `call`.
     pub fn rpc(call: &'static str, status: tonic::Status) -> Self {
         ActorError::Rpc {

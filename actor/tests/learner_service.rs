@@ -18,6 +18,7 @@ use tokio::sync::{mpsc, oneshot, watch};
 use tokio_stream::wrappers::{ReceiverStream, TcpListenerStream};
 use tonic::codec::CompressionEncoding;
 use tonic::service::interceptor::InterceptedService;
+use tonic::transport::{Identity, Server, ServerTlsConfig};
 use tonic::{Request, Response, Status, Streaming};
 
 const TOKEN: &str = "test-token";
@@ -259,6 +260,11 @@ struct Running {
 }
 
 async fn serve(fake: Fake, port: u16) -> Running {
+    serve_tls(fake, port, None).await
+}
+
+/// Serves the fake with TLS when `identity` is given.
+async fn serve_tls(fake: Fake, port: u16, identity: Option<Identity>) -> Running {
     let (addr_tx, addr_rx) = oneshot::channel();
     let (stop, stop_rx) = oneshot::channel::<()>();
     let thread = std::thread::spawn(move || {
@@ -277,8 +283,14 @@ async fn serve(fake: Fake, port: u16) -> Running {
             let service = LearnerServer::new(fake)
                 .accept_compressed(CompressionEncoding::Zstd)
                 .send_compressed(CompressionEncoding::Zstd);
+            let mut builder = Server::builder();
+            if let Some(identity) = identity {
+                builder = builder
+                    .tls_config(ServerTlsConfig::new().identity(identity))
+                    .expect("TLS config");
+            }
             tokio::spawn(
-                tonic::transport::Server::builder()
+                builder
                     .add_service(InterceptedService::new(service, check_token))
                     .serve_with_incoming(TcpListenerStream::new(listener)),
             );
@@ -556,4 +568,74 @@ async fn an_unreachable_learner_is_retried_until_shutdown_or_the_limit() {
         matches!(result, Err(ActorError::GaveUp { .. })),
         "{result:?}"
     );
+}
+
+/// `testdata/` holds a test-only CA (`ca.pem`; its key was discarded), a P-256 server
+/// certificate for `localhost` and 127.0.0.1 signed by it (`server.pem`, `server.key`), and
+/// an unrelated CA (`other-ca.pem`), all valid for 100 years.
+fn testdata(name: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/testdata")
+        .join(name)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tls_learners_are_reached_with_the_right_ca_only() {
+    let identity = Identity::from_pem(
+        std::fs::read(testdata("server.pem")).expect("cert"),
+        std::fs::read(testdata("server.key")).expect("key"),
+    );
+    let fake = Fake::new(1, Quirks::default());
+    let server = serve_tls(fake.clone(), 0, Some(identity)).await;
+    let port = server.addr.port();
+    let tls = |ca: &str| ActorConfig {
+        ca_cert: Some(testdata(ca)),
+        // Connect by address, check the certificate's name.
+        tls_domain: Some("localhost".into()),
+        ..config(server.addr)
+    };
+    let https = |c: ActorConfig| ActorConfig {
+        learner_url: format!("https://127.0.0.1:{port}"),
+        ..c
+    };
+
+    let shutdown = CancellationToken::new();
+    let actor = tokio::spawn(run(https(tls("ca.pem")), shutdown.clone()));
+    wait_until("fragments over TLS", PATIENCE, || {
+        fake.fragments_of(1).len() >= 2
+    })
+    .await;
+    shutdown.cancel();
+    let exit = tokio::time::timeout(Duration::from_secs(10), actor)
+        .await
+        .expect("stops promptly")
+        .expect("task")
+        .expect("clean exit");
+    check_stream(&fake.fragments_of(1), 1);
+    assert!(exit.deregistered);
+
+    // A certificate from another CA is never trusted: the actor keeps retrying, then gives up.
+    let untrusted = ActorConfig {
+        give_up_after: Some(Duration::from_millis(400)),
+        ..https(tls("other-ca.pem"))
+    };
+    let result = tokio::time::timeout(
+        Duration::from_secs(10),
+        run(untrusted, CancellationToken::new()),
+    )
+    .await
+    .expect("gives up");
+    match result {
+        Err(ActorError::GaveUp { last, .. }) => {
+            assert!(last.contains("certificate"), "the reason is named: {last}")
+        }
+        other => panic!("expected GaveUp, got {other:?}"),
+    }
+    fake.with(|r| assert_eq!(r.register_calls, 1, "only the trusting actor got through"));
+
+    // A missing CA file is fatal at once.
+    let missing = https(tls("absent.pem"));
+    let result = run(missing, CancellationToken::new()).await;
+    assert!(matches!(result, Err(ActorError::Io { .. })), "{result:?}");
+    server.stop().await;
 }
