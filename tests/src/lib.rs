@@ -5,6 +5,8 @@
 //! Layout:
 //! - [`Scratch`]: a temporary directory removed when dropped.
 //! - [`run_stride`]: runs the binary to completion and captures its output.
+//! - [`Process`]: a long-running child (learner, actor) killed when dropped.
+//! - [`TINY_CONFIG`]: a training config small enough for tests.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -50,4 +52,109 @@ pub fn run_stride(binary: &str, args: &[&str]) -> Output {
         String::from_utf8_lossy(&output.stderr)
     );
     output
+}
+
+/// A small training config for whole-system tests: 4 envs x 64 steps per update (256 samples),
+/// one epoch, and a budget large enough that the run never finishes on its own.
+pub const TINY_CONFIG: &str = r#"
+env_id = "BipedalWalker-v3"
+seed = 7
+total_timesteps = 1_000_000_000
+num_envs = 4
+num_steps = 64
+
+[policy]
+hidden_sizes = [16, 16]
+log_std_init = 0.0
+
+[ppo]
+gamma = 0.99
+gae_lambda = 0.95
+n_epochs = 1
+minibatch_size = 64
+learning_rate = 3e-4
+anneal_lr = false
+clip_range = 0.2
+anneal_clip_range = false
+normalize_advantage = true
+ent_coef = 0.0
+vf_coef = 0.5
+max_grad_norm = 0.5
+adam_eps = 1e-5
+
+[normalize]
+obs = true
+reward = true
+clip_obs = 10.0
+clip_reward = 10.0
+epsilon = 1e-8
+"#;
+
+/// A child process killed (SIGKILL) when dropped, so a failing test leaves nothing running.
+pub struct Process {
+    /// The child.
+    pub child: std::process::Child,
+}
+
+impl Process {
+    /// Starts `binary args` with `envs` set, stdout piped, stderr inherited.
+    pub fn start(binary: &str, args: &[&str], envs: &[(&str, &str)]) -> Process {
+        let mut command = Command::new(binary);
+        command.args(args).stdout(std::process::Stdio::piped());
+        for (k, v) in envs {
+            command.env(k, v);
+        }
+        let child = command
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {binary} {args:?}: {e}"));
+        Process { child }
+    }
+
+    /// Reads stdout lines until one starts with `prefix` and returns the rest of it.
+    pub fn wait_for_line(&mut self, prefix: &str) -> String {
+        use std::io::BufRead;
+        let stdout = self.child.stdout.take().expect("stdout is piped");
+        let mut lines = std::io::BufReader::new(stdout).lines();
+        let found = lines
+            .by_ref()
+            .map_while(Result::ok)
+            .find_map(|l| l.strip_prefix(prefix).map(str::to_owned))
+            .unwrap_or_else(|| panic!("the process never printed {prefix:?}"));
+        // Keep draining so the child never blocks on a full pipe.
+        std::thread::spawn(move || lines.for_each(drop));
+        found
+    }
+
+    /// Sends `signal` (e.g. "TERM", "KILL") with kill(1).
+    pub fn signal(&self, signal: &str) {
+        let status = Command::new("kill")
+            .args([format!("-{signal}"), self.child.id().to_string()])
+            .status()
+            .expect("running kill");
+        assert!(status.success(), "kill -{signal} failed");
+    }
+
+    /// Waits up to `timeout` for the process to exit and returns its status.
+    pub fn wait_timeout(
+        &mut self,
+        timeout: std::time::Duration,
+    ) -> Option<std::process::ExitStatus> {
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return Some(status);
+            }
+            if std::time::Instant::now() > deadline {
+                return None;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
 }

@@ -1,6 +1,6 @@
 //! Whole-system tests: the real `stride` binary, in separate processes.
 
-use stride_e2e::{Scratch, run_stride};
+use stride_e2e::{Process, Scratch, run_stride};
 
 const STRIDE: &str = env!("CARGO_BIN_EXE_stride");
 
@@ -47,4 +47,175 @@ fn help_lists_the_commands() {
     ] {
         assert!(text.contains(command), "--help lacks {command}: {text}");
     }
+}
+
+/// `stride status --json` against `url`, parsed.
+fn status(url: &str, token: &str) -> serde_json::Value {
+    let out = std::process::Command::new(STRIDE)
+        .args(["status", "--learner", url, "--json"])
+        .env("STRIDE_TOKEN", token)
+        .output()
+        .expect("running stride status");
+    assert!(
+        out.status.success(),
+        "status failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("status prints JSON")
+}
+
+/// Polls the status until `done` holds or `secs` pass.
+fn wait_until(
+    url: &str,
+    token: &str,
+    secs: u64,
+    what: &str,
+    done: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(secs);
+    loop {
+        let s = status(url, token);
+        if done(&s) {
+            return s;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "timed out waiting for {what}: {s}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+}
+
+fn connected_actors(s: &serde_json::Value) -> Vec<u64> {
+    s["actors"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter(|a| a["connected"].as_bool() == Some(true))
+                .filter_map(|a| a["actor_id"].as_u64())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+#[test]
+fn a_learner_and_two_actor_processes_train_and_survive_a_killed_actor() {
+    let dir = Scratch::new("train");
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, stride_e2e::TINY_CONFIG).expect("config written");
+    let token = "e2e-secret";
+    let env = [("STRIDE_TOKEN", token), ("RUST_LOG", "warn")];
+    let mut learner = Process::start(
+        STRIDE,
+        &[
+            "learner",
+            "--listen",
+            "127.0.0.1:0",
+            "--config",
+            config.to_str().expect("utf-8"),
+            "--fragment-steps",
+            "32",
+        ],
+        &env,
+    );
+    let url = format!(
+        "http://{}",
+        learner.wait_for_line("learner listening on ").trim()
+    );
+    let actor = |name: &str| {
+        Process::start(
+            STRIDE,
+            &["actor", "--learner", &url, "--envs", "2", "--name", name],
+            &env,
+        )
+    };
+    let mut a = actor("a");
+    let mut b = actor("b");
+
+    let s = wait_until(&url, token, 60, "3 updates from two actors", |s| {
+        s["updates"].as_u64().unwrap_or(0) >= 3 && connected_actors(s).len() == 2
+    });
+    assert!(s["policy_version"].as_u64().unwrap_or(0) >= 3);
+    assert!(
+        s["episodes"]["total"].as_u64().unwrap_or(0) > 0,
+        "episode statistics: {s}"
+    );
+    assert_eq!(s["actors"].as_array().map(Vec::len), Some(2));
+
+    // SIGKILL one actor mid-stream: training goes on with the other.
+    b.signal("KILL");
+    b.wait_timeout(std::time::Duration::from_secs(5))
+        .expect("killed actor exits");
+    let before = s["updates"].as_u64().unwrap_or(0);
+    let s = wait_until(
+        &url,
+        token,
+        60,
+        "training to continue after the kill",
+        |s| s["updates"].as_u64().unwrap_or(0) >= before + 3 && connected_actors(s).len() == 1,
+    );
+    // A restarted actor rejoins under a new id.
+    let old: Vec<u64> = s["actors"]
+        .as_array()
+        .expect("actors")
+        .iter()
+        .filter_map(|a| a["actor_id"].as_u64())
+        .collect();
+    let _c = actor("c");
+    wait_until(&url, token, 30, "the restarted actor to rejoin", |s| {
+        connected_actors(s).iter().any(|id| !old.contains(id))
+    });
+
+    // SIGTERM: the actor deregisters and exits 0; so does the learner.
+    a.signal("TERM");
+    let status_a = a
+        .wait_timeout(std::time::Duration::from_secs(15))
+        .expect("actor stops on SIGTERM");
+    assert!(status_a.success(), "actor exit status {status_a}");
+    learner.signal("TERM");
+    let status_l = learner
+        .wait_timeout(std::time::Duration::from_secs(15))
+        .expect("learner stops on SIGTERM");
+    assert!(status_l.success(), "learner exit status {status_l}");
+}
+
+#[test]
+fn status_needs_the_token() {
+    let dir = Scratch::new("token");
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, stride_e2e::TINY_CONFIG).expect("config written");
+    let mut learner = Process::start(
+        STRIDE,
+        &[
+            "learner",
+            "--listen",
+            "127.0.0.1:0",
+            "--config",
+            config.to_str().expect("utf-8"),
+        ],
+        &[("STRIDE_TOKEN", "right"), ("RUST_LOG", "warn")],
+    );
+    let url = format!(
+        "http://{}",
+        learner.wait_for_line("learner listening on ").trim()
+    );
+    let out = std::process::Command::new(STRIDE)
+        .args(["status", "--learner", &url])
+        .env("STRIDE_TOKEN", "wrong")
+        .output()
+        .expect("running stride status");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("Unauthenticated") || err.contains("unauthenticated") || err.contains("token"),
+        "{err}"
+    );
+    let no_token = std::process::Command::new(STRIDE)
+        .args(["status", "--learner", &url])
+        .env_remove("STRIDE_TOKEN")
+        .output()
+        .expect("running stride status");
+    assert!(!no_token.status.success());
+    assert!(String::from_utf8_lossy(&no_token.stderr).contains("token is required"));
+    assert_eq!(status(&url, "right")["env_id"], "BipedalWalker-v3");
 }
