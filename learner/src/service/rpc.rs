@@ -210,6 +210,11 @@ impl pb::learner_server::Learner for LearnerService {
         Ok(Response::new(ReceiverStream::new(rx)))
     }
 
+    /// Decodes, validates and admits each fragment in turn, queueing it for the update thread
+    /// (waiting while the queue is full, which slows the sender through HTTP/2 flow control).
+    /// `accepted` counts fragments queued: one whose lag grows past the limit while it waits
+    /// (an update ran meanwhile) or that arrives after the budget is used up is still dropped
+    /// by the update thread and booked there.
     async fn push_rollouts(
         &self,
         request: Request<Streaming<pb::RolloutFragment>>,

@@ -679,6 +679,15 @@ async fn the_budget_finishes_training_and_shutdown_ends_open_streams() {
     let first = watch.message().await.expect("ok").expect("a snapshot");
     assert_eq!(first.env_id, "BipedalWalker-v3");
     assert_eq!(next_bundle(&mut weights).await.version, 1);
+    // An upload stream that stays open without sending must not hold up the shutdown.
+    let (_keep_open, pending) = tokio::sync::mpsc::channel::<pb::RolloutFragment>(1);
+    let mut uploader = c.clone();
+    let upload = tokio::spawn(async move {
+        uploader
+            .push_rollouts(tokio_stream::wrappers::ReceiverStream::new(pending))
+            .await
+    });
+    tokio::time::sleep(Duration::from_millis(50)).await;
 
     server.shutdown.cancel();
     timeout(DEADLINE, server.task)
@@ -692,6 +701,11 @@ async fn the_budget_finishes_training_and_shutdown_ends_open_streams() {
     })
     .await;
     assert!(ended.is_ok(), "open streams end with the server");
+    let upload = timeout(DEADLINE, upload)
+        .await
+        .expect("upload ends")
+        .expect("no panic");
+    assert!(upload.is_err(), "the open upload is ended, not answered");
 }
 
 /// `testdata/` holds a test-only CA (`ca.pem`, its key discarded) and a P-256 server
