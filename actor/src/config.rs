@@ -41,8 +41,9 @@ pub struct ActorConfig {
     pub keepalive_timeout: Duration,
     /// Delays between reconnection attempts.
     pub backoff: BackoffConfig,
-    /// Seed of the backoff jitter, so that actors started together spread out their retries
-    /// (e.g. the process id) while a test can fix it.
+    /// Seed of the backoff jitter. It is mixed with `name` (see
+    /// [`ActorConfig::backoff_seed`]), so actors with distinct names spread out their retries
+    /// even when all leave this at its default of 0.
     pub jitter_seed: u64,
     /// Return [`ActorError::GaveUp`] once no session has made progress for this long; `None`
     /// retries until shutdown.
@@ -78,6 +79,15 @@ impl ActorConfig {
             max_message_bytes: 64 << 20,
             fragment_queue: 2,
         }
+    }
+
+    /// The seed the backoff jitter actually uses: `jitter_seed` mixed with an FNV-1a hash of
+    /// `name`, so it is a function of the config and differs between differently named actors.
+    pub fn backoff_seed(&self) -> u64 {
+        let hash = self.name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+        });
+        self.jitter_seed ^ hash
     }
 
     /// Checks every field; the error names the first bad one.
@@ -165,5 +175,21 @@ mod tests {
         assert!(problem(|c| c.num_envs = 0).contains("num_envs"));
         assert!(problem(|c| c.rpc_timeout = Duration::ZERO).contains("rpc_timeout"));
         assert!(problem(|c| c.backoff.initial = Duration::ZERO).contains("backoff"));
+    }
+
+    #[test]
+    fn differently_named_actors_jitter_differently() {
+        let named = |name: &str| ActorConfig {
+            name: name.into(),
+            ..ActorConfig::new("http://127.0.0.1:1", "t")
+        };
+        assert_eq!(
+            named("h/pid-1").backoff_seed(),
+            named("h/pid-1").backoff_seed()
+        );
+        assert_ne!(
+            named("h/pid-1").backoff_seed(),
+            named("h/pid-2").backoff_seed()
+        );
     }
 }

@@ -72,7 +72,7 @@ pub async fn run(
         None => None,
     };
     let connector = Connector::new(&config, ca_pem)?;
-    let mut backoff = Backoff::new(config.backoff, config.jitter_seed);
+    let mut backoff = Backoff::new(config.backoff, config.backoff_seed());
     let mut exit = ActorExit::default();
     let mut last_progress = Instant::now();
     loop {
