@@ -219,3 +219,164 @@ fn status_needs_the_token() {
     assert!(String::from_utf8_lossy(&no_token.stderr).contains("token is required"));
     assert_eq!(status(&url, "right")["env_id"], "BipedalWalker-v3");
 }
+
+/// Network namespaces joined by a veth pair, removed on drop.
+struct TwoHosts {
+    learner_ns: String,
+    actor_ns: String,
+}
+
+impl TwoHosts {
+    /// Namespaces `stride-l-<pid>` (10.77.0.1) and `stride-a-<pid>` (10.77.0.2). Needs root
+    /// and iproute2, as CI has.
+    fn create() -> TwoHosts {
+        let pid = std::process::id();
+        let hosts = TwoHosts {
+            learner_ns: format!("stride-l-{pid}"),
+            actor_ns: format!("stride-a-{pid}"),
+        };
+        let (veth_l, veth_a) = (
+            format!("sl{}", pid % 100_000),
+            format!("sa{}", pid % 100_000),
+        );
+        let ip = |args: &[&str]| {
+            let out = std::process::Command::new("ip")
+                .args(args)
+                .output()
+                .expect("running ip (iproute2)");
+            assert!(
+                out.status.success(),
+                "ip {args:?} failed (this test needs root): {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        };
+        let (l, a) = (hosts.learner_ns.as_str(), hosts.actor_ns.as_str());
+        ip(&["netns", "add", l]);
+        ip(&["netns", "add", a]);
+        ip(&[
+            "link", "add", &veth_l, "type", "veth", "peer", "name", &veth_a,
+        ]);
+        ip(&["link", "set", &veth_l, "netns", l]);
+        ip(&["link", "set", &veth_a, "netns", a]);
+        ip(&["-n", l, "addr", "add", "10.77.0.1/24", "dev", &veth_l]);
+        ip(&["-n", a, "addr", "add", "10.77.0.2/24", "dev", &veth_a]);
+        for (ns, dev) in [(l, veth_l.as_str()), (a, veth_a.as_str())] {
+            ip(&["-n", ns, "link", "set", dev, "up"]);
+            ip(&["-n", ns, "link", "set", "lo", "up"]);
+        }
+        hosts
+    }
+}
+
+impl Drop for TwoHosts {
+    fn drop(&mut self) {
+        for ns in [&self.learner_ns, &self.actor_ns] {
+            let _ = std::process::Command::new("ip")
+                .args(["netns", "del", ns])
+                .status();
+        }
+    }
+}
+
+#[test]
+fn actors_on_another_host_train_a_learner_across_a_veth_link() {
+    let hosts = TwoHosts::create();
+    let dir = Scratch::new("two-hosts");
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, stride_e2e::TINY_CONFIG).expect("config written");
+    let token = "two-hosts";
+    let env = [("STRIDE_TOKEN", token), ("RUST_LOG", "warn")];
+    let in_ns = |ns: &str, args: &[&str]| -> Vec<String> {
+        ["netns", "exec", ns, STRIDE]
+            .iter()
+            .chain(args)
+            .map(|s| s.to_string())
+            .collect()
+    };
+    let start = |ns: &str, args: &[&str]| {
+        let argv = in_ns(ns, args);
+        let argv: Vec<&str> = argv.iter().map(String::as_str).collect();
+        Process::start("ip", &argv, &env)
+    };
+    let config = config.to_str().expect("utf-8");
+    let mut learner = start(
+        &hosts.learner_ns,
+        &[
+            "learner",
+            "--listen",
+            "10.77.0.1:50051",
+            "--config",
+            config,
+            "--fragment-steps",
+            "32",
+        ],
+    );
+    learner.wait_for_line("learner listening on ");
+    let url = "http://10.77.0.1:50051";
+    let _a = start(
+        &hosts.actor_ns,
+        &[
+            "actor",
+            "--learner",
+            url,
+            "--envs",
+            "2",
+            "--name",
+            "remote-0",
+        ],
+    );
+    let _b = start(
+        &hosts.actor_ns,
+        &[
+            "actor",
+            "--learner",
+            url,
+            "--envs",
+            "2",
+            "--name",
+            "remote-1",
+        ],
+    );
+
+    // Status queried from the actors' host, across the link.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    loop {
+        let argv = in_ns(&hosts.actor_ns, &["status", "--learner", url, "--json"]);
+        let out = std::process::Command::new("ip")
+            .args(&argv)
+            .env("STRIDE_TOKEN", token)
+            .output()
+            .expect("running stride status in the actors' namespace");
+        if out.status.success() {
+            let s: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+            let remote = s["actors"]
+                .as_array()
+                .map(|a| {
+                    a.iter()
+                        .filter(|a| a["connected"].as_bool() == Some(true))
+                        .filter(|a| {
+                            a["peer"]
+                                .as_str()
+                                .is_some_and(|p| p.starts_with("10.77.0.2:"))
+                        })
+                        .count()
+                })
+                .unwrap_or(0);
+            if remote == 2 && s["updates"].as_u64().unwrap_or(0) >= 3 {
+                break;
+            }
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no training across the link: {}",
+            String::from_utf8_lossy(&out.stdout)
+        );
+        std::thread::sleep(std::time::Duration::from_millis(300));
+    }
+    learner.signal("TERM");
+    assert!(
+        learner
+            .wait_timeout(std::time::Duration::from_secs(15))
+            .is_some_and(|s| s.success())
+    );
+}
