@@ -218,12 +218,14 @@ impl Stepper {
     }
 
     fn adopt_newest_policy(&mut self) -> Result<(), ActorError> {
-        // A closed channel (the follower ended) keeps the current policy; the session notices
-        // the follower's end on its own.
-        if self.policy_rx.has_changed().unwrap_or(false)
-            && let Some(update) = self.policy_rx.borrow_and_update().clone()
-            && update.version != self.policy.version
-        {
+        // Compare versions rather than trust `has_changed`: `wait_for_newer` has already
+        // marked the newest value as seen. A closed channel (the follower ended) keeps the
+        // current policy; the session notices the follower's end on its own.
+        let newer = match self.policy_rx.borrow_and_update().as_ref() {
+            Some(update) if update.version != self.policy.version => Some(update.clone()),
+            _ => None,
+        };
+        if let Some(update) = newer {
             check_policy(&update.bundle)?;
             self.policy = update;
         }
@@ -512,5 +514,47 @@ mod tests {
             Err(ActorError::IncompatiblePolicy(_))
         ));
         assert!(check_policy(&bundle(1, 0, 0.0)).is_ok());
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn in_synchronous_rounds_the_thread_waits_for_each_new_version() {
+        let (tx, rx) = watch::channel(update(bundle(1, 5, 0.0)));
+        let stepper = Stepper::new(settings(4), rx).expect("stepper");
+        let (out_tx, mut out) = mpsc::channel(4);
+        let stop = CancellationToken::new();
+        let thread = spawn(stepper, out_tx, stop.clone(), true).expect("thread");
+        let first = out.recv().await.expect("a fragment");
+        assert_eq!((first.sequence, first.policy_version), (0, 1));
+        let waited = tokio::time::timeout(Duration::from_millis(200), out.recv()).await;
+        assert!(waited.is_err(), "no second fragment before version 2");
+        tx.send_replace(update(bundle(2, 6, 0.0)));
+        let second = out.recv().await.expect("a fragment");
+        assert_eq!((second.sequence, second.policy_version), (1, 2));
+        stop.cancel();
+        let report = thread.done.await.expect("reported").expect("clean stop");
+        assert_eq!(report.env_steps, 2 * 2 * 4);
+        tokio::task::spawn_blocking(move || thread.handle.join())
+            .await
+            .expect("join task")
+            .expect("no panic");
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_thread_blocked_on_a_full_queue_stops_when_told() {
+        let (_tx, rx) = watch::channel(update(bundle(1, 5, 0.0)));
+        let stepper = Stepper::new(settings(2), rx).expect("stepper");
+        let (out_tx, mut out) = mpsc::channel(1);
+        let stop = CancellationToken::new();
+        let thread = spawn(stepper, out_tx, stop.clone(), false).expect("thread");
+        // Nobody reads: one fragment fills the queue, the next send waits.
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        stop.cancel();
+        let report = tokio::time::timeout(Duration::from_secs(5), thread.done)
+            .await
+            .expect("stops promptly")
+            .expect("reported");
+        assert!(report.is_ok());
+        assert_eq!(out.recv().await.map(|f| f.sequence), Some(0));
+        assert!(out.recv().await.is_none(), "the thread dropped its sender");
     }
 }
