@@ -122,6 +122,12 @@ impl ActorError {
         }
     }
 
+    /// Whether the learner refused a fragment because its run reached the step budget
+    /// (OUT_OF_RANGE on PushRollouts): the actor's work is done.
+    pub fn is_training_finished(&self) -> bool {
+        matches!(self, ActorError::Rpc { call: "PushRollouts", status } if status.code() == Code::OutOfRange)
+    }
+
     /// Whether retrying cannot help: bad configuration, a refused token, a contract or
     /// environment mismatch. Everything else (unreachable learner, broken streams, deadlines,
     /// rejected fragments) is answered by reconnecting and registering again.
@@ -161,6 +167,9 @@ mod tests {
         assert!(!rpc("Register", Code::Unavailable).is_fatal());
         assert!(!rpc("SubscribeWeights", Code::Internal).is_fatal());
         assert!(ActorError::ProtocolMismatch { ours: 1, theirs: 2 }.is_fatal());
+        assert!(rpc("PushRollouts", Code::OutOfRange).is_training_finished());
+        assert!(!rpc("PushRollouts", Code::Unavailable).is_training_finished());
+        assert!(!rpc("Register", Code::OutOfRange).is_training_finished());
         assert!(!ActorError::StreamEnded("weights").is_fatal());
         assert!(
             !ActorError::Deadline {

@@ -36,6 +36,8 @@ pub struct ActorExit {
     pub deregistered: bool,
     /// Stepping totals over all registrations.
     pub stepping: StepperStats,
+    /// Whether the actor stopped because the learner's run reached its step budget.
+    pub training_finished: bool,
 }
 
 /// How one registration ended.
@@ -50,7 +52,8 @@ enum Ended {
 /// registers, waits for the first policy, then steps and streams fragments; re-registers
 /// after any connection or stream error, so it survives learner restarts.
 ///
-/// Returns `Ok` after a clean shutdown (the fragment in flight discarded, queued ones given
+/// Returns `Ok` when the learner reports that training is finished, or after a clean
+/// shutdown (the fragment in flight discarded, queued ones given
 /// `shutdown_grace` to be acknowledged, the registration ended with `Deregister`). Returns an
 /// error only for what retrying cannot fix ([`ActorError::is_fatal`]): invalid config, an
 /// unreadable CA file, a refused token, a protocol or environment mismatch, or
@@ -94,6 +97,11 @@ pub async fn run(
             }
             Err(error) => error,
         };
+        if error.is_training_finished() {
+            info!(error = %error, "the learner finished training; stopping");
+            exit.training_finished = true;
+            return Ok(exit);
+        }
         if error.is_fatal() {
             error!(error = %error, "actor cannot continue");
             return Err(error);

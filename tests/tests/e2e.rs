@@ -380,3 +380,40 @@ fn actors_on_another_host_train_a_learner_across_a_veth_link() {
             .is_some_and(|s| s.success())
     );
 }
+
+#[test]
+fn stride_train_runs_a_small_job_to_completion() {
+    let dir = Scratch::new("job");
+    let config = dir.path().join("tiny.toml");
+    let budget = stride_e2e::TINY_CONFIG
+        .replace("total_timesteps = 1_000_000_000", "total_timesteps = 2048");
+    std::fs::write(&config, budget).expect("config written");
+    let out = dir.path().join("run");
+    let started = std::time::Instant::now();
+    let output = run_stride(
+        STRIDE,
+        &[
+            "train",
+            "--config",
+            config.to_str().expect("utf-8"),
+            "--actors",
+            "2",
+            "--fragment-steps",
+            "32",
+            "--eval-episodes",
+            "2",
+            "--out",
+            out.to_str().expect("utf-8"),
+        ],
+    );
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(stdout.contains("eval final (version 8)"), "{stdout}");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("steps 2048/2048"),
+        "progress reaches the budget: {stderr}"
+    );
+    assert!(out.join("final.bundle").exists() && out.join("config.toml").exists());
+    // The actors stop by themselves once the learner reports the run finished.
+    assert!(started.elapsed() < std::time::Duration::from_secs(60));
+}
