@@ -21,7 +21,7 @@ pub mod walker;
 pub use constants::{ACT_DIM, OBS_DIM};
 pub use scene::PhysicsSettings;
 pub use terrain::{FeatureKind, Obstacle, Terrain};
-pub use vec_env::{EpisodeRecord, Outcome, VecEnv, VecStep};
+pub use vec_env::{EpisodeRecord, Outcome, SeedStream, VecEnv, VecStep};
 pub use walker::{BipedalWalker, WalkerConfig, play_random};
 
 /// One observation: 24 values (hull angle and speeds, joint angles and speeds, leg contacts,

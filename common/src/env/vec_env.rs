@@ -52,11 +52,21 @@ pub struct VecStep {
     pub episodes: Vec<EpisodeRecord>,
 }
 
-/// N copies of the walker. Episode `j` of copy `k` uses seed `base_seed + j·N + k`, so no two
-/// episodes of one `VecEnv` share a seed and the whole run is a function of `base_seed`.
+/// The episode seeds of one copy: episode `j` uses `first + j·stride` (wrapping).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SeedStream {
+    /// Seed of the copy's first episode.
+    pub first: u64,
+    /// Distance between the seeds of consecutive episodes.
+    pub stride: u64,
+}
+
+/// N copies of the walker. With [`VecEnv::new`], episode `j` of copy `k` uses seed
+/// `base_seed + j·N + k`, so no two episodes of one `VecEnv` share a seed and the whole run is
+/// a function of `base_seed`; [`VecEnv::with_seeds`] gives each copy its own stream instead.
 pub struct VecEnv {
     envs: Vec<BipedalWalker>,
-    base_seed: u64,
+    streams: Vec<SeedStream>,
     episodes_started: Vec<u64>,
     seeds: Vec<u64>,
     returns: Vec<f64>,
@@ -66,9 +76,24 @@ pub struct VecEnv {
 impl VecEnv {
     /// Creates `num_envs` copies and resets each with its first seed.
     pub fn new(config: WalkerConfig, num_envs: usize, base_seed: u64) -> VecEnv {
+        let streams = (0..num_envs as u64)
+            .map(|k| SeedStream {
+                first: base_seed.wrapping_add(k),
+                stride: num_envs as u64,
+            })
+            .collect();
+        Self::with_seeds(config, streams)
+    }
+
+    /// Creates one copy per seed stream (copy `k`'s episode `j` uses
+    /// `streams[k].first + j·streams[k].stride`) and resets each with its first seed. A copy's
+    /// episodes then depend only on its own stream, not on how many copies share the
+    /// `VecEnv` (what reproducible mode's env slots need).
+    pub fn with_seeds(config: WalkerConfig, streams: Vec<SeedStream>) -> VecEnv {
+        let num_envs = streams.len();
         let mut vec = VecEnv {
             envs: (0..num_envs).map(|_| BipedalWalker::new(config)).collect(),
-            base_seed,
+            streams,
             episodes_started: vec![0; num_envs],
             seeds: vec![0; num_envs],
             returns: vec![0.0; num_envs],
@@ -96,11 +121,10 @@ impl VecEnv {
     }
 
     fn reset_copy(&mut self, k: usize) {
-        let n = self.envs.len() as u64;
-        let seed = self
-            .base_seed
-            .wrapping_add(self.episodes_started[k].wrapping_mul(n))
-            .wrapping_add(k as u64);
+        let stream = self.streams[k];
+        let seed = stream
+            .first
+            .wrapping_add(self.episodes_started[k].wrapping_mul(stream.stride));
         self.episodes_started[k] += 1;
         self.seeds[k] = seed;
         self.returns[k] = 0.0;
@@ -202,6 +226,48 @@ mod tests {
             .expect("copy 0 ended twice");
         assert_eq!(second.seed, 103, "episode 1 of copy 0 uses base + 1·N + 0");
         assert!(records.iter().any(|r| r.env_index == 2 && r.seed == 102));
+    }
+
+    #[test]
+    fn a_copy_with_its_own_seed_stream_runs_alike_in_any_vec_env() {
+        let config = WalkerConfig {
+            max_episode_steps: Some(20),
+            ..WalkerConfig::normal()
+        };
+        let stream = |s: u64| SeedStream {
+            first: 500 + s,
+            stride: 6,
+        };
+        // Copy "slot 4" alone, and next to slot 1 in a two-copy VecEnv.
+        let mut alone = VecEnv::with_seeds(config, vec![stream(4)]);
+        let mut pair = VecEnv::with_seeds(config, vec![stream(1), stream(4)]);
+        assert_eq!(alone.observations(), &pair.observations()[OBS_DIM..]);
+        let mut seeds = Vec::new();
+        for _ in 0..45 {
+            let a = alone.step(&[0.3, -0.2, 0.1, 0.0]).expect("valid");
+            let p = pair
+                .step(&[0.0, 0.0, 0.0, 0.0, 0.3, -0.2, 0.1, 0.0])
+                .expect("valid");
+            assert_eq!(a.obs, p.obs[OBS_DIM..]);
+            assert_eq!(
+                (a.rewards[0], a.truncated[0]),
+                (p.rewards[1], p.truncated[1])
+            );
+            seeds.extend(a.episodes.iter().map(|r| r.seed));
+        }
+        assert_eq!(seeds[..2], [504, 510], "episode j uses first + j·stride");
+        // VecEnv::new is the special case first = base + k, stride = N.
+        let streams = (0..3)
+            .map(|k| SeedStream {
+                first: 100 + k,
+                stride: 3,
+            })
+            .collect();
+        let (a, b) = (
+            VecEnv::new(config, 3, 100),
+            VecEnv::with_seeds(config, streams),
+        );
+        assert_eq!(a.observations(), b.observations());
     }
 
     #[test]

@@ -296,6 +296,36 @@ mod tests {
         PolicySpec::new(24, 4, vec![64, 64])
     }
 
+    /// Row `r` of a batched forward pass compared bit for bit with the same row alone.
+    fn rows_match_single_row_passes(rows: usize) -> bool {
+        let net = ActorCritic::new(spec(), 3).expect("valid spec");
+        let mut rng = rng_from_seed(4, 0);
+        let mut obs = vec![0.0f32; rows * 24];
+        crate::policy::rng::fill_standard_normal(&mut rng, &mut obs);
+        let (mut batched, mut single) = (PolicyCache::default(), PolicyCache::default());
+        net.forward(&obs, &mut batched).expect("shape");
+        (0..rows).all(|r| {
+            net.forward(&obs[r * 24..(r + 1) * 24], &mut single)
+                .expect("shape");
+            let same =
+                |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+            same(&batched.means()[r * 4..(r + 1) * 4], single.means())
+                && same(&batched.values()[r..r + 1], single.values())
+        })
+    }
+
+    #[test]
+    fn batched_rows_equal_single_rows_only_in_the_small_batch_path() {
+        // Up to the backend's small-batch cut-off every row is a plain dot product, so its
+        // bits do not depend on the batch; above it gemm may round differently. Reproducible
+        // mode therefore runs the actor's inference one row at a time (see stride-actor).
+        for rows in 1..=8 {
+            assert!(rows_match_single_row_passes(rows), "{rows} rows");
+        }
+        // (On this machine 64 rows do not match single-row passes bit for bit: gemm's FMA
+        // kernels round differently from the dot-product loop.)
+    }
+
     #[test]
     fn layout_names_shapes_and_order() {
         let net = ActorCritic::new(spec(), 0).expect("valid spec");
