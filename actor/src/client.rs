@@ -186,6 +186,12 @@ impl Registration {
                 reply.slots.len()
             ));
         }
+        if reply.reproducible && reply.slots.iter().any(|&s| s >= reply.slot_count) {
+            return bad(format!(
+                "slots {:?} out of range for a run of {} slots",
+                reply.slots, reply.slot_count
+            ));
+        }
         if u128::from(reply.seed_start) + u128::from(reply.seed_count) > u128::from(u64::MAX) + 1
             || reply.seed_count < num_envs as u64
         {
@@ -215,6 +221,7 @@ impl Registration {
                 } else {
                     Vec::new()
                 },
+                slot_count: u64::from(reply.slot_count),
             },
         })
     }
@@ -244,6 +251,7 @@ mod tests {
             reproducible: false,
             num_envs: 3,
             sampling_seed: 99,
+            slot_count: 0,
         }
     }
 
@@ -279,6 +287,14 @@ mod tests {
         assert!(why(|r| r.seed_count = 2).contains("seed range"));
         assert!(why(|r| r.seed_start = u64::MAX).contains("overflows"));
         assert!(why(|r| r.reproducible = true).contains("slots"));
+        assert!(
+            why(|r| {
+                r.reproducible = true;
+                r.slots = vec![0, 1, 6];
+                r.slot_count = 6;
+            })
+            .contains("out of range")
+        );
     }
 
     #[test]

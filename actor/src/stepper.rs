@@ -5,7 +5,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use stride_common::env::{ACT_DIM, OBS_DIM, VecEnv, WalkerConfig};
+use stride_common::env::{ACT_DIM, OBS_DIM, SeedStream, VecEnv, WalkerConfig};
 use stride_common::policy::{PolicyBundle, PolicyCache, PolicyRng, gaussian, rng_from_seed};
 use stride_common::rollout::Fragment;
 use stride_proto::convert::fragment_to_pb;
@@ -69,6 +69,9 @@ pub struct StepperSettings {
     pub sampling_seed: u64,
     /// Reproducible mode: the env slot of each column (else empty).
     pub slots: Vec<u32>,
+    /// Reproducible mode: the run's number of slots; slot `s`'s episode `j` uses seed
+    /// `seed_start + j·slot_count + s`. Unused otherwise.
+    pub slot_count: u64,
 }
 
 /// Time spent in the two halves of stepping, for throughput reports.
@@ -92,6 +95,12 @@ pub struct Stepper {
     cache: PolicyCache,
     seed_start: u64,
     seed_end: u128,
+    /// Distance between consecutive episode seeds of one copy.
+    seed_stride: u64,
+    /// Reproducible mode: act one row at a time, so a slot's actions do not depend on which
+    /// other slots share this actor (batched gemm rounds differently from a single row).
+    row_by_row: bool,
+    means: Vec<f32>,
     obs: Vec<f32>,
     normalized: Vec<f32>,
     actions: Vec<f32>,
@@ -110,7 +119,35 @@ impl Stepper {
             .ok_or_else(|| ActorError::Stepper("started before the first policy arrived".into()))?;
         check_policy(&policy.bundle)?;
         let seed_end = u128::from(settings.seed_start) + u128::from(settings.seed_count);
-        if u128::from(settings.seed_start) + n as u128 > seed_end {
+        let reproducible = !settings.slots.is_empty();
+        // Reproducible mode: slot s's seeds are seed_start + j·slot_count + s.
+        let streams: Vec<SeedStream> = if reproducible {
+            let stride = settings.slot_count;
+            if settings.slots.iter().any(|&s| u64::from(s) >= stride) {
+                return Err(ActorError::UnsupportedRegistration(format!(
+                    "slots {:?} out of range for {stride} slots",
+                    settings.slots
+                )));
+            }
+            settings
+                .slots
+                .iter()
+                .map(|&s| SeedStream {
+                    first: settings.seed_start.wrapping_add(u64::from(s)),
+                    stride,
+                })
+                .collect()
+        } else {
+            (0..n as u64)
+                .map(|k| SeedStream {
+                    first: settings.seed_start.wrapping_add(k),
+                    stride: n as u64,
+                })
+                .collect()
+        };
+        // Every copy's first seed must lie in the range.
+        let first_end = streams.iter().map(|s| u128::from(s.first) + 1).max();
+        if first_end.unwrap_or(0) > seed_end {
             return Err(ActorError::SeedsExhausted {
                 start: settings.seed_start,
                 end: seed_end,
@@ -133,7 +170,10 @@ impl Stepper {
             })
             .collect();
         Ok(Self {
-            env: VecEnv::new(settings.walker, n, settings.seed_start),
+            seed_stride: streams.first().map_or(n as u64, |s| s.stride),
+            env: VecEnv::with_seeds(settings.walker, streams),
+            row_by_row: reproducible,
+            means: vec![0.0; n * ACT_DIM],
             builder,
             policy_rx,
             policy,
@@ -183,11 +223,11 @@ impl Stepper {
             let result = self.env.step(&self.actions)?;
             self.stats.env_time += started.elapsed();
             self.stats.env_steps += self.rngs.len() as u64;
-            let n = self.rngs.len() as u128;
+            let stride = u128::from(self.seed_stride);
             if result
                 .episodes
                 .iter()
-                .any(|r| u128::from(r.seed) + n >= self.seed_end)
+                .any(|r| u128::from(r.seed) + stride >= self.seed_end)
             {
                 // The copy was just reset with the next seed, which lies outside the range.
                 return Err(ActorError::SeedsExhausted {
@@ -243,8 +283,19 @@ impl Stepper {
             }
             None => &self.obs,
         };
-        bundle.policy.forward_actor(input, &mut self.cache)?;
-        let means = self.cache.means();
+        if self.row_by_row {
+            for (row, out) in input
+                .chunks_exact(OBS_DIM)
+                .zip(self.means.chunks_exact_mut(ACT_DIM))
+            {
+                bundle.policy.forward_actor(row, &mut self.cache)?;
+                out.copy_from_slice(self.cache.means());
+            }
+        } else {
+            bundle.policy.forward_actor(input, &mut self.cache)?;
+            self.means.copy_from_slice(self.cache.means());
+        }
+        let means = &self.means;
         let log_std = bundle.policy.log_std();
         for ((rng, mean), out) in self
             .rngs
@@ -355,6 +406,7 @@ mod tests {
             seed_count: 1 << 20,
             sampling_seed: 11,
             slots: vec![],
+            slot_count: 0,
         }
     }
 
@@ -461,6 +513,64 @@ mod tests {
         );
         assert!(frags.iter().any(|f| !f.final_observations.is_empty()));
         assert_eq!(frags, run().1, "same seeds, same fragments");
+    }
+
+    #[test]
+    fn a_slot_steps_alike_whichever_slots_share_the_actor() {
+        // Twelve slots in one actor (a batch big enough for gemm), or slots 4 and 1 alone:
+        // the columns of slots 4 and 1 must match bit for bit, episodes and seeds included.
+        let reproducible = |slots: Vec<u32>| StepperSettings {
+            num_envs: slots.len(),
+            slots,
+            slot_count: 12,
+            seed_start: 5000,
+            ..settings(4)
+        };
+        let column = |f: &Fragment, k: usize| {
+            let n = f.num_envs;
+            let pick = |v: &[f32], w: usize| -> Vec<u32> {
+                (0..f.num_steps)
+                    .flat_map(|t| v[(t * n + k) * w..(t * n + k + 1) * w].to_vec())
+                    .map(f32::to_bits)
+                    .collect()
+            };
+            let mut seeds: Vec<u64> = f
+                .episodes
+                .iter()
+                .filter(|e| e.env == k)
+                .map(|e| e.seed)
+                .collect();
+            seeds.sort_unstable();
+            (
+                pick(&f.observations, OBS_DIM),
+                pick(&f.actions, ACT_DIM),
+                pick(&f.log_probs, 1),
+                pick(&f.rewards, 1),
+                seeds,
+            )
+        };
+        let run = |slots: Vec<u32>| {
+            let (_tx, rx) = watch::channel(update(bundle(1, 5, 0.0)));
+            let mut s = Stepper::new(reproducible(slots), rx).expect("stepper");
+            (0..3)
+                .map(|_| s.next_fragment(&mut || true).expect("steps").expect("full"))
+                .collect::<Vec<_>>()
+        };
+        let all = run((0..12).collect());
+        let two = run(vec![4, 1]);
+        for (a, b) in all.iter().zip(&two) {
+            assert_eq!(b.slots, [4, 1]);
+            assert_eq!(column(a, 4), column(b, 0), "slot 4");
+            assert_eq!(column(a, 1), column(b, 1), "slot 1");
+        }
+        let seeds: Vec<u64> = two
+            .iter()
+            .flat_map(|f| f.episodes.iter())
+            .map(|e| e.seed)
+            .collect();
+        // A 6-step limit over 12 steps: slot 4's first two episodes use 5004 and 5016.
+        assert!(seeds.contains(&5004) && seeds.contains(&5016), "{seeds:?}");
+        assert_ne!(column(&all[0], 4), column(&all[0], 1), "slots differ");
     }
 
     #[test]

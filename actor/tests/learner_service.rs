@@ -154,6 +154,7 @@ impl Learner for Fake {
             reproducible: false,
             num_envs,
             sampling_seed: actor_id,
+            slot_count: 0,
         }))
     }
 

@@ -155,6 +155,7 @@ impl pb::learner_server::Learner for LearnerService {
             reproducible: false,
             num_envs: req.num_envs,
             sampling_seed: sampling_seed(s.seed, id),
+            slot_count: 0,
         }))
     }
 
