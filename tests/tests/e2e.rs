@@ -417,3 +417,62 @@ fn stride_train_runs_a_small_job_to_completion() {
     // The actors stop by themselves once the learner reports the run finished.
     assert!(started.elapsed() < std::time::Duration::from_secs(60));
 }
+
+/// `stride train --reproducible` on 6 env slots for 4 rounds of 32 steps, with `actors`
+/// actor processes of `6 / actors` slots each; returns the final bundle's bytes.
+fn reproducible_run(dir: &Scratch, seed: u64, actors: usize) -> Vec<u8> {
+    let config = dir.path().join(format!("six-{seed}-{actors}.toml"));
+    let six = stride_e2e::TINY_CONFIG
+        .replace("total_timesteps = 1_000_000_000", "total_timesteps = 768")
+        .replace("num_envs = 4", "num_envs = 6")
+        .replace("num_steps = 64", "num_steps = 32");
+    std::fs::write(&config, six).expect("config written");
+    let out = dir.path().join(format!("run-{seed}-{actors}"));
+    let envs = (6 / actors).to_string();
+    let (actors, seed) = (actors.to_string(), seed.to_string());
+    let output = run_stride(
+        STRIDE,
+        &[
+            "train",
+            "--reproducible",
+            "--config",
+            config.to_str().expect("utf-8"),
+            "--seed",
+            &seed,
+            "--actors",
+            &actors,
+            "--envs-per-actor",
+            &envs,
+            "--fragment-steps",
+            "32",
+            "--eval-episodes",
+            "0",
+            "--out",
+            out.to_str().expect("utf-8"),
+        ],
+    );
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("steps 768/768"), "budget reached: {stderr}");
+    std::fs::read(out.join("final.bundle")).expect("final.bundle written")
+}
+
+#[test]
+fn reproducible_runs_give_identical_weights_with_one_two_or_three_actors() {
+    let dir = Scratch::new("reproducible");
+    let started = std::time::Instant::now();
+    // All four runs at once: their processes compete for the CPUs, so arrival order and
+    // thread timing differ from run to run, which the result must not notice.
+    let (one, two, three, other) = std::thread::scope(|s| {
+        let one = s.spawn(|| reproducible_run(&dir, 7, 1));
+        let two = s.spawn(|| reproducible_run(&dir, 7, 2));
+        let three = s.spawn(|| reproducible_run(&dir, 7, 3));
+        let other = s.spawn(|| reproducible_run(&dir, 8, 2));
+        let join = |h: std::thread::ScopedJoinHandle<'_, Vec<u8>>| h.join().expect("run");
+        (join(one), join(two), join(three), join(other))
+    });
+    assert!(!one.is_empty());
+    assert!(one == two, "1 and 2 actors trained different weights");
+    assert!(one == three, "1 and 3 actors trained different weights");
+    assert!(one != other, "another seed must give other weights");
+    assert!(started.elapsed() < std::time::Duration::from_secs(60));
+}

@@ -153,6 +153,8 @@ pub struct ActorRecord {
     accepted: u64,
     dropped: u64,
     streams: u32,
+    /// Reproducible mode: the env slots it holds, in the order of its columns.
+    slots: Vec<u32>,
 }
 
 /// What admission decided for a well-formed fragment.
@@ -199,6 +201,8 @@ pub struct Board {
     last_update: Option<UpdateReport>,
     rejections: RejectionCounts,
     lag: LagHistogram,
+    /// Reproducible mode: the holder of each env slot (else empty).
+    slot_owner: Vec<Option<u64>>,
 }
 
 impl Board {
@@ -229,6 +233,51 @@ impl Board {
             last_update: None,
             rejections: RejectionCounts::default(),
             lag: LagHistogram::new(max_lag),
+            slot_owner: Vec::new(),
+        }
+    }
+
+    /// Books for reproducible mode with `num_slots` env slots, all free.
+    pub fn with_slots(mut self, num_slots: u32) -> Self {
+        self.slot_owner = vec![None; num_slots as usize];
+        self
+    }
+
+    /// Registers an actor in reproducible mode, giving it the `want` lowest free slots (or all
+    /// that are left); refused when none are free.
+    pub fn register_slots(
+        &mut self,
+        name: String,
+        peer: String,
+        want: u32,
+        now: Instant,
+    ) -> Result<(u64, Vec<u32>), Rejection> {
+        let free: Vec<u32> = (0..self.slot_owner.len() as u32)
+            .filter(|&s| self.slot_owner[s as usize].is_none())
+            .take(want as usize)
+            .collect();
+        if free.is_empty() {
+            return Err(Rejection::NoSlots(self.slot_owner.len() as u32));
+        }
+        let id = self.register(name, peer, free.len() as u32, now);
+        for &s in &free {
+            self.slot_owner[s as usize] = Some(id);
+        }
+        if let Some(a) = self.actors.get_mut(&id) {
+            a.slots.clone_from(&free);
+        }
+        Ok((id, free))
+    }
+
+    /// Frees the slots an actor holds (it left, or its upload stream ended).
+    fn release_slots(&mut self, id: u64) {
+        for owner in &mut self.slot_owner {
+            if *owner == Some(id) {
+                *owner = None;
+            }
+        }
+        if let Some(a) = self.actors.get_mut(&id) {
+            a.slots.clear();
         }
     }
 
@@ -266,6 +315,7 @@ impl Board {
                 accepted: 0,
                 dropped: 0,
                 streams: 0,
+                slots: Vec::new(),
             },
         );
         id
@@ -273,6 +323,7 @@ impl Board {
 
     /// Removes an actor.
     pub fn deregister(&mut self, id: u64) -> Result<(), Rejection> {
+        self.release_slots(id);
         self.actors
             .remove(&id)
             .map(|_| ())
@@ -289,14 +340,21 @@ impl Board {
         Ok(())
     }
 
-    /// Counts an open (`+1`) or closed (`-1`) rollout stream of an actor.
+    /// Counts an open (`+1`) or closed (`-1`) rollout stream of an actor. In reproducible
+    /// mode an actor whose last stream closes loses its slots, so that it (re-registering
+    /// after the error) or a replacement can take them.
     pub fn stream_opened(&mut self, id: u64, open: bool) {
+        let mut idle = false;
         if let Some(a) = self.actors.get_mut(&id) {
             a.streams = if open {
                 a.streams + 1
             } else {
                 a.streams.saturating_sub(1)
             };
+            idle = a.streams == 0;
+        }
+        if idle && !open {
+            self.release_slots(id);
         }
     }
 
@@ -329,6 +387,12 @@ impl Board {
             return Err(Rejection::BadShape(format!(
                 "fragment has {} env columns, actor {} registered {}",
                 f.num_envs, f.actor_id, a.num_envs
+            )));
+        }
+        if !self.slot_owner.is_empty() && f.slots != a.slots {
+            return Err(Rejection::BadShape(format!(
+                "fragment is for env slots {:?}, actor {} holds {:?}; re-register to get slots",
+                f.slots, f.actor_id, a.slots
             )));
         }
         if f.num_steps > self.fragment_steps as usize {
@@ -614,6 +678,42 @@ mod tests {
         );
         b.deregister(id).expect("registered");
         assert_eq!(b.deregister(id), Err(Rejection::UnknownActor(id)));
+    }
+
+    #[test]
+    fn slots_are_handed_out_lowest_first_checked_and_freed() {
+        let t = Instant::now();
+        let mut b = board(t).with_slots(5);
+        let (a, sa) = b
+            .register_slots("a".into(), "p".into(), 2, t)
+            .expect("free");
+        let (c, sc) = b
+            .register_slots("c".into(), "p".into(), 9, t)
+            .expect("free");
+        assert_eq!((sa, sc), (vec![0, 1], vec![2, 3, 4]));
+        assert_eq!(
+            b.register_slots("d".into(), "p".into(), 1, t),
+            Err(Rejection::NoSlots(5))
+        );
+        let mut f = fragment(a, 0, 0, 2, 4);
+        f.slots = vec![1, 0];
+        assert!(
+            matches!(b.admit(&f, t), Err(Rejection::BadShape(m)) if m.contains("holds [0, 1]"))
+        );
+        f.slots = vec![0, 1];
+        assert_eq!(b.admit(&f, t), Ok(Admission::Queue { lag: 0 }));
+        // The stream of c closes (it died): its slots are free for the next actor.
+        b.stream_opened(c, true);
+        b.stream_opened(c, false);
+        let (_, sd) = b
+            .register_slots("d".into(), "p".into(), 3, t)
+            .expect("freed");
+        assert_eq!(sd, vec![2, 3, 4]);
+        b.deregister(a).expect("registered");
+        let (_, se) = b
+            .register_slots("e".into(), "p".into(), 1, t)
+            .expect("freed");
+        assert_eq!(se, vec![0]);
     }
 
     #[test]

@@ -62,6 +62,10 @@ pub struct LearnerConfig {
     /// Write the newest policy bundle here (atomically, via a temporary file) after every
     /// update.
     pub checkpoint_path: Option<PathBuf>,
+    /// Synchronous, reproducible rounds: the learner owns `train.num_envs` env slots, hands
+    /// slots to actors, waits for every slot's fragment of the current version and trains on
+    /// them in slot order (see `worker`). Needs `fragment_steps == train.num_steps`.
+    pub reproducible: bool,
 }
 
 impl LearnerConfig {
@@ -83,6 +87,7 @@ impl LearnerConfig {
             keepalive_timeout: Duration::from_secs(20),
             max_concurrent_streams: 256,
             checkpoint_path: None,
+            reproducible: false,
         }
     }
 
@@ -101,6 +106,19 @@ impl LearnerConfig {
         }
         if self.fragment_steps == 0 {
             return Err(invalid("fragment_steps", "must be at least 1".into()));
+        }
+        if self.reproducible && self.fragment_steps as usize != self.train.num_steps {
+            return Err(invalid(
+                "fragment_steps",
+                format!(
+                    "reproducible mode trains one round of fragments as one PPO batch, so \
+                     fragment_steps ({}) must equal the config's num_steps ({})",
+                    self.fragment_steps, self.train.num_steps
+                ),
+            ));
+        }
+        if self.reproducible && u32::try_from(self.train.num_envs).is_err() {
+            return Err(invalid("num_envs", "too many env slots".into()));
         }
         if self.max_message_bytes < 1024 {
             return Err(invalid(
@@ -251,6 +269,16 @@ mod tests {
         let mut c = config();
         c.fragment_steps = 0;
         assert!(c.validate().is_err());
+        let mut c = config();
+        c.reproducible = true;
+        c.fragment_steps = c.train.num_steps as u32 + 1;
+        let err = c.validate().expect_err("round != batch").to_string();
+        assert!(
+            err.contains("fragment_steps") && err.contains("num_steps"),
+            "{err}"
+        );
+        c.fragment_steps = c.train.num_steps as u32;
+        c.validate().expect("one round is one batch");
     }
 
     #[test]

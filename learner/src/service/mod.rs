@@ -10,6 +10,8 @@
 //!   figure status reports.
 //! - [`batcher`]: [`batcher::BatchAssembler`], fragments to normalised, scaled, GAE'd batches
 //!   and PPO updates, as the serial trainer does it.
+//! - `round`: reproducible mode's synchronous round, one fragment column per env slot, merged
+//!   in slot order.
 //! - `worker`: the dedicated update thread that drives the assembler and publishes weights.
 //! - `state`, `auth`, `rpc`: shared state, the bearer-token check, and the handlers.
 //!
@@ -40,6 +42,7 @@ pub mod config;
 pub mod reject;
 
 mod auth;
+mod round;
 mod rpc;
 mod state;
 mod worker;
@@ -81,9 +84,24 @@ pub async fn serve(
         env.act_dim,
         config.max_policy_lag,
     )?;
+    // Reproducible mode: one slot per env copy of the config, one round per PPO batch.
+    let round = config.reproducible.then(|| {
+        round::Round::new(
+            config.train.num_envs,
+            config.train.num_steps,
+            env.obs_dim,
+            env.act_dim,
+        )
+    });
     let initial = Published {
         version: 0,
         bytes: Arc::new(assembler.bundle().to_bytes()),
+    };
+    // Validation checked that num_envs fits a u32 in reproducible mode.
+    let num_slots = if config.reproducible {
+        config.train.num_envs as u32
+    } else {
+        0
     };
     let board = Board::new(
         &env.env_id,
@@ -92,13 +110,15 @@ pub async fn serve(
         config.fragment_steps,
         config.status_window,
         Instant::now(),
-    );
+    )
+    .with_slots(num_slots);
     let settings = Settings {
         env,
         seed: config.train.seed,
         fragment_steps: config.fragment_steps,
         max_policy_lag: config.max_policy_lag,
         weights_chunk_bytes: config.weights_chunk_bytes,
+        num_slots,
     };
     let shared = Arc::new(Shared::new(settings, board, initial));
 
@@ -107,6 +127,7 @@ pub async fn serve(
     let (work_tx, work_rx) = mpsc::channel(config.queue_fragments);
     let worker = worker::spawn(
         assembler,
+        round,
         Arc::clone(&shared),
         work_rx,
         stop.clone(),

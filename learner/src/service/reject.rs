@@ -68,6 +68,11 @@ pub enum Rejection {
     /// The learner is shutting down.
     #[error("the learner is shutting down; reconnect later")]
     ShuttingDown,
+    /// Reproducible mode: every env slot is already held by an actor.
+    #[error(
+        "all {0} env slots of this reproducible run are held by other actors; no more actors can join"
+    )]
+    NoSlots(u32),
 }
 
 impl From<FragmentError> for Rejection {
@@ -105,7 +110,8 @@ impl Rejection {
             Rejection::UnknownActor(_)
             | Rejection::FutureVersion { .. }
             | Rejection::BadSequence { .. }
-            | Rejection::WrongProtocol { .. } => Code::FailedPrecondition,
+            | Rejection::WrongProtocol { .. }
+            | Rejection::NoSlots(_) => Code::FailedPrecondition,
             Rejection::Oversized(_) => Code::ResourceExhausted,
             Rejection::Unauthenticated(_) => Code::Unauthenticated,
             Rejection::Finished(_) => Code::OutOfRange,
@@ -154,7 +160,9 @@ impl RejectionCounts {
             Rejection::BadSequence { .. } => &mut self.bad_sequence,
             Rejection::Oversized(_) => &mut self.oversized,
             Rejection::Unauthenticated(_) => &mut self.unauthenticated,
-            Rejection::WrongProtocol { .. } | Rejection::Invalid(_) => &mut self.other,
+            Rejection::WrongProtocol { .. } | Rejection::Invalid(_) | Rejection::NoSlots(_) => {
+                &mut self.other
+            }
             Rejection::Finished(_) | Rejection::ShuttingDown => return,
         };
         *slot += 1;

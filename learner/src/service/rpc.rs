@@ -125,17 +125,34 @@ impl pb::learner_server::Learner for LearnerService {
         }
         let name: String = req.name.chars().take(MAX_NAME_CHARS).collect();
         let s = &self.shared.settings;
-        let id =
-            self.shared
-                .board()
-                .register(name.clone(), peer.clone(), req.num_envs, Instant::now());
-        info!(
-            actor = id,
-            name,
-            peer,
-            num_envs = req.num_envs,
-            "actor registered"
-        );
+        let reproducible = s.num_slots > 0;
+        let (id, slots) = if reproducible {
+            // The slots, not the actor, carry seeds and sampling streams: every actor gets
+            // the run's block of seeds (actor ids start at 1, so block 0 is no actor's) and
+            // the same sampling seed.
+            let held = self.shared.board().register_slots(
+                name.clone(),
+                peer.clone(),
+                req.num_envs,
+                Instant::now(),
+            );
+            held.map_err(|r| self.refuse(r))?
+        } else {
+            let id = self.shared.board().register(
+                name.clone(),
+                peer.clone(),
+                req.num_envs,
+                Instant::now(),
+            );
+            (id, Vec::new())
+        };
+        let num_envs = if reproducible {
+            slots.len() as u32
+        } else {
+            req.num_envs
+        };
+        let key = if reproducible { 0 } else { id };
+        info!(actor = id, name, peer, num_envs, ?slots, "actor registered");
         Ok(Response::new(pb::RegisterReply {
             actor_id: id,
             env: Some(pb::EnvSpec {
@@ -149,13 +166,13 @@ impl pb::learner_server::Learner for LearnerService {
                 fragment_steps: s.fragment_steps,
                 max_policy_lag: s.max_policy_lag,
             }),
-            seed_start: seed_start(s.seed, id),
+            seed_start: seed_start(s.seed, key),
             seed_count: SEED_RANGE,
-            slots: Vec::new(),
-            reproducible: false,
-            num_envs: req.num_envs,
-            sampling_seed: sampling_seed(s.seed, id),
-            slot_count: 0,
+            slots,
+            reproducible,
+            num_envs,
+            sampling_seed: sampling_seed(s.seed, key),
+            slot_count: s.num_slots,
         }))
     }
 

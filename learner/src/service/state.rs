@@ -33,6 +33,8 @@ pub struct Settings {
     pub max_policy_lag: u64,
     /// Largest weights chunk.
     pub weights_chunk_bytes: usize,
+    /// Reproducible mode: the number of env slots; 0 in the ordinary mode.
+    pub num_slots: u32,
 }
 
 /// State shared by all tasks of one learner.

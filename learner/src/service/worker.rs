@@ -1,6 +1,19 @@
 //! The update thread: a dedicated OS thread (never the async runtime) that takes accepted
 //! fragments from a bounded channel, feeds the [`BatchAssembler`], runs PPO updates and
 //! publishes each new version to the weights broadcast, the books and an optional checkpoint.
+//!
+//! Reproducible mode (a [`Round`] is given): fragments are not trained on as they come. Each
+//! is filed under its env slots in the round of the current version; once every slot has
+//! delivered, the round is merged in slot order into one fragment (a whole PPO batch, since
+//! `fragment_steps == num_steps`) and trained on, and version + 1 is published. Actors wait
+//! for that version before stepping on, so every slot's trajectory, the normaliser and
+//! reward-scaler updates, values, GAE and the update see the same numbers in the same order
+//! whichever actors held the slots and whenever their fragments arrived. What it does not
+//! cover: an actor that dies loses its slots' env state; the learner frees the slots when its
+//! upload stream ends (or it deregisters) and hands them to the next actor to register, whose
+//! fresh copies restart the slots' seed streams, so from then on the run is still valid
+//! training but no longer bit-identical to an undisturbed one. A fragment for a slot that
+//! already delivered this round (such a replacement's) is dropped with a warning.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -14,6 +27,7 @@ use tracing::{error, info, warn};
 
 use super::batcher::{BatchAssembler, Verdict};
 use super::board::UpdateReport;
+use super::round::Round;
 use super::state::{Published, Shared};
 use crate::error::Error;
 
@@ -33,6 +47,7 @@ pub enum Work {
 /// failed update cancels `stop` (so the server shuts down) and is the thread's result.
 pub fn spawn(
     assembler: BatchAssembler,
+    round: Option<Round>,
     shared: Arc<Shared>,
     rx: mpsc::Receiver<Work>,
     stop: CancellationToken,
@@ -41,7 +56,7 @@ pub fn spawn(
     std::thread::Builder::new()
         .name("stride-update".into())
         .spawn(move || {
-            let result = run(assembler, &shared, rx, &stop, checkpoint.as_deref());
+            let result = run(assembler, round, &shared, rx, &stop, checkpoint.as_deref());
             if let Err(e) = &result {
                 error!("update thread failed, stopping the learner: {e}");
                 stop.cancel();
@@ -52,6 +67,7 @@ pub fn spawn(
 
 fn run(
     mut asm: BatchAssembler,
+    mut round: Option<Round>,
     shared: &Shared,
     mut rx: mpsc::Receiver<Work>,
     stop: &CancellationToken,
@@ -67,6 +83,10 @@ fn run(
             Work::Fragment(f) => f,
         };
         if stop.is_cancelled() || asm.finished() {
+            continue;
+        }
+        if let Some(round) = round.as_mut() {
+            play_round(&mut asm, round, &f, shared, stop, checkpoint)?;
             continue;
         }
         match asm.add(&f) {
@@ -88,45 +108,111 @@ fn run(
             }
         }
         if asm.ready() {
-            let started = Instant::now();
-            let stats = asm.update()?;
-            let seconds = started.elapsed().as_secs_f64();
-            let bundle = asm.bundle();
-            let bytes = Arc::new(bundle.to_bytes());
-            let version = bundle.version;
-            // The books move first, so an actor that receives the new weights is never told
-            // its fragments come from the future.
-            shared
-                .board()
-                .record_update(version, UpdateReport { stats, seconds });
-            shared.weights.send_replace(Published {
-                version,
-                bytes: Arc::clone(&bytes),
-            });
-            info!(
-                version,
-                env_steps = asm.env_steps(),
-                seconds,
-                policy_loss = stats.policy_loss,
-                value_loss = stats.value_loss,
-                approx_kl = stats.approx_kl,
-                "published weights"
-            );
-            if let Some(path) = checkpoint
-                && let Err(e) = write_atomically(path, &bytes)
-            {
-                warn!(path = %path.display(), "cannot write checkpoint: {e}");
-            }
+            update_and_publish(&mut asm, shared, checkpoint)?;
         }
-        if asm.finished() {
-            shared.board().set_finished();
-            info!(
-                env_steps = asm.env_steps(),
-                "step budget reached; training finished"
-            );
-        }
+        note_finished(&asm, shared);
     }
     Ok(())
+}
+
+/// Reproducible mode: files `f` in the round; once the round is complete, trains on it in
+/// slot order and publishes the next version.
+fn play_round(
+    asm: &mut BatchAssembler,
+    round: &mut Round,
+    f: &Fragment,
+    shared: &Shared,
+    stop: &CancellationToken,
+    checkpoint: Option<&Path>,
+) -> Result<(), Error> {
+    let version = asm.version();
+    debug_assert_eq!(round.version(), version, "one round per version");
+    if f.policy_version != version {
+        // Admission lets lag up to max_policy_lag through, but a round trains only on the
+        // version it was opened for.
+        shared
+            .board()
+            .record_stale(f.actor_id, version.saturating_sub(f.policy_version));
+        return Ok(());
+    }
+    if let Err(e) = round.insert(f) {
+        warn!(
+            actor = f.actor_id,
+            sequence = f.sequence,
+            "fragment left out of the round: {e}"
+        );
+        return Ok(());
+    }
+    let Some((merged, contributions)) = round.take() else {
+        return Ok(());
+    };
+    match asm.add(&merged)? {
+        Verdict::Accepted { .. } => {
+            let now = Instant::now();
+            let mut board = shared.board();
+            for c in &contributions {
+                board.record_accepted(c.actor_id, c.steps, 0, &c.episodes, now);
+            }
+        }
+        // Cannot happen (the round is of the current version), but never train on it.
+        Verdict::Stale { lag } => warn!(lag, "a round went stale"),
+    }
+    if asm.ready() && !stop.is_cancelled() {
+        update_and_publish(asm, shared, checkpoint)?;
+    }
+    note_finished(asm, shared);
+    Ok(())
+}
+
+/// Runs a PPO update on the full batch and publishes the new version: the books, the
+/// weights broadcast, the checkpoint.
+fn update_and_publish(
+    asm: &mut BatchAssembler,
+    shared: &Shared,
+    checkpoint: Option<&Path>,
+) -> Result<(), Error> {
+    let started = Instant::now();
+    let stats = asm.update()?;
+    let seconds = started.elapsed().as_secs_f64();
+    let bundle = asm.bundle();
+    let bytes = Arc::new(bundle.to_bytes());
+    let version = bundle.version;
+    // The books move first, so an actor that receives the new weights is never told its
+    // fragments come from the future.
+    shared
+        .board()
+        .record_update(version, UpdateReport { stats, seconds });
+    // The checkpoint is written before the broadcast, so once actors see the last version
+    // (and the run reports finished) the file holds it.
+    if let Some(path) = checkpoint
+        && let Err(e) = write_atomically(path, &bytes)
+    {
+        warn!(path = %path.display(), "cannot write checkpoint: {e}");
+    }
+    shared.weights.send_replace(Published {
+        version,
+        bytes: Arc::clone(&bytes),
+    });
+    info!(
+        version,
+        env_steps = asm.env_steps(),
+        seconds,
+        policy_loss = stats.policy_loss,
+        value_loss = stats.value_loss,
+        approx_kl = stats.approx_kl,
+        "published weights"
+    );
+    Ok(())
+}
+
+fn note_finished(asm: &BatchAssembler, shared: &Shared) {
+    if asm.finished() && !shared.board().finished() {
+        shared.board().set_finished();
+        info!(
+            env_steps = asm.env_steps(),
+            "step budget reached; training finished"
+        );
+    }
 }
 
 /// Writes `bytes` next to `path` and renames it into place, so readers never see half a file.
