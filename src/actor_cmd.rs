@@ -9,6 +9,9 @@ use tokio_util::sync::CancellationToken;
 
 use crate::service_cli::TokenArgs;
 
+/// Start of the summary line an actor prints on exit.
+pub const SUMMARY_PREFIX: &str = "actor summary: ";
+
 /// Options of `stride actor`.
 #[derive(Args, Clone, Debug)]
 pub struct ActorArgs {
@@ -43,7 +46,16 @@ pub async fn run(args: &ActorArgs, shutdown: CancellationToken) -> anyhow::Resul
         registrations = exit.registrations,
         fragments_sent = exit.fragments_sent,
         deregistered = exit.deregistered,
+        training_finished = exit.training_finished,
         "actor stopped"
+    );
+    // The command's output: what this actor did, read by `stride train` for its time split.
+    println!(
+        "{SUMMARY_PREFIX}env_steps={} env_seconds={:.3} inference_seconds={:.3} fragments_sent={}",
+        exit.stepping.env_steps,
+        exit.stepping.env_time.as_secs_f64(),
+        exit.stepping.inference_time.as_secs_f64(),
+        exit.fragments_sent
     );
     Ok(())
 }

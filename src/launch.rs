@@ -107,14 +107,25 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
                 std::env::var("RUST_LOG").unwrap_or_else(|_| "warn".into()),
             )
             .stdin(Stdio::null())
+            .stdout(Stdio::piped())
             .kill_on_drop(true)
             .spawn()
             .context("starting an actor process")?;
         children.push(child);
     }
 
+    let started = Instant::now();
     let outcome = follow(&url, &token, &mut learner, &shutdown).await;
-    stop_actors(&mut children).await;
+    let last_status = status_cmd::connect(&url, &token, None)
+        .await
+        .ok()
+        .map(|mut client| async move { client.get_status(pb::StatusRequest {}).await });
+    let last_status = match last_status {
+        Some(call) => call.await.ok().map(tonic::Response::into_inner),
+        None => None,
+    };
+    let wall = started.elapsed();
+    let summaries = stop_actors(&mut children).await;
     learner_stop.cancel();
     if !learner.is_finished() {
         match learner.await {
@@ -123,6 +134,9 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
         }
     }
     outcome?;
+    if let Some(status) = &last_status {
+        println!("{}", time_split(status, &summaries, wall, actors));
+    }
 
     if args.eval_episodes > 0 && checkpoint.exists() {
         let bytes = std::fs::read(&checkpoint)
@@ -215,14 +229,16 @@ fn progress_line(s: &pb::TrainingStatus, elapsed: Duration) -> String {
 }
 
 /// SIGTERM to every actor (they deregister and exit 0), then up to 10 s for them to exit
-/// before they are killed.
-async fn stop_actors(children: &mut [Child]) {
+/// before they are killed. Returns the summary line each actor printed, if any.
+async fn stop_actors(children: &mut [Child]) -> Vec<ActorSummary> {
     for child in children.iter() {
         if let Some(pid) = child.id() {
             let _ = kill(Pid::from_raw(pid as i32), Signal::SIGTERM);
         }
     }
+    let mut summaries = Vec::new();
     for child in children.iter_mut() {
+        let stdout = child.stdout.take();
         match tokio::time::timeout(Duration::from_secs(10), child.wait()).await {
             Ok(Ok(status)) if !status.success() => {
                 tracing::warn!(%status, "an actor exited with an error")
@@ -233,7 +249,67 @@ async fn stop_actors(children: &mut [Child]) {
                 let _ = child.kill().await;
             }
         }
+        if let Some(mut out) = stdout {
+            let mut text = String::new();
+            let _ = tokio::io::AsyncReadExt::read_to_string(&mut out, &mut text).await;
+            summaries.extend(text.lines().filter_map(ActorSummary::parse));
+        }
     }
+    summaries
+}
+
+/// What one actor reported on exit.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct ActorSummary {
+    env_steps: u64,
+    env_seconds: f64,
+    inference_seconds: f64,
+}
+
+impl ActorSummary {
+    /// Parses an `actor summary: env_steps=.. env_seconds=.. inference_seconds=..` line.
+    fn parse(line: &str) -> Option<ActorSummary> {
+        let rest = line.strip_prefix(crate::actor_cmd::SUMMARY_PREFIX)?;
+        let mut s = ActorSummary::default();
+        for field in rest.split_whitespace() {
+            let (key, value) = field.split_once('=')?;
+            match key {
+                "env_steps" => s.env_steps = value.parse().ok()?,
+                "env_seconds" => s.env_seconds = value.parse().ok()?,
+                "inference_seconds" => s.inference_seconds = value.parse().ok()?,
+                _ => {}
+            }
+        }
+        Some(s)
+    }
+}
+
+/// Where the time went: end-to-end throughput, and the actors' env and inference time and the
+/// learner's update time as shares of the wall time (actor figures are summed over actors,
+/// so with N actors they can add up to N × 100 %).
+fn time_split(
+    status: &pb::TrainingStatus,
+    actors: &[ActorSummary],
+    wall: Duration,
+    n: usize,
+) -> String {
+    let wall_s = wall.as_secs_f64().max(1e-9);
+    let env: f64 = actors.iter().map(|a| a.env_seconds).sum();
+    let inference: f64 = actors.iter().map(|a| a.inference_seconds).sum();
+    let stepped: u64 = actors.iter().map(|a| a.env_steps).sum();
+    let pct = |x: f64| 100.0 * x / wall_s;
+    format!(
+        "time split: {} env steps trained in {wall_s:.1} s = {:.0} steps/s with {n} actors ({} of {n} reported); \
+         actors stepped {stepped} (incl. discarded); env {env:.1} s ({:.0}%), inference {inference:.1} s ({:.0}%), \
+         learner updates {:.1} s ({:.0}%); the rest is transport, batching and waiting",
+        status.env_steps,
+        status.env_steps as f64 / wall_s,
+        actors.len(),
+        pct(env),
+        pct(inference),
+        status.update_seconds_total,
+        pct(status.update_seconds_total)
+    )
 }
 
 /// 32 random hex digits from the operating system, for the run's private token.
@@ -243,4 +319,27 @@ fn random_token() -> anyhow::Result<String> {
         .and_then(|mut f| f.read_exact(&mut bytes))
         .context("reading /dev/urandom for a token")?;
     Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn actor_summaries_parse_and_other_lines_are_ignored() {
+        let line = "actor summary: env_steps=640 env_seconds=1.250 inference_seconds=0.500 fragments_sent=10";
+        assert_eq!(
+            ActorSummary::parse(line),
+            Some(ActorSummary {
+                env_steps: 640,
+                env_seconds: 1.25,
+                inference_seconds: 0.5
+            })
+        );
+        assert_eq!(
+            ActorSummary::parse("learner listening on 127.0.0.1:1"),
+            None
+        );
+        assert_eq!(ActorSummary::parse("actor summary: env_steps=x"), None);
+    }
 }

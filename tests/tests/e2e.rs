@@ -408,6 +408,10 @@ fn stride_train_runs_a_small_job_to_completion() {
     );
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(stdout.contains("eval final (version 8)"), "{stdout}");
+    assert!(
+        stdout.contains("time split: ") && stdout.contains("(2 of 2 reported)"),
+        "{stdout}"
+    );
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(
         stderr.contains("steps 2048/2048"),

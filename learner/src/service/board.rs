@@ -199,6 +199,8 @@ pub struct Board {
     window: Duration,
     episodes: EpisodeWindow,
     last_update: Option<UpdateReport>,
+    /// Seconds spent in updates so far.
+    update_seconds_total: f64,
     rejections: RejectionCounts,
     lag: LagHistogram,
     /// Reproducible mode: the holder of each env slot (else empty).
@@ -231,6 +233,7 @@ impl Board {
             window,
             episodes: EpisodeWindow::default(),
             last_update: None,
+            update_seconds_total: 0.0,
             rejections: RejectionCounts::default(),
             lag: LagHistogram::new(max_lag),
             slot_owner: Vec::new(),
@@ -458,6 +461,7 @@ impl Board {
     pub fn record_update(&mut self, version: u64, report: UpdateReport) {
         self.version = version;
         self.updates += 1;
+        self.update_seconds_total += report.seconds;
         self.last_update = Some(report);
     }
 
@@ -507,6 +511,7 @@ impl Board {
                 grad_norm: f64::from(u.stats.grad_norm),
                 seconds: u.seconds,
             }),
+            update_seconds_total: self.update_seconds_total,
             actors,
             rejections: Some(pb::RejectionCounts {
                 bad_shape: r.bad_shape,
@@ -752,7 +757,20 @@ mod tests {
         assert_eq!(a.seconds_since_seen, 2.0);
         let u = s.last_update.expect("an update");
         assert_eq!((u.policy_loss, u.seconds), (0.5, 0.25));
+        assert_eq!(s.update_seconds_total, 0.25);
         assert_eq!(s.rejections.expect("counts").non_finite, 1);
+        b.record_update(
+            2,
+            UpdateReport {
+                stats: UpdateStats::default(),
+                seconds: 0.5,
+            },
+        );
+        assert_eq!(
+            b.snapshot(later).update_seconds_total,
+            0.75,
+            "update time accumulates"
+        );
         assert_eq!(s.policy_lag.expect("histogram").counts, vec![1, 0, 0]);
         b.stream_opened(id, false);
         assert!(!b.snapshot(later).actors[0].connected);
