@@ -1,6 +1,7 @@
 //! `stride train`: the main job. Starts a learner in this process and N actor processes (this
-//! same binary, `stride actor`) on loopback, shows progress, and stops them all cleanly when
-//! the step budget is reached or on ctrl-c / SIGTERM; then evaluates the final policy.
+//! same binary, `stride actor`) on loopback, trains in synchronous rounds (or asynchronously
+//! with `--asynchronous`), shows progress, and stops them all cleanly when the step budget is
+//! reached or on ctrl-c / SIGTERM; then evaluates the final policy.
 
 use std::io::Read;
 use std::path::PathBuf;
@@ -40,6 +41,12 @@ pub struct TrainArgs {
     /// Episodes of the final evaluation (mean action, frozen normalisation); 0 skips it.
     #[arg(long, default_value_t = 100)]
     pub eval_episodes: usize,
+    /// Let the actors run ahead of the learner with --fragment-steps fragments, dropping
+    /// those older than --max-policy-lag, instead of synchronous rounds. Without it every
+    /// actor acts one num_steps fragment per policy version and waits for the next (on-policy
+    /// PPO, reproducible, no discarded work), which was the faster mode on 2 cores.
+    #[arg(long, conflicts_with = "reproducible")]
+    pub asynchronous: bool,
 }
 
 /// Runs the whole job; returns once every process has stopped.
@@ -74,6 +81,11 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
     let listen = "127.0.0.1:0".parse().context("loopback address")?;
     let mut run = args.run.clone();
     run.checkpoint = Some(checkpoint.clone());
+    if !args.asynchronous {
+        // Synchronous rounds: one fragment of a whole rollout per env and version.
+        run.reproducible = true;
+        run.fragment_steps = u32::try_from(train.num_steps).context("num_steps is too large")?;
+    }
     let config = run.learner_config(listen, token.clone())?;
     let listener = tokio::net::TcpListener::bind(listen)
         .await
