@@ -128,13 +128,13 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
 
     let started = Instant::now();
     let outcome = follow(&url, &token, &mut learner, &shutdown).await;
-    let last_status = status_cmd::connect(&url, &token, None)
-        .await
-        .ok()
-        .map(|mut client| async move { client.get_status(pb::StatusRequest {}).await });
-    let last_status = match last_status {
-        Some(call) => call.await.ok().map(tonic::Response::into_inner),
-        None => None,
+    let last_status = match status_cmd::connect(&url, &token, None).await {
+        Ok(mut client) => client
+            .get_status(pb::StatusRequest {})
+            .await
+            .ok()
+            .map(tonic::Response::into_inner),
+        Err(_) => None,
     };
     let wall = started.elapsed();
     let summaries = stop_actors(&mut children).await;

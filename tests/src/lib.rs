@@ -30,6 +30,17 @@ impl Scratch {
     pub fn path(&self) -> &Path {
         &self.path
     }
+
+    /// Writes `contents` to `name` inside the directory and returns the file's path as a
+    /// string, ready to pass on a command line.
+    pub fn write(&self, name: &str, contents: &str) -> String {
+        let path = self.path.join(name);
+        std::fs::write(&path, contents)
+            .unwrap_or_else(|e| panic!("writing {}: {e}", path.display()));
+        path.to_str()
+            .unwrap_or_else(|| panic!("{} is not UTF-8", path.display()))
+            .to_owned()
+    }
 }
 
 impl Drop for Scratch {

@@ -101,8 +101,7 @@ fn connected_actors(s: &serde_json::Value) -> Vec<u64> {
 #[test]
 fn a_learner_and_two_actor_processes_train_and_survive_a_killed_actor() {
     let dir = Scratch::new("train");
-    let config = dir.path().join("tiny.toml");
-    std::fs::write(&config, stride_e2e::TINY_CONFIG).expect("config written");
+    let config = dir.write("tiny.toml", stride_e2e::TINY_CONFIG);
     let token = "e2e-secret";
     let env = [("STRIDE_TOKEN", token), ("RUST_LOG", "warn")];
     let mut learner = Process::start(
@@ -112,7 +111,7 @@ fn a_learner_and_two_actor_processes_train_and_survive_a_killed_actor() {
             "--listen",
             "127.0.0.1:0",
             "--config",
-            config.to_str().expect("utf-8"),
+            &config,
             "--fragment-steps",
             "32",
         ],
@@ -182,17 +181,10 @@ fn a_learner_and_two_actor_processes_train_and_survive_a_killed_actor() {
 #[test]
 fn status_needs_the_token() {
     let dir = Scratch::new("token");
-    let config = dir.path().join("tiny.toml");
-    std::fs::write(&config, stride_e2e::TINY_CONFIG).expect("config written");
+    let config = dir.write("tiny.toml", stride_e2e::TINY_CONFIG);
     let mut learner = Process::start(
         STRIDE,
-        &[
-            "learner",
-            "--listen",
-            "127.0.0.1:0",
-            "--config",
-            config.to_str().expect("utf-8"),
-        ],
+        &["learner", "--listen", "127.0.0.1:0", "--config", &config],
         &[("STRIDE_TOKEN", "right"), ("RUST_LOG", "warn")],
     );
     let url = format!(
@@ -282,8 +274,7 @@ impl Drop for TwoHosts {
 fn actors_on_another_host_train_a_learner_across_a_veth_link() {
     let hosts = TwoHosts::create();
     let dir = Scratch::new("two-hosts");
-    let config = dir.path().join("tiny.toml");
-    std::fs::write(&config, stride_e2e::TINY_CONFIG).expect("config written");
+    let config = dir.write("tiny.toml", stride_e2e::TINY_CONFIG);
     let token = "two-hosts";
     let env = [("STRIDE_TOKEN", token), ("RUST_LOG", "warn")];
     let in_ns = |ns: &str, args: &[&str]| -> Vec<String> {
@@ -298,7 +289,6 @@ fn actors_on_another_host_train_a_learner_across_a_veth_link() {
         let argv: Vec<&str> = argv.iter().map(String::as_str).collect();
         Process::start("ip", &argv, &env)
     };
-    let config = config.to_str().expect("utf-8");
     let mut learner = start(
         &hosts.learner_ns,
         &[
@@ -306,7 +296,7 @@ fn actors_on_another_host_train_a_learner_across_a_veth_link() {
             "--listen",
             "10.77.0.1:50051",
             "--config",
-            config,
+            &config,
             "--fragment-steps",
             "32",
         ],
@@ -384,10 +374,9 @@ fn actors_on_another_host_train_a_learner_across_a_veth_link() {
 #[test]
 fn stride_train_runs_a_small_job_to_completion() {
     let dir = Scratch::new("job");
-    let config = dir.path().join("tiny.toml");
     let budget = stride_e2e::TINY_CONFIG
         .replace("total_timesteps = 1_000_000_000", "total_timesteps = 2048");
-    std::fs::write(&config, budget).expect("config written");
+    let config = dir.write("tiny.toml", &budget);
     let out = dir.path().join("run");
     let started = std::time::Instant::now();
     let output = run_stride(
@@ -395,7 +384,7 @@ fn stride_train_runs_a_small_job_to_completion() {
         &[
             "train",
             "--config",
-            config.to_str().expect("utf-8"),
+            &config,
             "--actors",
             "2",
             "--fragment-steps",
@@ -425,12 +414,11 @@ fn stride_train_runs_a_small_job_to_completion() {
 /// `stride train --reproducible` on 6 env slots for 4 rounds of 32 steps, with `actors`
 /// actor processes of `6 / actors` slots each; returns the final bundle's bytes.
 fn reproducible_run(dir: &Scratch, seed: u64, actors: usize) -> Vec<u8> {
-    let config = dir.path().join(format!("six-{seed}-{actors}.toml"));
     let six = stride_e2e::TINY_CONFIG
         .replace("total_timesteps = 1_000_000_000", "total_timesteps = 768")
         .replace("num_envs = 4", "num_envs = 6")
         .replace("num_steps = 64", "num_steps = 32");
-    std::fs::write(&config, six).expect("config written");
+    let config = dir.write(&format!("six-{seed}-{actors}.toml"), &six);
     let out = dir.path().join(format!("run-{seed}-{actors}"));
     let envs = (6 / actors).to_string();
     let (actors, seed) = (actors.to_string(), seed.to_string());
@@ -440,7 +428,7 @@ fn reproducible_run(dir: &Scratch, seed: u64, actors: usize) -> Vec<u8> {
             "train",
             "--reproducible",
             "--config",
-            config.to_str().expect("utf-8"),
+            &config,
             "--seed",
             &seed,
             "--actors",
