@@ -30,6 +30,28 @@ impl Adam {
         }
     }
 
+    /// An optimiser that continues from saved state: `step` steps taken and the moment
+    /// estimates `m` and `v` (one per parameter), as [`steps`](Self::steps) and
+    /// [`moments`](Self::moments) report them.
+    pub fn from_state(
+        beta1: f32,
+        beta2: f32,
+        eps: f32,
+        step: u64,
+        m: Vec<f32>,
+        v: Vec<f32>,
+    ) -> Result<Self, Error> {
+        check_len("Adam second moments (one per first moment)", m.len(), v.len())?;
+        Ok(Self {
+            beta1,
+            beta2,
+            eps,
+            step,
+            m,
+            v,
+        })
+    }
+
     /// Number of steps taken.
     pub fn steps(&self) -> u64 {
         self.step
@@ -77,6 +99,22 @@ impl Adam {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_restored_optimiser_continues_exactly() {
+        let grads = [0.3f32, -1.2, 0.05];
+        let (mut a, mut pa) = (Adam::new(3, 0.9, 0.999, 1e-5), [1.0f32, 2.0, 3.0]);
+        a.step(&mut pa, &grads, 0.01).expect("step");
+        let (m, v) = a.moments();
+        let mut b = Adam::from_state(0.9, 0.999, 1e-5, a.steps(), m.to_vec(), v.to_vec())
+            .expect("state");
+        let mut pb = pa;
+        a.step(&mut pa, &grads, 0.01).expect("step");
+        b.step(&mut pb, &grads, 0.01).expect("step");
+        assert_eq!(pa, pb);
+        assert_eq!(a, b);
+        assert!(Adam::from_state(0.9, 0.999, 1e-5, 1, vec![0.0; 2], vec![0.0; 3]).is_err());
+    }
 
     /// Three steps on a small example against the textbook formula evaluated in f64.
     #[test]

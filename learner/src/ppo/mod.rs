@@ -14,4 +14,4 @@ pub mod update;
 
 pub use gae::{GaeInputs, compute_gae};
 pub use rollout::{Batch, Rollout, RolloutStep};
-pub use update::{PpoLearner, UpdateStats, explained_variance};
+pub use update::{OptimizerState, PpoLearner, UpdateStats, explained_variance};

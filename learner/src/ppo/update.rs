@@ -59,6 +59,22 @@ pub struct PpoLearner {
     updates: u64,
 }
 
+/// What a checkpoint keeps of a [`PpoLearner`] besides the policy, so that a resumed run
+/// updates exactly as the uninterrupted one would have.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OptimizerState {
+    /// Adam steps taken (its bias correction depends on it).
+    pub adam_steps: u64,
+    /// Adam's first moments, one per parameter.
+    pub adam_m: Vec<f32>,
+    /// Adam's second moments, one per parameter.
+    pub adam_v: Vec<f32>,
+    /// The minibatch-shuffling generator.
+    pub rng: PolicyRng,
+    /// Updates done.
+    pub updates: u64,
+}
+
 impl PpoLearner {
     /// A learner for `policy`; `seed` fixes the minibatch order, so the same seed, policy and
     /// batches give bit-identical updates.
@@ -77,6 +93,53 @@ impl PpoLearner {
             indices: Vec::new(),
             updates: 0,
         })
+    }
+
+    /// A learner that continues from `state` (saved by [`optimizer_state`](Self::optimizer_state)
+    /// together with `policy`).
+    pub fn restore(
+        policy: ActorCritic,
+        cfg: PpoConfig,
+        state: OptimizerState,
+    ) -> Result<Self, Error> {
+        cfg.validate(usize::MAX)?;
+        let n = policy.num_params();
+        if state.adam_m.len() != n {
+            return Err(Error::StateMismatch(format!(
+                "the optimiser state has {} moments, the policy {n} parameters",
+                state.adam_m.len()
+            )));
+        }
+        let adam = Adam::from_state(
+            ADAM_BETAS.0,
+            ADAM_BETAS.1,
+            cfg.adam_eps,
+            state.adam_steps,
+            state.adam_m,
+            state.adam_v,
+        )?;
+        Ok(Self {
+            adam,
+            policy,
+            cfg,
+            rng: state.rng,
+            scratch: LossScratch::default(),
+            grads: vec![0.0; n],
+            indices: Vec::new(),
+            updates: state.updates,
+        })
+    }
+
+    /// The optimiser state a checkpoint needs to continue this learner.
+    pub fn optimizer_state(&self) -> OptimizerState {
+        let (m, v) = self.adam.moments();
+        OptimizerState {
+            adam_steps: self.adam.steps(),
+            adam_m: m.to_vec(),
+            adam_v: v.to_vec(),
+            rng: self.rng.clone(),
+            updates: self.updates,
+        }
     }
 
     /// The current policy.

@@ -3,7 +3,7 @@
 //! [`PpoLearner::update`] when a batch is full and versions the result. Plain structs, no
 //! threads or clocks: the update thread in `worker` drives them.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::{BTreeMap, HashMap, VecDeque};
 
 use stride_common::config::TrainConfig;
 use stride_common::policy::{
@@ -12,7 +12,7 @@ use stride_common::policy::{
 use stride_common::rollout::Fragment;
 
 use crate::error::Error;
-use crate::ppo::{Batch, GaeInputs, PpoLearner, UpdateStats, compute_gae};
+use crate::ppo::{Batch, GaeInputs, OptimizerState, PpoLearner, UpdateStats, compute_gae};
 
 /// Reward scaling as SB3's `VecNormalize` (and [`stride_common::policy::RewardScaler`]) does
 /// it, with one discounted-return stream per (actor, env column) and one set of return
@@ -80,6 +80,17 @@ impl ReturnScaler {
         Ok(())
     }
 
+    /// Each (actor, column) stream's discounted return so far, by actor.
+    pub fn streams(&self) -> BTreeMap<u64, Vec<f64>> {
+        self.streams.iter().map(|(&k, v)| (k, v.clone())).collect()
+    }
+
+    /// Continues from saved statistics and streams.
+    pub fn restore(&mut self, rms: RunningMeanStd, streams: BTreeMap<u64, Vec<f64>>) {
+        self.rms = rms;
+        self.streams = streams.into_iter().collect();
+    }
+
     /// Forgets an actor's return streams (it left).
     pub fn forget(&mut self, actor: u64) {
         self.streams.remove(&actor);
@@ -101,6 +112,21 @@ pub enum Verdict {
         /// Learner version minus the fragment's.
         lag: u64,
     },
+}
+
+/// What a checkpoint keeps of a [`BatchAssembler`] between updates (when no batch is being
+/// filled): enough to continue training exactly where it stopped.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AssemblerState {
+    /// Policy, version and normalisation statistics.
+    pub bundle: PolicyBundle,
+    /// Adam, the shuffling generator and the update count.
+    pub optimizer: OptimizerState,
+    /// Env steps trained on.
+    pub env_steps: u64,
+    /// Reward scaling's discounted-return streams, by actor (reproducible rounds keep one
+    /// per env slot under the round's actor id).
+    pub return_streams: BTreeMap<u64, Vec<f64>>,
 }
 
 /// The learner's training state between fragments: policy and optimiser, observation
@@ -159,6 +185,65 @@ impl BatchAssembler {
             env_steps: 0,
             cache: PolicyCache::default(),
         })
+    }
+
+    /// An assembler that continues from a checkpoint's state. The state must fit `cfg`: the
+    /// same network shape and the same normalisation switches.
+    pub fn resume(
+        cfg: &TrainConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        max_lag: u64,
+        state: AssemblerState,
+    ) -> Result<Self, Error> {
+        let mut asm = Self::new(cfg, obs_dim, act_dim, max_lag)?;
+        let AssemblerState {
+            bundle,
+            optimizer,
+            env_steps,
+            return_streams,
+        } = state;
+        if bundle.policy.spec() != asm.learner.policy().spec() {
+            return Err(Error::StateMismatch(format!(
+                "the saved policy is {:?}, the config asks for {:?}",
+                bundle.policy.spec(),
+                asm.learner.policy().spec()
+            )));
+        }
+        if bundle.obs_norm.is_some() != asm.obs_norm.is_some()
+            || bundle.return_stats.is_some() != asm.rewards.is_some()
+        {
+            return Err(Error::StateMismatch(
+                "observation or reward normalisation is switched differently from the config"
+                    .into(),
+            ));
+        }
+        asm.learner = PpoLearner::restore(bundle.policy, cfg.ppo.clone(), optimizer)?;
+        if let (Some(norm), Some(saved)) = (asm.obs_norm.as_mut(), bundle.obs_norm) {
+            *norm = ObsNormalizer::from_stats(saved.stats().clone(), norm.clip(), norm.epsilon());
+        }
+        if let (Some(r), Some(stats)) = (asm.rewards.as_mut(), bundle.return_stats) {
+            r.restore(stats, return_streams);
+        }
+        asm.version = bundle.version;
+        asm.env_steps = env_steps;
+        asm.snapshots = VecDeque::from([(asm.version, asm.obs_norm.clone())]);
+        Ok(asm)
+    }
+
+    /// The state a checkpoint keeps. Meant for the moment after an update, when the batch is
+    /// empty; samples of a batch being filled are not part of it.
+    pub fn state(&self) -> AssemblerState {
+        AssemblerState {
+            bundle: self.bundle(),
+            optimizer: self.learner.optimizer_state(),
+            env_steps: self.env_steps,
+            return_streams: self
+                .rewards
+                .as_ref()
+                .map(ReturnScaler::streams)
+                .unwrap_or_default(),
+        }
     }
 
     /// The current policy version (updates done).
@@ -524,5 +609,32 @@ mod tests {
         assert!(stats.policy_loss.is_finite());
         assert!(asm.finished() && !asm.ready());
         assert_eq!(asm.bundle().version, 2);
+    }
+
+    #[test]
+    fn a_resumed_assembler_trains_exactly_like_the_uninterrupted_one() {
+        let cfg = config();
+        let mut a = BatchAssembler::new(&cfg, OD, AD, 0).expect("config");
+        for seed in 0..2 {
+            a.add(&fragment(1, 0, 2, 4, seed)).expect("valid");
+        }
+        a.update().expect("update");
+        let mut b = BatchAssembler::resume(&cfg, OD, AD, 0, a.state()).expect("resume");
+        assert_eq!(b.state(), a.state());
+        for asm in [&mut a, &mut b] {
+            for seed in 2..4 {
+                asm.add(&fragment(1, 1, 2, 4, seed)).expect("valid");
+            }
+            asm.update().expect("update");
+        }
+        assert_eq!(a.bundle(), b.bundle(), "weights, statistics and version");
+        assert_eq!(a.state(), b.state(), "optimiser, generator and streams too");
+
+        let mut other = cfg.clone();
+        other.policy.hidden_sizes = vec![4];
+        assert!(matches!(
+            BatchAssembler::resume(&other, OD, AD, 0, a.state()),
+            Err(Error::StateMismatch(_))
+        ));
     }
 }
