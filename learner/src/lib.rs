@@ -10,13 +10,21 @@
 //! - [`service`]: the gRPC learner service ([`service::run`], [`service::serve`],
 //!   [`service::LearnerConfig`]): registration, weights broadcast, rollout upload and
 //!   validation, batching on a dedicated update thread, status, auth, health and reflection.
+//! - [`runs`]: run directories: [`runs::RunDir`] (config, metric CSVs, TensorBoard events,
+//!   checkpoints), [`runs::Checkpoint`] (checksummed, atomic), resume, [`runs::load_policy`].
+//! - [`tfevents`]: TensorBoard event files: [`tfevents::EventWriter`] of scalar summaries
+//!   (TFRecord framing, masked CRC-32C, hand-encoded `Event` protobufs) and a checking reader.
+//! - [`plot`]: learning-curve PNGs of one or several run directories ([`plot::plot_runs`]).
 //! - [`error`]: [`Error`], the crate's one error type.
 //!
 //! The crate depends on `stride-common` and `stride-proto`, never on the actor.
 
 pub mod error;
 pub mod ppo;
+pub mod plot;
+pub mod runs;
 pub mod service;
+pub mod tfevents;
 pub mod trainer;
 pub mod walker_env;
 

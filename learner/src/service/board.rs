@@ -181,6 +181,25 @@ pub struct UpdateReport {
     pub seconds: f64,
 }
 
+/// The counters a checkpoint keeps so that a resumed learner reports the run as a whole:
+/// steps, updates, the recent episodes, update time, and the next actor id (so actors that
+/// join after a resume get fresh seed ranges).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Books {
+    /// Env steps trained on.
+    pub env_steps: u64,
+    /// Updates done.
+    pub updates: u64,
+    /// Episodes finished in the whole run.
+    pub episodes_total: u64,
+    /// The last [`EPISODE_WINDOW`] episodes' (return, length), oldest first.
+    pub recent_episodes: Vec<(f64, u32)>,
+    /// Seconds spent in updates.
+    pub update_seconds_total: f64,
+    /// The id the next actor to register gets.
+    pub next_actor_id: u64,
+}
+
 /// Everything status reports, and the per-actor state admission needs.
 #[derive(Debug)]
 pub struct Board {
@@ -287,6 +306,44 @@ impl Board {
     /// The current policy version.
     pub fn version(&self) -> u64 {
         self.version
+    }
+
+    /// The counters a checkpoint keeps.
+    pub fn books(&self) -> Books {
+        Books {
+            env_steps: self.env_steps,
+            updates: self.updates,
+            episodes_total: self.episodes.total,
+            recent_episodes: self.episodes.recent.iter().copied().collect(),
+            update_seconds_total: self.update_seconds_total,
+            next_actor_id: self.next_actor_id,
+        }
+    }
+
+    /// Continues the books of a resumed run at policy `version`.
+    pub fn restore(&mut self, books: &Books, version: u64) {
+        self.env_steps = books.env_steps;
+        self.updates = books.updates;
+        self.version = version;
+        self.episodes = EpisodeWindow {
+            recent: books
+                .recent_episodes
+                .iter()
+                .rev()
+                .take(EPISODE_WINDOW)
+                .rev()
+                .copied()
+                .collect(),
+            total: books.episodes_total,
+        };
+        self.update_seconds_total = books.update_seconds_total;
+        self.next_actor_id = self.next_actor_id.max(books.next_actor_id);
+    }
+
+    /// The mean return of the recent episodes, if any has finished.
+    pub fn recent_mean_return(&self) -> Option<f64> {
+        let n = self.episodes.recent.len();
+        (n > 0).then(|| self.episodes.recent.iter().map(|(r, _)| r).sum::<f64>() / n as f64)
     }
 
     /// Whether the step budget is used up.

@@ -1,0 +1,334 @@
+//! Run directories: what a training run keeps on disk, and the recorder that keeps it.
+//!
+//! ```text
+//! runs/<name>/
+//!   config.toml            the resolved training config
+//!   updates.csv            one row per update (losses, KL, SPS, recent return); see metrics
+//!   episodes.csv           one row per finished training episode
+//!   events.out.tfevents.*  the same curves for TensorBoard (one file per session)
+//!   checkpoints/
+//!     last.ckpt            after every update
+//!     best.ckpt            the update with the best mean return of the recent episodes
+//!     v000010.ckpt ...     every `checkpoint_every` updates, kept
+//! ```
+//!
+//! Layout:
+//! - [`checkpoint`]: [`Checkpoint`], its checksummed format, atomic writes, [`load_policy`].
+//! - [`metrics`]: the CSV files.
+//!
+//! Starting on a directory that holds a checkpoint resumes the run ([`RunDir::prepare`]):
+//! the newest good checkpoint is restored (a truncated or corrupt one is reported and the
+//! previous one used) and metric rows written after it are dropped.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use stride_common::config::TrainConfig;
+use stride_common::rollout::EpisodeSummary;
+use tracing::{info, warn};
+
+pub mod checkpoint;
+pub mod metrics;
+
+pub use checkpoint::{Checkpoint, Progress, load_policy};
+
+use crate::error::Error;
+use crate::service::batcher::AssemblerState;
+use crate::service::board::Books;
+use crate::tfevents::EventWriter;
+use metrics::{CsvLog, EPISODES_HEADER, UPDATES_HEADER, UpdateRow, field_u64};
+
+/// A run directory's paths.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RunDir {
+    root: PathBuf,
+}
+
+impl RunDir {
+    /// The run directory at `root` (nothing is created).
+    pub fn new(root: impl Into<PathBuf>) -> Self {
+        Self { root: root.into() }
+    }
+
+    /// The directory.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// The resolved training config.
+    pub fn config_path(&self) -> PathBuf {
+        self.root.join("config.toml")
+    }
+
+    /// The checkpoints folder.
+    pub fn checkpoints(&self) -> PathBuf {
+        self.root.join("checkpoints")
+    }
+
+    /// The checkpoint written after every update.
+    pub fn last_path(&self) -> PathBuf {
+        self.checkpoints().join("last.ckpt")
+    }
+
+    /// The checkpoint of the best recent mean return.
+    pub fn best_path(&self) -> PathBuf {
+        self.checkpoints().join("best.ckpt")
+    }
+
+    /// The periodic checkpoint of `version`.
+    pub fn periodic_path(&self, version: u64) -> PathBuf {
+        self.checkpoints().join(format!("v{version:06}.ckpt"))
+    }
+
+    /// Reads the saved config.
+    pub fn read_config(&self) -> Result<TrainConfig, Error> {
+        let path = self.config_path();
+        let text = std::fs::read_to_string(&path)
+            .map_err(Error::io(format!("reading {}", path.display())))?;
+        Ok(TrainConfig::from_toml_str(&text)?)
+    }
+
+    /// The newest checkpoint that reads back whole: `last`, else the periodic ones from the
+    /// newest down. Each unreadable one is logged with its reason; `Ok(None)` if there are
+    /// none at all, an error if there are some but none is good.
+    pub fn latest_checkpoint(&self) -> Result<Option<(PathBuf, Checkpoint)>, Error> {
+        let mut candidates = vec![self.last_path()];
+        let mut periodic: Vec<(u64, PathBuf)> = match std::fs::read_dir(self.checkpoints()) {
+            Ok(entries) => entries
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter_map(|p| {
+                    let name = p.file_name()?.to_str()?;
+                    let v = name.strip_prefix('v')?.strip_suffix(".ckpt")?.parse().ok()?;
+                    Some((v, p))
+                })
+                .collect(),
+            Err(_) => Vec::new(),
+        };
+        periodic.sort();
+        candidates.extend(periodic.into_iter().rev().map(|(_, p)| p));
+        let mut failures = Vec::new();
+        for path in candidates.into_iter().filter(|p| p.exists()) {
+            match Checkpoint::read(&path) {
+                Ok(c) => return Ok(Some((path, c))),
+                Err(e) => {
+                    warn!("skipping a bad checkpoint: {e}");
+                    failures.push(e.to_string());
+                }
+            }
+        }
+        if failures.is_empty() {
+            Ok(None)
+        } else {
+            Err(Error::BadCheckpoint {
+                path: self.checkpoints(),
+                reason: format!("no checkpoint reads back whole: {}", failures.join("; ")),
+            })
+        }
+    }
+
+    /// Gets the directory ready for a session of `cfg`: a fresh run (directories created,
+    /// config written) or, if a checkpoint is there, the run to resume, whose saved config
+    /// must equal `cfg` apart from `total_timesteps` (a run may be extended).
+    pub fn prepare(&self, cfg: &TrainConfig) -> Result<Option<Checkpoint>, Error> {
+        let ckpts = self.checkpoints();
+        std::fs::create_dir_all(&ckpts)
+            .map_err(Error::io(format!("creating {}", ckpts.display())))?;
+        let resumed = self.latest_checkpoint()?;
+        if let Some((path, checkpoint)) = resumed {
+            let mut saved = self.read_config()?;
+            saved.total_timesteps = cfg.total_timesteps;
+            if &saved != cfg {
+                return Err(Error::StateMismatch(format!(
+                    "{} holds a run with another config ({}); resume it with that config, \
+                     or start a new run in another directory",
+                    self.root.display(),
+                    self.config_path().display()
+                )));
+            }
+            info!(
+                path = %path.display(),
+                version = checkpoint.version(),
+                env_steps = checkpoint.state.env_steps,
+                "resuming the run"
+            );
+            self.write_config(cfg)?;
+            return Ok(Some(checkpoint));
+        }
+        self.write_config(cfg)?;
+        Ok(None)
+    }
+
+    fn write_config(&self, cfg: &TrainConfig) -> Result<(), Error> {
+        let text = toml::to_string(cfg)
+            .map_err(|e| Error::StateMismatch(format!("cannot write the config: {e}")))?;
+        checkpoint::write_atomically(&self.config_path(), text.as_bytes())
+    }
+}
+
+/// What the update thread knows after an update, for the run directory.
+#[derive(Clone, Debug)]
+pub struct UpdateRecord {
+    /// The training state after the update.
+    pub state: AssemblerState,
+    /// The status counters after it.
+    pub books: Books,
+    /// The update's statistics.
+    pub stats: crate::ppo::UpdateStats,
+    /// Env steps per second over the status window.
+    pub sps: f64,
+    /// Mean return and length of the recent episodes.
+    pub recent: Option<(f64, f64)>,
+    /// Connected actors.
+    pub actors: usize,
+}
+
+/// Writes a run's metrics and checkpoints as training goes; owned by the update thread.
+pub struct Recorder {
+    dir: RunDir,
+    updates: CsvLog,
+    episodes: CsvLog,
+    events: Option<EventWriter>,
+    checkpoint_every: u64,
+    progress: Progress,
+    wall_before: f64,
+    session_started: Instant,
+}
+
+impl Recorder {
+    /// Opens the metric files of a [`RunDir::prepare`]d directory for a session that starts
+    /// from `resumed` (or from scratch), keeping only rows up to the restored version.
+    pub fn open(
+        dir: RunDir,
+        resumed: Option<&Checkpoint>,
+        checkpoint_every: u64,
+    ) -> Result<Self, Error> {
+        let version = resumed.map_or(0, Checkpoint::version);
+        let updates = CsvLog::open(&dir.root.join("updates.csv"), UPDATES_HEADER, |l| {
+            field_u64(l, 0).is_some_and(|v| v <= version)
+        })?;
+        // An episode booked at version v was trained on by update v + 1.
+        let episodes = CsvLog::open(&dir.root.join("episodes.csv"), EPISODES_HEADER, |l| {
+            field_u64(l, 1).is_some_and(|v| v < version)
+        })?;
+        let events = match EventWriter::create(dir.root()) {
+            Ok(w) => Some(w),
+            Err(e) => {
+                warn!("no TensorBoard events for this session: {e}");
+                None
+            }
+        };
+        let mut progress = resumed.map(|c| c.progress.clone()).unwrap_or_default();
+        if resumed.is_some() {
+            progress.generation += 1;
+        }
+        Ok(Self {
+            dir,
+            updates,
+            episodes,
+            events,
+            checkpoint_every: checkpoint_every.max(1),
+            wall_before: progress.wall_seconds,
+            progress,
+            session_started: Instant::now(),
+        })
+    }
+
+    /// The run's progress (its generation counts this session).
+    pub fn progress(&self) -> &Progress {
+        &self.progress
+    }
+
+    /// Books finished episodes.
+    pub fn episodes(&mut self, env_steps: u64, version: u64, actor: u64, eps: &[EpisodeSummary]) {
+        for e in eps {
+            let line = metrics::episode_line(env_steps, version, actor, e);
+            if let Err(e) = self.episodes.row(&line) {
+                warn!("{e}");
+            }
+        }
+    }
+
+    /// Records an update: the metric rows, TensorBoard scalars, and the checkpoints (`last`
+    /// always, `best` when the recent mean return improved, a periodic one every
+    /// `checkpoint_every` updates). Checkpoint failures are returned; the caller decides.
+    pub fn update(&mut self, r: UpdateRecord) -> Result<(), Error> {
+        let version = r.state.bundle.version;
+        self.progress.wall_seconds =
+            self.wall_before + self.session_started.elapsed().as_secs_f64();
+        let row = UpdateRow {
+            version,
+            env_steps: r.state.env_steps,
+            wall_seconds: self.progress.wall_seconds,
+            sps: r.sps,
+            stats: r.stats,
+            episodes: r.books.episodes_total,
+            recent: r.recent,
+        };
+        let logged = self
+            .updates
+            .row(&metrics::update_line(&row))
+            .and_then(|()| self.updates.flush())
+            .and_then(|()| self.episodes.flush());
+        if let Err(e) = logged {
+            warn!("{e}");
+        }
+        self.scalars(&row, r.actors);
+
+        let improved = match (r.recent, self.progress.best_mean_return) {
+            (Some((mean, _)), Some(best)) => mean > best,
+            (Some(_), None) => true,
+            (None, _) => false,
+        };
+        if improved {
+            self.progress.best_mean_return = r.recent.map(|(m, _)| m);
+        }
+        let checkpoint = Checkpoint {
+            state: r.state,
+            books: r.books,
+            progress: self.progress.clone(),
+        };
+        let bytes = checkpoint.to_bytes()?;
+        checkpoint::write_atomically(&self.dir.last_path(), &bytes)?;
+        if improved {
+            checkpoint::write_atomically(&self.dir.best_path(), &bytes)?;
+        }
+        if version % self.checkpoint_every == 0 {
+            checkpoint::write_atomically(&self.dir.periodic_path(version), &bytes)?;
+        }
+        Ok(())
+    }
+
+    fn scalars(&mut self, row: &UpdateRow, actors: usize) {
+        let Some(events) = self.events.as_mut() else {
+            return;
+        };
+        let s = &row.stats;
+        let mut values: Vec<(&str, f32)> = vec![
+            ("charts/SPS", row.sps as f32),
+            ("charts/learning_rate", s.learning_rate),
+            ("losses/policy_loss", s.policy_loss),
+            ("losses/value_loss", s.value_loss),
+            ("losses/entropy", s.entropy),
+            ("losses/approx_kl", s.approx_kl),
+            ("losses/clipfrac", s.clipfrac),
+            ("losses/explained_variance", s.explained_variance),
+            ("losses/grad_norm", s.grad_norm),
+            ("system/policy_version", row.version as f32),
+            ("system/actors", actors as f32),
+        ];
+        if let Some((ret, len)) = row.recent {
+            values.push(("charts/episodic_return", ret as f32));
+            values.push(("charts/episodic_length", len as f32));
+        }
+        let step = i64::try_from(row.env_steps).unwrap_or(i64::MAX);
+        let wall = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64());
+        if let Err(e) = events
+            .scalars(step, wall, &values)
+            .and_then(|()| events.flush())
+        {
+            warn!("writing TensorBoard events: {e}");
+        }
+    }
+}
