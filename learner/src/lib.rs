@@ -20,8 +20,8 @@
 //! The crate depends on `stride-common` and `stride-proto`, never on the actor.
 
 pub mod error;
-pub mod ppo;
 pub mod plot;
+pub mod ppo;
 pub mod runs;
 pub mod service;
 pub mod tfevents;

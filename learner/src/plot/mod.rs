@@ -1,0 +1,561 @@
+//! Learning-curve plots of run directories as PNG files, drawn with tiny-skia and
+//! stride-common's bitmap text (no plotting crate, no system fonts).
+//!
+//! A run directory holds `updates.csv` (one row per PPO update) and `episodes.csv` (one row
+//! per finished training episode); [`series`] reads them. [`plot_runs`] writes `return.png`
+//! (episode returns and their 50-episode moving average, with the 300 "solved" line),
+//! `entropy.png`, `clipfrac.png`, `approx_kl.png` and `losses.png` (policy and value loss in
+//! two panels), all against env steps. With several runs each run is a faint line and the
+//! mean ± one standard deviation across runs is drawn over the env steps that all runs cover.
+
+mod chart;
+pub mod series;
+
+use std::error::Error as StdError;
+use std::path::{Path, PathBuf};
+
+use chart::{Figure, HLine, Layer, Mark, Panel, Rgb, alpha, rgb};
+use series::{Band, EpisodeRow, Series, UpdateRow, band, moving_average};
+use tiny_skia::Color;
+
+/// Episodes in the moving average of the return plot.
+pub const RETURN_WINDOW: usize = 50;
+/// The return at which BipedalWalker-v3 counts as solved.
+pub const SOLVED_RETURN: f64 = 300.0;
+/// Grid points of the mean ± std band across runs.
+const BAND_POINTS: usize = 200;
+/// Image size of the single-panel plots.
+const SIZE: (u32, u32) = (800, 500);
+/// Image size of the two-panel loss plot.
+const LOSSES_SIZE: (u32, u32) = (800, 600);
+
+/// Errors from reading run directories and writing plots.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    /// No run directory was given.
+    #[error("no run directories to plot")]
+    NoRuns,
+    /// A run directory lacks one of its CSV files.
+    #[error("{path} not found: a run directory holds updates.csv and episodes.csv")]
+    Missing {
+        /// The file looked for.
+        path: PathBuf,
+    },
+    /// A file or directory could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or directory.
+        path: PathBuf,
+        /// The cause.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A CSV line that does not parse.
+    #[error("{path}:{line}: {what}")]
+    BadLine {
+        /// The CSV file.
+        path: PathBuf,
+        /// Line number, from 1 (the header).
+        line: usize,
+        /// What is wrong with it.
+        what: String,
+    },
+    /// A CSV file with a header but no rows.
+    #[error("{path} has no rows: {what}")]
+    NoData {
+        /// The CSV file.
+        path: PathBuf,
+        /// Which data is missing.
+        what: &'static str,
+    },
+    /// An image could not be drawn or encoded.
+    #[error("drawing {path}: {source}")]
+    Draw {
+        /// The PNG being written.
+        path: PathBuf,
+        /// The cause.
+        #[source]
+        source: Box<dyn StdError + Send + Sync>,
+    },
+}
+
+/// One run directory's data.
+struct Run {
+    name: String,
+    updates: Vec<UpdateRow>,
+    episodes: Vec<EpisodeRow>,
+}
+
+fn load_run(dir: &Path) -> Result<Run, PlotError> {
+    let updates_path = dir.join("updates.csv");
+    let episodes_path = dir.join("episodes.csv");
+    let updates = series::read_updates(&updates_path)?;
+    if updates.is_empty() {
+        return Err(PlotError::NoData {
+            path: updates_path,
+            what: "the run has not finished a PPO update yet",
+        });
+    }
+    let episodes = series::read_episodes(&episodes_path)?;
+    if episodes.is_empty() {
+        return Err(PlotError::NoData {
+            path: episodes_path,
+            what: "no training episode has ended yet",
+        });
+    }
+    let name = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| dir.display().to_string());
+    Ok(Run {
+        name,
+        updates,
+        episodes,
+    })
+}
+
+/// Reads every run directory in `runs` and writes the learning-curve PNGs into `out`
+/// (created if needed), returning their paths: `return.png`, `entropy.png`, `clipfrac.png`,
+/// `approx_kl.png` and `losses.png`.
+pub fn plot_runs(runs: &[PathBuf], out: &Path) -> Result<Vec<PathBuf>, PlotError> {
+    if runs.is_empty() {
+        return Err(PlotError::NoRuns);
+    }
+    let runs: Vec<Run> = runs.iter().map(|r| load_run(r)).collect::<Result<_, _>>()?;
+    std::fs::create_dir_all(out).map_err(|source| PlotError::Io {
+        path: out.to_path_buf(),
+        source,
+    })?;
+    let figures = [
+        ("return.png", return_figure(&runs)),
+        (
+            "entropy.png",
+            metric_figure(&runs, "Policy entropy", "entropy", |u| u.entropy),
+        ),
+        (
+            "clipfrac.png",
+            metric_figure(&runs, "Clip fraction", "clip fraction", |u| u.clipfrac),
+        ),
+        (
+            "approx_kl.png",
+            metric_figure(&runs, "Approximate KL divergence", "approx KL", |u| {
+                u.approx_kl
+            }),
+        ),
+        ("losses.png", losses_figure(&runs)),
+    ];
+    let mut written = Vec::with_capacity(figures.len());
+    for (name, figure) in figures {
+        let path = out.join(name);
+        write_png(&figure, &path)?;
+        written.push(path);
+    }
+    Ok(written)
+}
+
+fn write_png(figure: &Figure, path: &Path) -> Result<(), PlotError> {
+    let draw = |source: Box<dyn StdError + Send + Sync>| PlotError::Draw {
+        path: path.to_path_buf(),
+        source,
+    };
+    let pixmap = chart::render(figure).ok_or_else(|| draw("the image is too small".into()))?;
+    let png = pixmap.encode_png().map_err(|e| draw(Box::new(e)))?;
+    std::fs::write(path, png).map_err(|source| PlotError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Colours of the runs (matplotlib's tab10).
+const PALETTE: [Rgb; 10] = [
+    [31, 119, 180],
+    [255, 127, 14],
+    [44, 160, 44],
+    [214, 39, 40],
+    [148, 103, 189],
+    [140, 86, 75],
+    [227, 119, 194],
+    [127, 127, 127],
+    [188, 189, 34],
+    [23, 190, 207],
+];
+const MEAN: Rgb = [25, 25, 25];
+const SOLVED: Rgb = [200, 30, 30];
+
+fn colour(i: usize) -> Color {
+    rgb(PALETTE[i % PALETTE.len()])
+}
+
+/// The subtitle naming what is drawn.
+fn subtitle(runs: &[Run], what: &str) -> String {
+    match runs {
+        [run] => format!("run {} ({what})", run.name),
+        _ => format!("{} runs: {what}, mean +/- std across runs", runs.len()),
+    }
+}
+
+/// Layers and legend entries for one series per run: a bold line for a single run; faint
+/// per-run lines, the mean and the ± std band for several.
+fn run_layers(runs: &[Run], series: &[Series], single: Color) -> (Vec<Layer>, Vec<(String, Mark)>) {
+    let mut layers = Vec::new();
+    let mut legend = Vec::new();
+    if let ([run], [s]) = (runs, series) {
+        layers.push(Layer::Line {
+            x: s.x.clone(),
+            y: s.y.clone(),
+            color: single,
+            width: 2.0,
+        });
+        legend.push((
+            run.name.clone(),
+            Mark::Line {
+                color: single,
+                width: 2.0,
+            },
+        ));
+        return (layers, legend);
+    }
+    for (i, (run, s)) in runs.iter().zip(series).enumerate() {
+        let color = alpha(colour(i), 0.55);
+        layers.push(Layer::Line {
+            x: s.x.clone(),
+            y: s.y.clone(),
+            color,
+            width: 1.2,
+        });
+        legend.push((legend_name(&run.name), Mark::Line { color, width: 1.5 }));
+    }
+    let refs: Vec<&Series> = series.iter().filter(|s| !s.is_empty()).collect();
+    if let Some(Band { x, mean, std }) = band(&refs, BAND_POINTS) {
+        let band_colour = alpha(rgb([60, 60, 90]), 0.2);
+        layers.push(Layer::Band {
+            x: x.clone(),
+            lo: mean.iter().zip(&std).map(|(m, s)| m - s).collect(),
+            hi: mean.iter().zip(&std).map(|(m, s)| m + s).collect(),
+            color: band_colour,
+        });
+        layers.push(Layer::Line {
+            x,
+            y: mean,
+            color: rgb(MEAN),
+            width: 2.5,
+        });
+        legend.push((
+            format!("mean of {} runs", refs.len()),
+            Mark::Line {
+                color: rgb(MEAN),
+                width: 2.5,
+            },
+        ));
+        legend.push(("+/- 1 std".to_string(), Mark::Patch(band_colour)));
+    }
+    (layers, legend)
+}
+
+/// Run names in the legend are cut to 24 characters.
+fn legend_name(name: &str) -> String {
+    if name.chars().count() <= 24 {
+        name.to_string()
+    } else {
+        let head: String = name.chars().take(22).collect();
+        format!("{head}..")
+    }
+}
+
+fn return_figure(runs: &[Run]) -> Figure {
+    let averaged: Vec<Series> = runs
+        .iter()
+        .map(|run| {
+            let returns: Vec<f64> = run.episodes.iter().map(|e| e.ret).collect();
+            let ma = moving_average(&returns, RETURN_WINDOW);
+            Series::from_points(
+                run.episodes
+                    .iter()
+                    .zip(ma)
+                    .map(|(e, m)| (e.env_steps as f64, m)),
+            )
+        })
+        .collect();
+    let (layers, legend) = if runs.len() == 1 {
+        let raw = Series::from_points(runs[0].episodes.iter().map(|e| (e.env_steps as f64, e.ret)));
+        let dot = alpha(colour(0), 0.3);
+        let bold = rgb([15, 60, 130]);
+        let layers = vec![
+            Layer::Points {
+                x: raw.x,
+                y: raw.y,
+                color: dot,
+                radius: 1.6,
+            },
+            Layer::Line {
+                x: averaged[0].x.clone(),
+                y: averaged[0].y.clone(),
+                color: bold,
+                width: 2.5,
+            },
+        ];
+        let legend = vec![
+            (
+                "episode return".to_string(),
+                Mark::Point(alpha(colour(0), 0.6)),
+            ),
+            (
+                format!("mean of last {RETURN_WINDOW}"),
+                Mark::Line {
+                    color: bold,
+                    width: 2.5,
+                },
+            ),
+        ];
+        (layers, legend)
+    } else {
+        run_layers(runs, &averaged, colour(0))
+    };
+    Figure {
+        width: SIZE.0,
+        height: SIZE.1,
+        title: "Episodic return".to_string(),
+        subtitle: subtitle(runs, &format!("{RETURN_WINDOW}-episode moving average")),
+        x_label: "env steps".to_string(),
+        panels: vec![Panel {
+            y_label: "episodic return".to_string(),
+            layers,
+            hlines: vec![HLine {
+                y: SOLVED_RETURN,
+                color: rgb(SOLVED),
+                label: format!("solved {SOLVED_RETURN}"),
+            }],
+        }],
+        legend,
+    }
+}
+
+/// One series per run of an `updates.csv` column against env steps.
+fn update_series(runs: &[Run], value: fn(&UpdateRow) -> f64) -> Vec<Series> {
+    runs.iter()
+        .map(|run| Series::from_points(run.updates.iter().map(|u| (u.env_steps as f64, value(u)))))
+        .collect()
+}
+
+fn metric_figure(runs: &[Run], title: &str, y_label: &str, value: fn(&UpdateRow) -> f64) -> Figure {
+    let (layers, legend) = run_layers(runs, &update_series(runs, value), colour(0));
+    Figure {
+        width: SIZE.0,
+        height: SIZE.1,
+        title: title.to_string(),
+        subtitle: subtitle(runs, "one value per PPO update"),
+        x_label: "env steps".to_string(),
+        panels: vec![Panel {
+            y_label: y_label.to_string(),
+            layers,
+            hlines: Vec::new(),
+        }],
+        legend,
+    }
+}
+
+fn losses_figure(runs: &[Run]) -> Figure {
+    let (policy, legend) = run_layers(runs, &update_series(runs, |u| u.policy_loss), colour(0));
+    let (value, _) = run_layers(runs, &update_series(runs, |u| u.value_loss), colour(0));
+    Figure {
+        width: LOSSES_SIZE.0,
+        height: LOSSES_SIZE.1,
+        title: "Losses".to_string(),
+        subtitle: subtitle(runs, "one value per PPO update"),
+        x_label: "env steps".to_string(),
+        panels: vec![
+            Panel {
+                y_label: "policy loss".to_string(),
+                layers: policy,
+                hlines: Vec::new(),
+            },
+            Panel {
+                y_label: "value loss".to_string(),
+                layers: value,
+                hlines: Vec::new(),
+            },
+        ],
+        legend,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::fmt::Write as _;
+
+    const UPDATES_HEADER: &str = "version,env_steps,wall_seconds,sps,policy_loss,value_loss,entropy,approx_kl,clipfrac,explained_variance,learning_rate,clip_range,grad_norm,episodes,mean_return,mean_length";
+    const EPISODES_HEADER: &str = "env_steps,version,actor_id,seed,return,length,outcome";
+
+    /// A fake run: `updates` PPO updates of 4096 steps and 3 episodes per update whose
+    /// returns climb from −100 towards 300; `shift` makes runs differ.
+    fn fake_run(dir: &Path, updates: u64, shift: f64) {
+        std::fs::create_dir_all(dir).expect("dir");
+        let mut u = format!("{UPDATES_HEADER}\n");
+        let mut e = format!("{EPISODES_HEADER}\n");
+        for v in 1..=updates {
+            let steps = v * 4096;
+            let t = v as f64 / updates as f64;
+            let mean = if v == 1 {
+                String::new()
+            } else {
+                format!("{}", -100.0 + 300.0 * t)
+            };
+            let kl = if v == 3 {
+                "NaN".to_string()
+            } else {
+                format!("{}", 0.01 * (1.0 + shift) * (1.0 - t))
+            };
+            writeln!(
+                u,
+                "{v},{steps},{},{},{},{},{},{kl},{},0.5,0.0003,0.2,0.9,{},{mean},{}",
+                v as f64 * 0.3,
+                13000.0,
+                -0.01 + 0.005 * shift * t,
+                100.0 * (1.0 - t) + shift,
+                5.7 - 2.0 * t - shift,
+                0.2 * (1.0 - t),
+                v * 3,
+                500.0 * t,
+            )
+            .expect("fmt");
+            for k in 0..3u64 {
+                let ret = -100.0 + 400.0 * t * t + shift * 20.0 + (k as f64 - 1.0) * 15.0;
+                let outcome = ["fell", "time_limit", "finished"][k as usize];
+                writeln!(
+                    e,
+                    "{steps},{v},{k},{},{ret},{},{outcome}",
+                    v * 3 + k,
+                    100 + v
+                )
+                .expect("fmt");
+            }
+        }
+        std::fs::write(dir.join("updates.csv"), u).expect("write");
+        std::fs::write(dir.join("episodes.csv"), e).expect("write");
+    }
+
+    fn temp_dir(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("stride-plot-{name}-{}", std::process::id()));
+        std::fs::remove_dir_all(&dir).ok();
+        dir
+    }
+
+    /// Decodes a PNG and checks its size and that it has real content: many non-white pixels
+    /// in several colours.
+    fn check_png(path: &Path, size: (u32, u32)) {
+        let pixmap = tiny_skia::Pixmap::load_png(path).expect("decodes");
+        assert_eq!(
+            (pixmap.width(), pixmap.height()),
+            size,
+            "{}",
+            path.display()
+        );
+        let inked = pixmap
+            .pixels()
+            .iter()
+            .filter(|p| (p.red(), p.green(), p.blue()) != (255, 255, 255))
+            .count();
+        assert!(
+            inked > 3000,
+            "{}: only {inked} non-white pixels",
+            path.display()
+        );
+        let mut colours: Vec<[u8; 3]> = pixmap
+            .pixels()
+            .iter()
+            .map(|p| [p.red(), p.green(), p.blue()])
+            .collect();
+        colours.sort_unstable();
+        colours.dedup();
+        assert!(
+            colours.len() > 20,
+            "{}: {} colours",
+            path.display(),
+            colours.len()
+        );
+    }
+
+    #[test]
+    fn one_and_two_runs_give_five_decodable_pngs() {
+        let root = temp_dir("e2e");
+        let (a, b) = (root.join("seed1"), root.join("seed2"));
+        fake_run(&a, 40, 0.0);
+        fake_run(&b, 30, 0.5);
+        for (runs, out) in [
+            (vec![a.clone()], root.join("one")),
+            (vec![a, b], root.join("two")),
+        ] {
+            let written = plot_runs(&runs, &out).expect("plots");
+            let names: Vec<String> = written
+                .iter()
+                .map(|p| p.file_name().expect("name").to_string_lossy().into_owned())
+                .collect();
+            assert_eq!(
+                names,
+                [
+                    "return.png",
+                    "entropy.png",
+                    "clipfrac.png",
+                    "approx_kl.png",
+                    "losses.png"
+                ]
+            );
+            for path in &written {
+                assert!(path.starts_with(&out));
+                let size = if path.ends_with("losses.png") {
+                    LOSSES_SIZE
+                } else {
+                    SIZE
+                };
+                check_png(path, size);
+            }
+        }
+        std::fs::remove_dir_all(&root).ok();
+    }
+
+    #[test]
+    fn the_two_run_return_plot_shows_the_band() {
+        let root = temp_dir("band");
+        let (a, b) = (root.join("a"), root.join("b"));
+        fake_run(&a, 20, 0.0);
+        fake_run(&b, 20, 3.0);
+        let runs = [load_run(&a).expect("a"), load_run(&b).expect("b")];
+        let figure = return_figure(&runs);
+        let layers = &figure.panels[0].layers;
+        assert!(layers.iter().any(|l| matches!(l, Layer::Band { .. })));
+        // Two faint run lines, the band and the mean line.
+        assert_eq!(layers.len(), 4);
+        let labels: Vec<&str> = figure.legend.iter().map(|(l, _)| l.as_str()).collect();
+        assert_eq!(labels, ["a", "b", "mean of 2 runs", "+/- 1 std"]);
+        assert_eq!(figure.panels[0].hlines[0].label, "solved 300");
+        std::fs::remove_dir_all(&root).ok();
+    }
+
+    #[test]
+    fn missing_and_empty_runs_are_explained() {
+        let root = temp_dir("errors");
+        let err = plot_runs(&[root.join("nope")], &root.join("out")).expect_err("missing");
+        assert!(matches!(err, PlotError::Missing { .. }), "{err}");
+        assert!(err.to_string().contains("updates.csv"), "{err}");
+        let empty = root.join("empty");
+        fake_run(&empty, 2, 0.0);
+        std::fs::write(empty.join("episodes.csv"), format!("{EPISODES_HEADER}\n")).expect("write");
+        let err = plot_runs(&[empty.clone()], &root.join("out")).expect_err("no episodes");
+        assert!(matches!(err, PlotError::NoData { .. }), "{err}");
+        assert!(
+            err.to_string().contains("episodes.csv")
+                && err.to_string().contains("no training episode"),
+            "{err}"
+        );
+        std::fs::write(empty.join("updates.csv"), format!("{UPDATES_HEADER}\n")).expect("write");
+        let err = plot_runs(&[empty], &root.join("out")).expect_err("no updates");
+        assert!(err.to_string().contains("updates.csv has no rows"), "{err}");
+        assert!(matches!(plot_runs(&[], &root), Err(PlotError::NoRuns)));
+        assert!(
+            !root.join("out").exists(),
+            "nothing is written when a run is unreadable"
+        );
+        std::fs::remove_dir_all(&root).ok();
+    }
+}
