@@ -13,7 +13,7 @@ use clap::Args;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use stride_common::env::WalkerConfig;
-use stride_common::policy::PolicyBundle;
+use stride_learner::runs::{RunDir, load_policy};
 use stride_learner::trainer::evaluate;
 use stride_learner::walker_env::WalkerVecEnv;
 use stride_proto::pb;
@@ -35,9 +35,10 @@ pub struct TrainArgs {
     /// Env copies per actor (default: the config's num_envs shared among the actors).
     #[arg(long)]
     pub envs_per_actor: Option<usize>,
-    /// Output folder for config.toml and final.bundle; default runs/<env>-seed<S>-<unix time>.
-    #[arg(long)]
-    pub out: Option<PathBuf>,
+    /// Name of the run: it is kept in runs/<NAME> (default: <env>-seed<S>-<unix time>).
+    /// A run of that name that has a checkpoint is resumed.
+    #[arg(long, conflicts_with_all = ["run_dir", "resume"])]
+    pub name: Option<String>,
     /// Episodes of the final evaluation (mean action, frozen normalisation); 0 skips it.
     #[arg(long, default_value_t = 100)]
     pub eval_episodes: usize,
@@ -61,26 +62,35 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
     let envs = args
         .envs_per_actor
         .unwrap_or_else(|| train.num_envs.div_ceil(actors).max(1));
-    let out = args.out.clone().unwrap_or_else(|| {
-        let secs = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_secs());
-        PathBuf::from("runs").join(format!("{}-seed{}-{secs}", train.env_id, train.seed))
-    });
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let config_text = toml::to_string(&train).context("serialising the config")?;
-    std::fs::write(out.join("config.toml"), config_text)
-        .with_context(|| format!("writing {}", out.join("config.toml").display()))?;
-    let checkpoint = args
-        .run
-        .checkpoint
-        .clone()
-        .unwrap_or_else(|| out.join("final.bundle"));
+    let mut run = args.run.clone();
+    let out = match run.run_dir()? {
+        Some(dir) => dir,
+        None => {
+            let name = args.name.clone().unwrap_or_else(|| {
+                let secs = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_secs());
+                format!("{}-seed{}-{secs}", train.env_id, train.seed)
+            });
+            if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
+                bail!("--name must be a plain folder name, got {name:?}");
+            }
+            PathBuf::from("runs").join(name)
+        }
+    };
+    if let Some(dir) = run.resume.take() {
+        // The learner's config below must be the one resolved above: the saved one.
+        run.config
+            .get_or_insert_with(|| RunDir::new(dir).config_path());
+    }
+    run.run_dir = Some(out.clone());
+    // Refuse a mismatched or unreadable run directory before any process starts.
+    RunDir::new(&out)
+        .prepare(&train)
+        .with_context(|| format!("opening the run directory {}", out.display()))?;
 
     let token = random_token()?;
     let listen = "127.0.0.1:0".parse().context("loopback address")?;
-    let mut run = args.run.clone();
-    run.checkpoint = Some(checkpoint.clone());
     if !args.asynchronous {
         // Synchronous rounds: one fragment of a whole rollout per env and version.
         run.reproducible = true;
@@ -150,10 +160,9 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
         println!("{}", time_split(status, &summaries, wall, actors));
     }
 
-    if args.eval_episodes > 0 && checkpoint.exists() {
-        let bytes = std::fs::read(&checkpoint)
-            .with_context(|| format!("reading {}", checkpoint.display()))?;
-        let bundle = PolicyBundle::from_bytes(&bytes).context("decoding the final bundle")?;
+    println!("run directory: {}", out.display());
+    if args.eval_episodes > 0 && RunDir::new(&out).last_path().exists() {
+        let bundle = load_policy(&out).context("reading the final checkpoint")?;
         let walker = if train.env_id.contains("Hardcore") {
             WalkerConfig::hardcore()
         } else {
@@ -194,7 +203,19 @@ async fn follow(
     learner: &mut tokio::task::JoinHandle<anyhow::Result<()>>,
     shutdown: &CancellationToken,
 ) -> anyhow::Result<()> {
-    let mut client = status_cmd::connect(url, token, None).await?;
+    let mut client = match status_cmd::connect(url, token, None).await {
+        Ok(client) => client,
+        // The learner failing at start-up (a bad run directory, say) closes its port: its
+        // own error is the one to report.
+        Err(e) if learner.is_finished() => {
+            return match learner.await {
+                Ok(Ok(())) => Err(e),
+                Ok(Err(learner_error)) => Err(learner_error.context("the learner failed")),
+                Err(panic) => bail!("the learner task panicked: {panic}"),
+            };
+        }
+        Err(e) => return Err(e),
+    };
     let started = Instant::now();
     let mut ticker = tokio::time::interval(Duration::from_secs(2));
     loop {

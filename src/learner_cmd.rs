@@ -3,9 +3,10 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
-use anyhow::Context;
+use anyhow::{Context, bail};
 use clap::Args;
 use stride_common::config::TrainConfig;
+use stride_learner::runs::RunDir;
 use stride_learner::service::{LearnerConfig, TlsPaths};
 use tokio_util::sync::CancellationToken;
 
@@ -54,9 +55,18 @@ pub struct RunArgs {
     /// Steps per env in one rollout fragment.
     #[arg(long, default_value_t = 256)]
     pub fragment_steps: u32,
-    /// Write the newest policy bundle here after every update.
+    /// Run directory for the config, metrics (updates.csv, episodes.csv, TensorBoard events)
+    /// and checkpoints. If it already holds a checkpoint of this config, the run resumes
+    /// from it (so a restarted learner never loses a run).
+    #[arg(long, conflicts_with = "resume")]
+    pub run_dir: Option<PathBuf>,
+    /// Resume the run in this directory: like --run-dir, but the directory must hold a
+    /// checkpoint, and its saved config is used unless --config is given.
     #[arg(long)]
-    pub checkpoint: Option<PathBuf>,
+    pub resume: Option<PathBuf>,
+    /// Keep a checkpoint every this many updates, besides `last` (every update) and `best`.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
+    pub checkpoint_every: u64,
     /// Synchronous, reproducible rounds: the learner hands each actor env slots (the config's
     /// num_envs in all), waits for every slot's fragment and trains on them in slot order,
     /// so the same config and seed give bit-identical weights however many actors run it.
@@ -68,12 +78,25 @@ pub struct RunArgs {
 impl RunArgs {
     /// The training config: the file (or the embedded preset) with the overrides applied.
     pub fn train_config(&self) -> anyhow::Result<TrainConfig> {
-        let text = match &self.config {
+        let saved = self
+            .resume
+            .as_ref()
+            .map(|dir| RunDir::new(dir).config_path());
+        if let (Some(dir), Some(path)) = (&self.resume, &saved)
+            && !path.exists()
+        {
+            bail!(
+                "--resume {}: not a run directory (it has no config.toml)",
+                dir.display()
+            );
+        }
+        let file = self.config.as_ref().or(saved.as_ref());
+        let text = match file {
             Some(path) => std::fs::read_to_string(path)
                 .with_context(|| format!("reading the config {}", path.display()))?,
             None => DEFAULT_CONFIG.to_owned(),
         };
-        let mut config = TrainConfig::from_toml_str(&text).with_context(|| match &self.config {
+        let mut config = TrainConfig::from_toml_str(&text).with_context(|| match file {
             Some(path) => format!("in {}", path.display()),
             None => "in the embedded bipedal-walker.toml".to_owned(),
         })?;
@@ -96,10 +119,29 @@ impl RunArgs {
         let mut config = LearnerConfig::new(listen, self.train_config()?, token);
         config.max_policy_lag = self.max_policy_lag;
         config.fragment_steps = self.fragment_steps;
-        config.checkpoint_path = self.checkpoint.clone();
+        config.run_dir = self.run_dir()?;
+        config.checkpoint_every = self.checkpoint_every;
         config.reproducible = self.reproducible;
         config.validate().context("invalid learner options")?;
         Ok(config)
+    }
+}
+
+impl RunArgs {
+    /// The run directory: --resume's (which must hold a checkpoint) or --run-dir's.
+    pub fn run_dir(&self) -> anyhow::Result<Option<PathBuf>> {
+        if let Some(dir) = &self.resume {
+            match RunDir::new(dir).latest_checkpoint() {
+                Ok(Some(_)) => {}
+                Ok(None) => bail!(
+                    "--resume {}: no checkpoint there to resume from",
+                    dir.display()
+                ),
+                Err(e) => return Err(anyhow::Error::new(e).context("--resume")),
+            }
+            return Ok(Some(dir.clone()));
+        }
+        Ok(self.run_dir.clone())
     }
 }
 

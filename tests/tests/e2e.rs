@@ -1,6 +1,7 @@
 //! Whole-system tests: the real `stride` binary, in separate processes.
 
 use stride_e2e::{Process, Scratch, run_stride};
+use stride_learner::runs::{Checkpoint, RunDir, load_policy};
 
 const STRIDE: &str = env!("CARGO_BIN_EXE_stride");
 
@@ -391,7 +392,7 @@ fn stride_train_runs_a_small_job_to_completion() {
             "32",
             "--eval-episodes",
             "2",
-            "--out",
+            "--run-dir",
             out.to_str().expect("utf-8"),
         ],
     );
@@ -406,13 +407,26 @@ fn stride_train_runs_a_small_job_to_completion() {
         stderr.contains("steps 2048/2048"),
         "progress reaches the budget: {stderr}"
     );
-    assert!(out.join("final.bundle").exists() && out.join("config.toml").exists());
+    for file in [
+        "config.toml",
+        "updates.csv",
+        "episodes.csv",
+        "checkpoints/last.ckpt",
+    ] {
+        assert!(out.join(file).exists(), "{file} written");
+    }
+    let updates = std::fs::read_to_string(out.join("updates.csv")).expect("updates.csv");
+    assert_eq!(
+        updates.lines().count(),
+        1 + 8,
+        "a header and a row per update"
+    );
     // The actors stop by themselves once the learner reports the run finished.
     assert!(started.elapsed() < std::time::Duration::from_secs(60));
 }
 
 /// `stride train --reproducible` on 6 env slots for 4 rounds of 32 steps, with `actors`
-/// actor processes of `6 / actors` slots each; returns the final bundle's bytes.
+/// actor processes of `6 / actors` slots each; returns the final policy bundle's bytes.
 fn reproducible_run(dir: &Scratch, seed: u64, actors: usize) -> Vec<u8> {
     let six = stride_e2e::TINY_CONFIG
         .replace("total_timesteps = 1_000_000_000", "total_timesteps = 768")
@@ -439,13 +453,13 @@ fn reproducible_run(dir: &Scratch, seed: u64, actors: usize) -> Vec<u8> {
             "32",
             "--eval-episodes",
             "0",
-            "--out",
+            "--run-dir",
             out.to_str().expect("utf-8"),
         ],
     );
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(stderr.contains("steps 768/768"), "budget reached: {stderr}");
-    std::fs::read(out.join("final.bundle")).expect("final.bundle written")
+    load_policy(&out).expect("a checkpoint written").to_bytes()
 }
 
 #[test]
@@ -467,4 +481,104 @@ fn reproducible_runs_give_identical_weights_with_one_two_or_three_actors() {
     assert!(one == three, "1 and 3 actors trained different weights");
     assert!(one != other, "another seed must give other weights");
     assert!(started.elapsed() < std::time::Duration::from_secs(60));
+}
+
+/// `stride train` for `steps` env steps on the tiny config in `run`, resuming it if asked.
+fn train_tiny(dir: &Scratch, run: &std::path::Path, steps: u64, resume: bool) -> String {
+    let config = dir.write("resume.toml", stride_e2e::TINY_CONFIG);
+    let (steps, path) = (steps.to_string(), run.to_str().expect("utf-8"));
+    let mut args = vec!["train", "--actors", "1", "--eval-episodes", "0"];
+    args.extend(["--total-steps", &steps]);
+    if resume {
+        args.extend(["--resume", path]);
+    } else {
+        args.extend(["--config", &config, "--run-dir", path]);
+    }
+    let output = run_stride(STRIDE, &args);
+    String::from_utf8_lossy(&output.stderr).into_owned()
+}
+
+#[test]
+fn a_resumed_run_continues_its_versions_and_normalisation() {
+    let dir = Scratch::new("resume");
+    let run = dir.path().join("run");
+    // 4 envs x 64 steps per update: 512 steps are versions 1 and 2.
+    let first = train_tiny(&dir, &run, 512, false);
+    assert!(first.contains("steps 512/512"), "{first}");
+    let before = Checkpoint::read(&RunDir::new(&run).last_path()).expect("checkpoint");
+    assert_eq!(before.version(), 2);
+
+    let second = train_tiny(&dir, &run, 1024, true);
+    assert!(second.contains("steps 1024/1024"), "{second}");
+    let after = Checkpoint::read(&RunDir::new(&run).last_path()).expect("checkpoint");
+    assert_eq!(after.version(), 4, "versions continue: 3 and 4 after 2");
+    assert_eq!(after.progress.generation, 1);
+    let count = |c: &Checkpoint| {
+        c.state
+            .bundle
+            .obs_norm
+            .as_ref()
+            .expect("obs stats")
+            .stats()
+            .count()
+    };
+    assert_eq!(
+        count(&after),
+        count(&before) + 512.0,
+        "the observation statistics went on from the checkpoint, not from zero"
+    );
+    let updates = std::fs::read_to_string(run.join("updates.csv")).expect("updates.csv");
+    let versions: Vec<&str> = updates
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap_or(""))
+        .collect();
+    assert_eq!(versions, ["1", "2", "3", "4"], "{updates}");
+    // Episode rows are booked under the version that trained on them, none after the end.
+    let episodes = std::fs::read_to_string(run.join("episodes.csv")).expect("episodes.csv");
+    assert!(
+        episodes.lines().count() > 1,
+        "some episodes ended: {episodes}"
+    );
+}
+
+#[test]
+fn a_corrupt_last_checkpoint_resumes_from_the_previous_good_one() {
+    let dir = Scratch::new("corrupt");
+    let run = dir.path().join("run");
+    let config = dir.write("c.toml", stride_e2e::TINY_CONFIG);
+    let path = run.to_str().expect("utf-8");
+    // A checkpoint every 2 updates: v000002 and v000004, and last = 5.
+    let out = run_stride(
+        STRIDE,
+        &[
+            "train",
+            "--actors",
+            "1",
+            "--eval-episodes",
+            "0",
+            "--total-steps",
+            "1280",
+            "--checkpoint-every",
+            "2",
+            "--config",
+            &config,
+            "--run-dir",
+            path,
+        ],
+    );
+    assert!(out.status.success());
+    let dirs = RunDir::new(&run);
+    let last = dirs.last_path();
+    let bytes = std::fs::read(&last).expect("last");
+    std::fs::write(&last, &bytes[..bytes.len() - 100]).expect("truncate last");
+    let second = train_tiny(&dir, &run, 1536, true);
+    assert!(second.contains("skipping a bad checkpoint"), "{second}");
+    assert!(
+        second.contains("truncated"),
+        "the reason is given: {second}"
+    );
+    let after = Checkpoint::read(&last).expect("a good last again");
+    // Resumed at v4 (1024 steps), then two updates to 1536 steps.
+    assert_eq!((after.version(), after.state.env_steps), (6, 1536));
 }

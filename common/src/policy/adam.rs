@@ -41,7 +41,11 @@ impl Adam {
         m: Vec<f32>,
         v: Vec<f32>,
     ) -> Result<Self, Error> {
-        check_len("Adam second moments (one per first moment)", m.len(), v.len())?;
+        check_len(
+            "Adam second moments (one per first moment)",
+            m.len(),
+            v.len(),
+        )?;
         Ok(Self {
             beta1,
             beta2,
@@ -106,8 +110,8 @@ mod tests {
         let (mut a, mut pa) = (Adam::new(3, 0.9, 0.999, 1e-5), [1.0f32, 2.0, 3.0]);
         a.step(&mut pa, &grads, 0.01).expect("step");
         let (m, v) = a.moments();
-        let mut b = Adam::from_state(0.9, 0.999, 1e-5, a.steps(), m.to_vec(), v.to_vec())
-            .expect("state");
+        let mut b =
+            Adam::from_state(0.9, 0.999, 1e-5, a.steps(), m.to_vec(), v.to_vec()).expect("state");
         let mut pb = pa;
         a.step(&mut pa, &grads, 0.01).expect("step");
         b.step(&mut pb, &grads, 0.01).expect("step");

@@ -169,7 +169,10 @@ impl Checkpoint {
         let adam_m = floats("Adam first moments")?;
         let adam_v = floats("Adam second moments")?;
         if pos != body.len() {
-            return Err(bad(format!("{} unexpected bytes at the end", body.len() - pos)));
+            return Err(bad(format!(
+                "{} unexpected bytes at the end",
+                body.len() - pos
+            )));
         }
         Ok(Self {
             state: AssemblerState {
@@ -300,10 +303,7 @@ pub(crate) mod tests {
         assert_eq!(back, c);
         // Including the generator: both continue with the same draws.
         let (mut a, mut b) = (c.state.optimizer.rng, back.state.optimizer.rng);
-        assert_eq!(
-            rand::Rng::next_u64(&mut a),
-            rand::Rng::next_u64(&mut b)
-        );
+        assert_eq!(rand::Rng::next_u64(&mut a), rand::Rng::next_u64(&mut b));
     }
 
     #[test]
@@ -328,8 +328,14 @@ pub(crate) mod tests {
         let c = sample();
         c.write(&dir.join("a.ckpt")).expect("write");
         write_atomically(&dir.join("b.bundle"), &c.state.bundle.to_bytes()).expect("write");
-        assert_eq!(load_policy(&dir.join("a.ckpt")).expect("ckpt"), c.state.bundle);
-        assert_eq!(load_policy(&dir.join("b.bundle")).expect("bundle"), c.state.bundle);
+        assert_eq!(
+            load_policy(&dir.join("a.ckpt")).expect("ckpt"),
+            c.state.bundle
+        );
+        assert_eq!(
+            load_policy(&dir.join("b.bundle")).expect("bundle"),
+            c.state.bundle
+        );
         assert!(!dir.join("a.ckpt.tmp").exists());
         std::fs::write(dir.join("c.bin"), b"junk").expect("write");
         let err = load_policy(&dir.join("c.bin")).expect_err("junk");

@@ -115,11 +115,9 @@ pub fn field_u64(line: &str, index: usize) -> Option<u64> {
 /// The CSV row of an update.
 pub fn update_line(r: &UpdateRow) -> String {
     let s = &r.stats;
-    let (ret, len) = r
-        .recent
-        .map_or((String::new(), String::new()), |(a, b)| {
-            (format!("{a:.3}"), format!("{b:.1}"))
-        });
+    let (ret, len) = r.recent.map_or((String::new(), String::new()), |(a, b)| {
+        (format!("{a:.3}"), format!("{b:.1}"))
+    });
     format!(
         "{},{},{:.3},{:.1},{},{},{},{},{},{},{},{},{},{},{ret},{len}",
         r.version,
@@ -173,8 +171,8 @@ mod tests {
             .open(&path)
             .and_then(|mut f| f.write_all(b"5,0."))
             .expect("torn row");
-        let mut log = CsvLog::open(&path, "version,x", |l| field_u64(l, 0) <= Some(2))
-            .expect("reopen");
+        let mut log =
+            CsvLog::open(&path, "version,x", |l| field_u64(l, 0) <= Some(2)).expect("reopen");
         log.row("3,0.25").expect("row");
         log.flush().expect("flush");
         let text = std::fs::read_to_string(&path).expect("read");

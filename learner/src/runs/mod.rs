@@ -98,7 +98,11 @@ impl RunDir {
                 .filter_map(|e| e.ok().map(|e| e.path()))
                 .filter_map(|p| {
                     let name = p.file_name()?.to_str()?;
-                    let v = name.strip_prefix('v')?.strip_suffix(".ckpt")?.parse().ok()?;
+                    let v = name
+                        .strip_prefix('v')?
+                        .strip_suffix(".ckpt")?
+                        .parse()
+                        .ok()?;
                     Some((v, p))
                 })
                 .collect(),
@@ -330,5 +334,76 @@ impl Recorder {
         {
             warn!("writing TensorBoard events: {e}");
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use checkpoint::tests::sample;
+
+    fn temp_run(name: &str) -> RunDir {
+        let dir = std::env::temp_dir().join(format!("stride-run-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        RunDir::new(dir)
+    }
+
+    fn config() -> TrainConfig {
+        TrainConfig::from_toml_str(
+            "env_id = \"BipedalWalker-v3\"\nnum_envs = 2\nnum_steps = 8\ntotal_timesteps = 64\n\
+             [policy]\nhidden_sizes = [8]\n[ppo]\nminibatch_size = 8\nn_epochs = 1\n",
+        )
+        .expect("config")
+    }
+
+    #[test]
+    fn a_corrupt_last_checkpoint_falls_back_to_the_newest_good_one() {
+        let run = temp_run("fallback");
+        assert_eq!(run.prepare(&config()).expect("fresh"), None);
+        let mut c = sample();
+        for v in [10, 20] {
+            c.state.bundle.version = v;
+            c.write(&run.periodic_path(v)).expect("write");
+        }
+        c.state.bundle.version = 23;
+        c.write(&run.last_path()).expect("write");
+        let (path, got) = run.latest_checkpoint().expect("read").expect("some");
+        assert_eq!((path, got.version()), (run.last_path(), 23));
+
+        // A crash that tore `last` (a file system without atomic rename) and a damaged v20.
+        let bytes = std::fs::read(run.last_path()).expect("read");
+        std::fs::write(run.last_path(), &bytes[..bytes.len() / 2]).expect("tear");
+        let mut v20 = std::fs::read(run.periodic_path(20)).expect("read");
+        let i = v20.len() - 3;
+        v20[i] ^= 1;
+        std::fs::write(run.periodic_path(20), v20).expect("damage");
+        let (path, got) = run.latest_checkpoint().expect("read").expect("some");
+        assert_eq!((path, got.version()), (run.periodic_path(10), 10));
+
+        std::fs::write(run.periodic_path(10), b"STRIDECK").expect("damage");
+        let err = run.latest_checkpoint().expect_err("none good");
+        let text = err.to_string();
+        assert!(
+            text.contains("truncated") && text.contains("corrupt"),
+            "{text}"
+        );
+        std::fs::remove_dir_all(run.root()).expect("cleanup");
+    }
+
+    #[test]
+    fn a_run_resumes_only_with_its_own_config() {
+        let run = temp_run("config");
+        let cfg = config();
+        assert!(run.prepare(&cfg).expect("fresh").is_none());
+        sample().write(&run.last_path()).expect("write");
+        let mut longer = cfg.clone();
+        longer.total_timesteps *= 2;
+        let resumed = run.prepare(&longer).expect("extend the run");
+        assert_eq!(resumed.map(|c| c.state.env_steps), Some(1234));
+        let mut other = cfg;
+        other.seed += 1;
+        let err = run.prepare(&other).expect_err("another config");
+        assert!(err.to_string().contains("another config"), "{err}");
+        std::fs::remove_dir_all(run.root()).expect("cleanup");
     }
 }

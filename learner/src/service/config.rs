@@ -59,9 +59,12 @@ pub struct LearnerConfig {
     pub keepalive_timeout: Duration,
     /// Most concurrent HTTP/2 streams per connection.
     pub max_concurrent_streams: u32,
-    /// Write the newest policy bundle here (atomically, via a temporary file) after every
-    /// update.
-    pub checkpoint_path: Option<PathBuf>,
+    /// The run directory (see [`crate::runs`]): config, metrics, TensorBoard events and
+    /// checkpoints are written there, and a run found there is resumed. None keeps nothing
+    /// on disk.
+    pub run_dir: Option<PathBuf>,
+    /// Keep a periodic checkpoint every this many updates (besides `last` and `best`).
+    pub checkpoint_every: u64,
     /// Synchronous, reproducible rounds: the learner owns `train.num_envs` env slots, hands
     /// slots to actors, waits for every slot's fragment of the current version and trains on
     /// them in slot order (see `worker`). Needs `fragment_steps == train.num_steps`.
@@ -86,7 +89,8 @@ impl LearnerConfig {
             keepalive_interval: Duration::from_secs(10),
             keepalive_timeout: Duration::from_secs(20),
             max_concurrent_streams: 256,
-            checkpoint_path: None,
+            run_dir: None,
+            checkpoint_every: 10,
             reproducible: false,
         }
     }
@@ -135,6 +139,9 @@ impl LearnerConfig {
                     self.weights_chunk_bytes
                 ),
             ));
+        }
+        if self.checkpoint_every == 0 {
+            return Err(invalid("checkpoint_every", "must be at least 1".into()));
         }
         if self.queue_fragments == 0 {
             return Err(invalid("queue_fragments", "must be at least 1".into()));

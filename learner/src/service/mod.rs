@@ -36,6 +36,8 @@ use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Identity, Server, ServerTlsConfig};
 use tracing::info;
 
+use crate::runs::{Recorder, RunDir};
+
 pub mod batcher;
 pub mod board;
 pub mod config;
@@ -78,12 +80,39 @@ pub async fn serve(
     config.validate().context("invalid learner configuration")?;
     let env = config.env_spec()?;
     let addr = listener.local_addr().context("reading the bound address")?;
-    let assembler = BatchAssembler::new(
-        &config.train,
-        env.obs_dim,
-        env.act_dim,
-        config.max_policy_lag,
-    )?;
+    let run_dir = config.run_dir.as_ref().map(RunDir::new);
+    let resumed = match &run_dir {
+        Some(dir) => dir
+            .prepare(&config.train)
+            .with_context(|| format!("opening the run directory {}", dir.root().display()))?,
+        None => None,
+    };
+    let assembler = match &resumed {
+        Some(c) => BatchAssembler::resume(
+            &config.train,
+            env.obs_dim,
+            env.act_dim,
+            config.max_policy_lag,
+            c.state.clone(),
+        )
+        .context("restoring the checkpoint")?,
+        None => BatchAssembler::new(
+            &config.train,
+            env.obs_dim,
+            env.act_dim,
+            config.max_policy_lag,
+        )?,
+    };
+    let recorder = match run_dir {
+        Some(dir) => Some(Recorder::open(
+            dir,
+            resumed.as_ref(),
+            config.checkpoint_every,
+        )?),
+        None => None,
+    };
+    let generation = recorder.as_ref().map_or(0, |r| r.progress().generation);
+    let version = assembler.version();
     // Reproducible mode: one slot per env copy of the config, one round per PPO batch.
     let round = config.reproducible.then(|| {
         round::Round::new(
@@ -92,9 +121,10 @@ pub async fn serve(
             env.obs_dim,
             env.act_dim,
         )
+        .starting_at(version)
     });
     let initial = Published {
-        version: 0,
+        version,
         bytes: Arc::new(assembler.bundle().to_bytes()),
     };
     // Validation checked that num_envs fits a u32 in reproducible mode.
@@ -103,7 +133,7 @@ pub async fn serve(
     } else {
         0
     };
-    let board = Board::new(
+    let mut board = Board::new(
         &env.env_id,
         config.train.total_timesteps,
         config.max_policy_lag,
@@ -112,6 +142,18 @@ pub async fn serve(
         Instant::now(),
     )
     .with_slots(num_slots);
+    if let Some(c) = &resumed {
+        board.restore(&c.books, version);
+        info!(
+            version,
+            env_steps = assembler.env_steps(),
+            generation,
+            "resumed from the run directory"
+        );
+    }
+    if assembler.finished() {
+        board.set_finished();
+    }
     let settings = Settings {
         env,
         seed: config.train.seed,
@@ -119,6 +161,7 @@ pub async fn serve(
         max_policy_lag: config.max_policy_lag,
         weights_chunk_bytes: config.weights_chunk_bytes,
         num_slots,
+        generation,
     };
     let shared = Arc::new(Shared::new(settings, board, initial));
 
@@ -131,7 +174,7 @@ pub async fn serve(
         Arc::clone(&shared),
         work_rx,
         stop.clone(),
-        config.checkpoint_path.clone(),
+        recorder,
     )
     .context("starting the update thread")?;
     let tasks = TaskTracker::new();

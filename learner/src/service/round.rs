@@ -63,6 +63,12 @@ impl Round {
         }
     }
 
+    /// The round starts at `version` instead (a resumed run).
+    pub fn starting_at(mut self, version: u64) -> Self {
+        self.version = version;
+        self
+    }
+
     /// The version this round collects.
     pub fn version(&self) -> u64 {
         self.version

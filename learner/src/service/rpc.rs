@@ -151,7 +151,13 @@ impl pb::learner_server::Learner for LearnerService {
         } else {
             req.num_envs
         };
-        let key = if reproducible { 0 } else { id };
+        // Slots use key 0 in a run's first session and keys from the top of the range after
+        // each resume; actor ids continue across resumes, so actors get fresh ranges anyway.
+        let key = match (reproducible, s.generation) {
+            (false, _) => id,
+            (true, 0) => 0,
+            (true, g) => u64::MAX - (g - 1),
+        };
         info!(actor = id, name, peer, num_envs, ?slots, "actor registered");
         Ok(Response::new(pb::RegisterReply {
             actor_id: id,

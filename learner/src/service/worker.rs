@@ -1,6 +1,7 @@
 //! The update thread: a dedicated OS thread (never the async runtime) that takes accepted
 //! fragments from a bounded channel, feeds the [`BatchAssembler`], runs PPO updates and
-//! publishes each new version to the weights broadcast, the books and an optional checkpoint.
+//! publishes each new version to the books, the run directory (metrics and checkpoints, when
+//! the learner has one) and the weights broadcast.
 //!
 //! Reproducible mode (a [`Round`] is given): fragments are not trained on as they come. Each
 //! is filed under its env slots in the round of the current version; once every slot has
@@ -15,7 +16,6 @@
 //! training but no longer bit-identical to an undisturbed one. A fragment for a slot that
 //! already delivered this round (such a replacement's) is dropped with a warning.
 
-use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Instant;
@@ -30,6 +30,7 @@ use super::board::UpdateReport;
 use super::round::Round;
 use super::state::{Published, Shared};
 use crate::error::Error;
+use crate::runs::{Recorder, UpdateRecord};
 
 /// A message to the update thread.
 #[derive(Debug)]
@@ -51,12 +52,12 @@ pub fn spawn(
     shared: Arc<Shared>,
     rx: mpsc::Receiver<Work>,
     stop: CancellationToken,
-    checkpoint: Option<PathBuf>,
+    mut recorder: Option<Recorder>,
 ) -> std::io::Result<JoinHandle<Result<(), Error>>> {
     std::thread::Builder::new()
         .name("stride-update".into())
         .spawn(move || {
-            let result = run(assembler, round, &shared, rx, &stop, checkpoint.as_deref());
+            let result = run(assembler, round, &shared, rx, &stop, recorder.as_mut());
             if let Err(e) = &result {
                 error!("update thread failed, stopping the learner: {e}");
                 stop.cancel();
@@ -71,7 +72,7 @@ fn run(
     shared: &Shared,
     mut rx: mpsc::Receiver<Work>,
     stop: &CancellationToken,
-    checkpoint: Option<&Path>,
+    mut recorder: Option<&mut Recorder>,
 ) -> Result<(), Error> {
     while let Some(work) = rx.blocking_recv() {
         let f = match work {
@@ -86,7 +87,7 @@ fn run(
             continue;
         }
         if let Some(round) = round.as_mut() {
-            play_round(&mut asm, round, &f, shared, stop, checkpoint)?;
+            play_round(&mut asm, round, &f, shared, stop, recorder.as_deref_mut())?;
             continue;
         }
         match asm.add(&f) {
@@ -94,6 +95,9 @@ fn run(
                 shared
                     .board()
                     .record_accepted(f.actor_id, steps, lag, &f.episodes, Instant::now());
+                if let Some(r) = recorder.as_deref_mut() {
+                    r.episodes(asm.env_steps(), asm.version(), f.actor_id, &f.episodes);
+                }
             }
             Ok(Verdict::Stale { lag }) => shared.board().record_stale(f.actor_id, lag),
             // Admission validated the fragment, so this is a bug, not bad input: skip the
@@ -108,7 +112,7 @@ fn run(
             }
         }
         if asm.ready() {
-            update_and_publish(&mut asm, shared, checkpoint)?;
+            update_and_publish(&mut asm, shared, recorder.as_deref_mut())?;
         }
         note_finished(&asm, shared);
     }
@@ -123,7 +127,7 @@ fn play_round(
     f: &Fragment,
     shared: &Shared,
     stop: &CancellationToken,
-    checkpoint: Option<&Path>,
+    mut recorder: Option<&mut Recorder>,
 ) -> Result<(), Error> {
     let version = asm.version();
     debug_assert_eq!(round.version(), version, "one round per version");
@@ -152,24 +156,27 @@ fn play_round(
             let mut board = shared.board();
             for c in &contributions {
                 board.record_accepted(c.actor_id, c.steps, 0, &c.episodes, now);
+                if let Some(r) = recorder.as_deref_mut() {
+                    r.episodes(asm.env_steps(), version, c.actor_id, &c.episodes);
+                }
             }
         }
         // Cannot happen (the round is of the current version), but never train on it.
         Verdict::Stale { lag } => warn!(lag, "a round went stale"),
     }
     if asm.ready() && !stop.is_cancelled() {
-        update_and_publish(asm, shared, checkpoint)?;
+        update_and_publish(asm, shared, recorder)?;
     }
     note_finished(asm, shared);
     Ok(())
 }
 
 /// Runs a PPO update on the full batch and publishes the new version: the books, the
-/// weights broadcast, the checkpoint.
+/// run directory, the weights broadcast.
 fn update_and_publish(
     asm: &mut BatchAssembler,
     shared: &Shared,
-    checkpoint: Option<&Path>,
+    recorder: Option<&mut Recorder>,
 ) -> Result<(), Error> {
     let started = Instant::now();
     let stats = asm.update()?;
@@ -179,15 +186,32 @@ fn update_and_publish(
     let version = bundle.version;
     // The books move first, so an actor that receives the new weights is never told its
     // fragments come from the future.
-    shared
-        .board()
-        .record_update(version, UpdateReport { stats, seconds });
+    let (books, sps, recent, actors) = {
+        let mut board = shared.board();
+        board.record_update(version, UpdateReport { stats, seconds });
+        let status = board.snapshot(Instant::now());
+        let recent = status
+            .episodes
+            .filter(|e| e.count > 0)
+            .map(|e| (e.mean_return, e.mean_length));
+        let actors = status.actors.iter().filter(|a| a.connected).count();
+        (board.books(), status.steps_per_second, recent, actors)
+    };
     // The checkpoint is written before the broadcast, so once actors see the last version
-    // (and the run reports finished) the file holds it.
-    if let Some(path) = checkpoint
-        && let Err(e) = write_atomically(path, &bytes)
-    {
-        warn!(path = %path.display(), "cannot write checkpoint: {e}");
+    // (and the run reports finished) the run directory holds it. A failed write is logged,
+    // not fatal: training goes on and the next update tries again.
+    if let Some(r) = recorder {
+        let record = UpdateRecord {
+            state: asm.state(),
+            books,
+            stats,
+            sps,
+            recent,
+            actors,
+        };
+        if let Err(e) = r.update(record) {
+            error!("cannot write the checkpoint: {e}");
+        }
     }
     shared.weights.send_replace(Published {
         version,
@@ -212,30 +236,5 @@ fn note_finished(asm: &BatchAssembler, shared: &Shared) {
             env_steps = asm.env_steps(),
             "step budget reached; training finished"
         );
-    }
-}
-
-/// Writes `bytes` next to `path` and renames it into place, so readers never see half a file.
-fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    std::fs::write(&tmp, bytes)?;
-    std::fs::rename(&tmp, path)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn checkpoints_replace_the_file_whole() {
-        let dir = std::env::temp_dir().join(format!("stride-ckpt-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("temp dir");
-        let path = dir.join("latest.bundle");
-        write_atomically(&path, b"first").expect("write");
-        write_atomically(&path, b"second").expect("write");
-        assert_eq!(std::fs::read(&path).expect("read"), b"second");
-        assert!(!dir.join("latest.bundle.tmp").exists());
-        std::fs::remove_dir_all(&dir).expect("cleanup");
     }
 }
