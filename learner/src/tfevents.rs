@@ -461,7 +461,8 @@ mod tests {
     #[test]
     fn crc32c_and_mask_of_the_check_string() {
         assert_eq!(crc32c::crc32c(b"123456789"), 0xE306_9283);
-        // Rotate 0xE3069283 right by 15: low 15 bits 0x1283 go to the top.
+        // The spec's shift formula, written out to check the code's rotate_right against it.
+        #[allow(clippy::manual_rotate)]
         let rotated = (0xE306_9283u32 >> 15) | (0xE306_9283u32 << 17);
         assert_eq!(rotated, 0x2507_C60D);
         assert_eq!(

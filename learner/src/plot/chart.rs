@@ -89,8 +89,9 @@ pub(super) fn alpha(mut color: Color, a: f32) -> Color {
     color
 }
 
-/// The largest step of the form {1, 2, 5} · 10^k that gives at most `target` intervals over
-/// `span` (1 for an empty or non-finite span).
+/// A step of the form {1, 2, 5} · 10^k near `span / target` (Heckbert's rounding), which
+/// gives between 0.6 and 1.5 times `target` intervals over `span` (1 for an empty or
+/// non-finite span).
 pub(super) fn nice_step(span: f64, target: usize) -> f64 {
     let raw = span / target.max(1) as f64;
     if !raw.is_finite() || raw <= 0.0 {
@@ -98,11 +99,11 @@ pub(super) fn nice_step(span: f64, target: usize) -> f64 {
     }
     let magnitude = 10f64.powf(raw.log10().floor());
     let norm = raw / magnitude;
-    let nice = if norm <= 1.0 + 1e-9 {
+    let nice = if norm < 1.5 {
         1.0
-    } else if norm <= 2.0 + 1e-9 {
+    } else if norm < 3.0 {
         2.0
-    } else if norm <= 5.0 + 1e-9 {
+    } else if norm < 7.0 {
         5.0
     } else {
         10.0
@@ -202,8 +203,9 @@ impl YAxis {
             let pad = (hi - lo) * 0.04;
             (lo - pad, hi + pad)
         };
-        let step = nice_step(hi - lo, 5);
-        let (lo, hi) = ((lo / step).floor() * step, (hi / step).ceil() * step);
+        // Ticks inside the padded data range (not widened to the next tick, which can waste
+        // a fifth of the height).
+        let step = nice_step(hi - lo, 6);
         let ticks = ticks(lo, hi, step)
             .into_iter()
             .map(|v| (v, format_value(v, step)))
@@ -331,7 +333,7 @@ pub(super) fn render(fig: &Figure) -> Option<Pixmap> {
         Some((lo, _)) => (lo.min(0.0), lo.max(0.0) + 1.0),
         None => (0.0, 1.0),
     };
-    let x_step = nice_step(x_hi - x_lo, 6);
+    let x_step = nice_step(x_hi - x_lo, 8);
     let x_ticks = ticks(x_lo, x_hi, x_step);
 
     // Title and subtitle, centred over the plot area (or shrunk to fit the image).
@@ -603,8 +605,9 @@ mod tests {
         assert_eq!(nice_step(5_000_000.0, 6), 1_000_000.0);
         assert_eq!(nice_step(1_000_000.0, 6), 200_000.0);
         assert_eq!(nice_step(420.0, 5), 100.0);
-        assert!((nice_step(0.03, 5) - 0.01).abs() < 1e-15);
-        assert!((nice_step(0.0123, 5) - 0.005).abs() < 1e-15);
+        assert!((nice_step(0.03, 5) - 0.005).abs() < 1e-15);
+        assert!((nice_step(0.0123, 5) - 0.002).abs() < 1e-15);
+        assert_eq!(nice_step(3.3, 6), 0.5);
         assert_eq!(nice_step(0.0, 5), 1.0);
         assert_eq!(nice_step(f64::NAN, 5), 1.0);
         for span in [0.7, 3.3, 17.0, 999.0, 2.5e6, 1e-3] {
@@ -614,8 +617,9 @@ mod tests {
                 [1.0, 2.0, 5.0].iter().any(|m| (mantissa - m).abs() < 1e-9),
                 "{span}: {step}"
             );
+            let intervals = span / step;
             assert!(
-                span / step <= 5.0 + 1e-9 && span / step > 1.0,
+                (3.0 - 1e-9..=7.5 + 1e-9).contains(&intervals),
                 "{span}: {step}"
             );
         }

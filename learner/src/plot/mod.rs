@@ -541,7 +541,8 @@ mod tests {
         let empty = root.join("empty");
         fake_run(&empty, 2, 0.0);
         std::fs::write(empty.join("episodes.csv"), format!("{EPISODES_HEADER}\n")).expect("write");
-        let err = plot_runs(&[empty.clone()], &root.join("out")).expect_err("no episodes");
+        let err =
+            plot_runs(std::slice::from_ref(&empty), &root.join("out")).expect_err("no episodes");
         assert!(matches!(err, PlotError::NoData { .. }), "{err}");
         assert!(
             err.to_string().contains("episodes.csv")
