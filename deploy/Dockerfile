@@ -30,11 +30,14 @@ RUN for member in common proto actor learner tests; do \
 # The whole tree: every member's sources, the .proto contract and the preset the binary embeds
 # (deploy/configs/bipedal-walker.toml). .dockerignore keeps target/, runs/, .git and the token
 # file out of the context. The target folder is a BuildKit cache mount, so a source change
-# recompiles only the workspace crates; the binary is copied out of it in the same step.
+# recompiles only the workspace crates; the binary is copied out of it in the same step,
+# without the release profile's line tables (88 MB -> 15 MB; symbols stay, so a backtrace
+# still names functions).
 COPY . .
 RUN --mount=type=cache,target=/src/target,sharing=locked \
     cargo build --release --locked --bin stride \
-    && install -D -m 0755 target/release/stride /out/stride \
+    && mkdir -p /out \
+    && strip --strip-debug -o /out/stride target/release/stride \
     && /out/stride --version
 
 FROM ${RUNTIME_IMAGE} AS runtime
