@@ -13,16 +13,14 @@ use clap::Args;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use stride_common::env::WalkerConfig;
+use stride_learner::eval::{Actor, EvalReport, TEST_SEED, evaluate_episodes};
 use stride_learner::runs::{RunDir, load_policy};
-use stride_learner::trainer::evaluate;
-use stride_learner::walker_env::WalkerVecEnv;
 use stride_proto::pb;
 use tokio::process::{Child, Command};
 use tokio_util::sync::CancellationToken;
 
 use crate::learner_cmd::RunArgs;
 use crate::status_cmd;
-use crate::train::{EvalSummary, SOLVED_RETURN, TEST_SEED_OFFSET};
 
 /// Options of `stride train`.
 #[derive(Args, Clone, Debug)]
@@ -39,7 +37,8 @@ pub struct TrainArgs {
     /// A run of that name that has a checkpoint is resumed.
     #[arg(long, conflicts_with_all = ["run_dir", "resume"])]
     pub name: Option<String>,
-    /// Episodes of the final evaluation (mean action, frozen normalisation); 0 skips it.
+    /// Episodes of the final evaluation of the last and the best checkpoint (mean action,
+    /// frozen normalisation, the standard test seeds); 0 skips it.
     #[arg(long, default_value_t = 100)]
     pub eval_episodes: usize,
     /// Let the actors run ahead of the learner with --fragment-steps fragments, dropping
@@ -161,36 +160,32 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
     }
 
     println!("run directory: {}", out.display());
-    if args.eval_episodes > 0 && RunDir::new(&out).last_path().exists() {
-        let bundle = load_policy(&out).context("reading the final checkpoint")?;
+    let dir = RunDir::new(&out);
+    if args.eval_episodes > 0 && dir.last_path().exists() {
         let walker = if train.env_id.contains("Hardcore") {
             WalkerConfig::hardcore()
         } else {
             WalkerConfig::normal()
         };
-        let mut env = WalkerVecEnv::new(walker, 10);
-        let episodes = evaluate(
-            &bundle,
-            &mut env,
-            args.eval_episodes,
-            train.seed.wrapping_add(TEST_SEED_OFFSET),
-        )
-        .context("evaluating the final bundle")?;
-        let s = EvalSummary::of(&episodes);
-        println!(
-            "eval final (version {}): {} episodes, mean {:.1} ± {:.1}, min {:.1}, max {:.1}: {}",
-            bundle.version,
-            s.episodes,
-            s.mean,
-            s.std,
-            s.min,
-            s.max,
-            if s.mean >= SOLVED_RETURN {
-                format!("solved (≥ {SOLVED_RETURN})")
-            } else {
-                format!("below the {SOLVED_RETURN} threshold")
-            }
-        );
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let last = load_policy(&dir.last_path()).context("reading the last checkpoint")?;
+        let best = load_policy(&dir.best_path()).ok();
+        let best = best.filter(|b| b.version != last.version);
+        for (label, bundle) in
+            std::iter::once(("final", &last)).chain(best.iter().map(|b| ("best", b)))
+        {
+            let actor = Actor::Policy {
+                bundle,
+                stochastic: false,
+            };
+            let results = evaluate_episodes(actor, &walker, args.eval_episodes, TEST_SEED, threads)
+                .with_context(|| format!("evaluating the {label} checkpoint"))?;
+            println!(
+                "eval {label} (version {}): {}",
+                bundle.version,
+                EvalReport::of(&results)
+            );
+        }
     }
     Ok(())
 }

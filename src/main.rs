@@ -2,8 +2,12 @@
 
 mod actor_cmd;
 mod bench;
+mod eval_cmd;
+mod export_cmd;
 mod launch;
 mod learner_cmd;
+mod plot_cmd;
+mod render_cmd;
 mod service_cli;
 mod status_cmd;
 mod train;
@@ -39,9 +43,18 @@ enum Command {
     Actor(actor_cmd::ActorArgs),
     /// Show a learner's training status.
     Status(status_cmd::StatusArgs),
+    /// Evaluate a checkpoint (or the random baseline) on BipedalWalker episodes: mean
+    /// action, frozen normalisation, the 300 threshold.
+    Eval(eval_cmd::EvalArgs),
+    /// Plot a run's learning curves (or several runs' mean ± std) as PNG files.
+    Plot(plot_cmd::PlotArgs),
     /// Train PPO serially in this process (no service), then evaluate the best and final
     /// policies; for debugging and comparison.
     TrainSerial(train::TrainArgs),
+    /// Render episodes of a trained policy as animated GIFs.
+    Render(render_cmd::RenderArgs),
+    /// Export a trained policy's actor and normalisation as safetensors.
+    Export(export_cmd::ExportArgs),
 }
 
 #[derive(Args)]
@@ -92,6 +105,10 @@ fn main() -> anyhow::Result<()> {
             service(|shutdown| async move { actor_cmd::run(&args, shutdown).await })
         }
         Command::Status(args) => service(|_| async move { status_cmd::run(&args).await }),
+        Command::Render(args) => render_cmd::run(&args),
+        Command::Export(args) => export_cmd::run(&args),
+        Command::Plot(args) => plot_cmd::run(&args),
+        Command::Eval(args) => eval_cmd::run(&args),
         Command::Bench(BenchCommand::Env(args)) => {
             bench::env(&args);
             Ok(())

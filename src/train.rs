@@ -19,6 +19,7 @@ use clap::Args;
 use stride_common::config::TrainConfig;
 use stride_common::env::{EpisodeRecord, Outcome, WalkerConfig};
 use stride_common::policy::PolicyBundle;
+use stride_learner::eval::SOLVED_RETURN;
 use stride_learner::ppo::UpdateStats;
 use stride_learner::trainer::{EpisodeStats, SerialTrainer, evaluate};
 use stride_learner::walker_env::WalkerVecEnv;
@@ -28,12 +29,10 @@ const WALKER_PRESET: &str = include_str!("../deploy/configs/bipedal-walker.toml"
 const HARDCORE_PRESET: &str = include_str!("../deploy/configs/bipedal-walker-hardcore.toml");
 const WALKER_ID: &str = "BipedalWalker-v3";
 const HARDCORE_ID: &str = "BipedalWalkerHardcore-v3";
-/// Gymnasium's "solved" bar for both variants: a mean return of 300 over 100 episodes.
-pub(crate) const SOLVED_RETURN: f64 = 300.0;
 /// Episodes in the window behind the "recent return" of metrics.csv.
 const RECENT_EPISODES: usize = 100;
 /// The final test evaluation resets from base seed `seed + TEST_SEED_OFFSET` (wrapping).
-pub(crate) const TEST_SEED_OFFSET: u64 = 1 << 40;
+const TEST_SEED_OFFSET: u64 = 1 << 40;
 /// Every validation evaluation resets from base seed `seed + VALIDATION_SEED_OFFSET`
 /// (wrapping): the same episodes each time, so that eval points differ by the policy alone
 /// and not by the luck of the terrain. (SB3's `EvalCallback` instead lets its eval env run
@@ -523,17 +522,17 @@ fn eval_seed_span(episodes: usize, envs: usize, time_limit: u32) -> Option<u64> 
 }
 
 /// Mean, population standard deviation, min and max of evaluation returns.
-pub(crate) struct EvalSummary {
-    pub(crate) episodes: usize,
-    pub(crate) mean: f64,
-    pub(crate) std: f64,
-    pub(crate) min: f64,
-    pub(crate) max: f64,
-    pub(crate) mean_length: f64,
+struct EvalSummary {
+    episodes: usize,
+    mean: f64,
+    std: f64,
+    min: f64,
+    max: f64,
+    mean_length: f64,
 }
 
 impl EvalSummary {
-    pub(crate) fn of(episodes: &[EpisodeStats]) -> Self {
+    fn of(episodes: &[EpisodeStats]) -> Self {
         let n = episodes.len().max(1) as f64;
         let returns = episodes.iter().map(|e| e.episodic_return);
         let mean = returns.clone().sum::<f64>() / n;

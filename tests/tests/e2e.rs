@@ -421,6 +421,35 @@ fn stride_train_runs_a_small_job_to_completion() {
         1 + 8,
         "a header and a row per update"
     );
+
+    // Evaluating the checkpoint gives the same report however the episodes are spread.
+    let last = out.join("checkpoints/last.ckpt");
+    let eval = |threads: &str| -> serde_json::Value {
+        let output = run_stride(
+            STRIDE,
+            &[
+                "eval",
+                "--checkpoint",
+                last.to_str().expect("utf-8"),
+                "--episodes",
+                "3",
+                "--seed",
+                "5",
+                "--threads",
+                threads,
+                "--json",
+            ],
+        );
+        serde_json::from_slice(&output.stdout).expect("json")
+    };
+    let (one, two) = (eval("1"), eval("2"));
+    assert_eq!(one, two);
+    assert_eq!(one["report"]["episodes"], 3);
+    assert_eq!(one["episodes"][2]["seed"], 7);
+    assert!(
+        one["report"]["mean"].as_f64().is_some_and(f64::is_finite),
+        "{one}"
+    );
     // The actors stop by themselves once the learner reports the run finished.
     assert!(started.elapsed() < std::time::Duration::from_secs(60));
 }

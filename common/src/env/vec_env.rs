@@ -16,6 +16,30 @@ pub enum Outcome {
     TimeLimit,
 }
 
+impl Outcome {
+    /// How an episode that just ended did: a termination past the finish line is a finish,
+    /// any other termination a fall, and the end of an episode without termination the
+    /// time limit. `final_x` is the hull's x at the end.
+    pub fn of_end(terminated: bool, final_x: f32) -> Outcome {
+        if !terminated {
+            Outcome::TimeLimit
+        } else if final_x > FINISH_X {
+            Outcome::Finished
+        } else {
+            Outcome::Fell
+        }
+    }
+
+    /// Lower-case name, as metric files write it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Outcome::Fell => "fell",
+            Outcome::Finished => "finished",
+            Outcome::TimeLimit => "time_limit",
+        }
+    }
+}
+
 /// A finished episode.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EpisodeRecord {
@@ -154,13 +178,7 @@ impl VecEnv {
             self.obs[k * OBS_DIM..(k + 1) * OBS_DIM].copy_from_slice(&step.obs);
             if step.terminated || step.truncated {
                 let final_x = self.envs[k].hull_position().0;
-                let outcome = if !step.terminated {
-                    Outcome::TimeLimit
-                } else if final_x > FINISH_X {
-                    Outcome::Finished
-                } else {
-                    Outcome::Fell
-                };
+                let outcome = Outcome::of_end(step.terminated, final_x);
                 out.episodes.push(EpisodeRecord {
                     env_index: k,
                     seed: self.seeds[k],

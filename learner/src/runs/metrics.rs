@@ -7,7 +7,6 @@ use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use stride_common::env::Outcome;
 use stride_common::rollout::EpisodeSummary;
 
 use super::checkpoint::write_atomically;
@@ -139,11 +138,7 @@ pub fn update_line(r: &UpdateRow) -> String {
 
 /// The CSV row of an episode.
 pub fn episode_line(env_steps: u64, version: u64, actor: u64, e: &EpisodeSummary) -> String {
-    let outcome = match e.outcome {
-        Outcome::Fell => "fell",
-        Outcome::Finished => "finished",
-        Outcome::TimeLimit => "time_limit",
-    };
+    let outcome = e.outcome.name();
     format!(
         "{env_steps},{version},{actor},{},{:.3},{},{outcome}",
         e.seed, e.episode_return, e.length
@@ -153,6 +148,7 @@ pub fn episode_line(env_steps: u64, version: u64, actor: u64, e: &EpisodeSummary
 #[cfg(test)]
 mod tests {
     use super::*;
+    use stride_common::env::Outcome;
 
     #[test]
     fn reopening_keeps_the_rows_asked_for_and_drops_a_torn_last_line() {

@@ -1,0 +1,288 @@
+//! Evaluation of a policy on BipedalWalker episodes, spread over threads: the mean action (or
+//! a sample, or uniform random actions for the baseline) with frozen observation
+//! normalisation, one env per episode. Episode `i` is reset with seed `seed + i` and, when
+//! sampling, draws from its own stream, so the results do not depend on the thread count.
+
+use std::thread;
+
+use rand::RngExt;
+use stride_common::env::{ACT_DIM, BipedalWalker, Env, Outcome, WalkerConfig};
+use stride_common::policy::{ActOutput, PolicyBundle, PolicyCache, rng_from_seed};
+
+use crate::error::Error;
+
+/// The return at which BipedalWalker-v3 counts as solved (Gymnasium's reward threshold).
+pub const SOLVED_RETURN: f64 = 300.0;
+
+/// First seed of the standard test episodes (`stride eval`'s default, and the final
+/// evaluation of `stride train`): one fixed set, so runs and seeds are compared on the same
+/// episodes. Training seeds are `run_seed·2^40 + block·2^32 + i`; these meet them only for run
+/// seed 0x5EED7E.
+pub const TEST_SEED: u64 = 0x5EED_7E57_0000_0000;
+
+/// What acts in the episodes.
+#[derive(Clone, Copy, Debug)]
+pub enum Actor<'a> {
+    /// A trained policy: its mean action, or a sample from it when `stochastic`.
+    Policy {
+        /// The policy and its normalisation statistics.
+        bundle: &'a PolicyBundle,
+        /// Sample actions instead of taking the mean.
+        stochastic: bool,
+    },
+    /// Uniform random actions in [-1, 1]: the baseline.
+    Random,
+}
+
+/// One evaluated episode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeResult {
+    /// Its reset seed.
+    pub seed: u64,
+    /// Undiscounted return.
+    pub episode_return: f64,
+    /// Steps.
+    pub length: u32,
+    /// How it ended.
+    pub outcome: Outcome,
+}
+
+/// Runs one episode from `seed`; `stream` seeds the action sampling.
+pub fn run_episode(
+    actor: Actor<'_>,
+    walker: &WalkerConfig,
+    seed: u64,
+    stream: u64,
+) -> Result<EpisodeResult, Error> {
+    let mut env = BipedalWalker::new(walker.clone());
+    let mut raw = env.reset(seed).to_vec();
+    let mut obs = raw.clone();
+    let mut rng = rng_from_seed(seed, stream);
+    let (mut cache, mut action) = (PolicyCache::default(), Vec::with_capacity(ACT_DIM));
+    let mut sampled = ActOutput::default();
+    if let Actor::Policy { bundle, .. } = actor {
+        let spec = bundle.policy.spec();
+        if (spec.obs_dim, spec.act_dim) != (raw.len(), ACT_DIM) {
+            return Err(Error::EnvMismatch(format!(
+                "the policy is {}x{}, BipedalWalker {}x{ACT_DIM}",
+                spec.obs_dim,
+                spec.act_dim,
+                raw.len()
+            )));
+        }
+    }
+    let mut total = 0.0f64;
+    loop {
+        match actor {
+            Actor::Policy { bundle, stochastic } => {
+                match &bundle.obs_norm {
+                    Some(norm) => norm.normalize(&raw, &mut obs)?,
+                    None => obs.copy_from_slice(&raw),
+                }
+                if stochastic {
+                    bundle
+                        .policy
+                        .act(&obs, &mut rng, &mut cache, &mut sampled)?;
+                    action.clone_from(&sampled.actions);
+                } else {
+                    bundle
+                        .policy
+                        .act_deterministic(&obs, &mut cache, &mut action)?;
+                }
+            }
+            Actor::Random => {
+                action.clear();
+                action.extend((0..ACT_DIM).map(|_| rng.random_range(-1.0f32..=1.0)));
+            }
+        }
+        let step = env.step(&action)?;
+        total += f64::from(step.reward);
+        if step.terminated || step.truncated {
+            return Ok(EpisodeResult {
+                seed,
+                episode_return: total,
+                length: env.steps(),
+                outcome: Outcome::of_end(step.terminated, env.hull_position().0),
+            });
+        }
+        raw.copy_from_slice(&step.obs);
+    }
+}
+
+/// Runs `episodes` episodes with seeds `seed, seed + 1, ...` on up to `threads` threads;
+/// results in seed order.
+pub fn evaluate_episodes(
+    actor: Actor<'_>,
+    walker: &WalkerConfig,
+    episodes: usize,
+    seed: u64,
+    threads: usize,
+) -> Result<Vec<EpisodeResult>, Error> {
+    let threads = threads.clamp(1, episodes.max(1));
+    let seeds: Vec<u64> = (0..episodes as u64).map(|i| seed.wrapping_add(i)).collect();
+    let chunk = episodes.div_ceil(threads).max(1);
+    thread::scope(|s| {
+        let handles: Vec<_> = seeds
+            .chunks(chunk)
+            .map(|part| {
+                s.spawn(move || {
+                    part.iter()
+                        .map(|&sd| run_episode(actor, walker, sd, 0x45_56_41_4c))
+                        .collect::<Result<Vec<_>, Error>>()
+                })
+            })
+            .collect();
+        let mut out = Vec::with_capacity(episodes);
+        for h in handles {
+            match h.join() {
+                Ok(part) => out.extend(part?),
+                Err(panic) => std::panic::resume_unwind(panic),
+            }
+        }
+        Ok(out)
+    })
+}
+
+/// Summary of an evaluation.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct EvalReport {
+    /// Episodes run.
+    pub episodes: usize,
+    /// Mean return.
+    pub mean: f64,
+    /// Population standard deviation of the returns.
+    pub std: f64,
+    /// Lowest return.
+    pub min: f64,
+    /// Highest return.
+    pub max: f64,
+    /// Mean episode length.
+    pub mean_length: f64,
+    /// Episodes that ended in a fall.
+    pub fell: usize,
+    /// Episodes that reached the finish line.
+    pub finished: usize,
+    /// Episodes cut by the time limit.
+    pub time_limit: usize,
+    /// Whether the mean reaches [`SOLVED_RETURN`].
+    pub solved: bool,
+}
+
+impl EvalReport {
+    /// Summarises `results`.
+    pub fn of(results: &[EpisodeResult]) -> Self {
+        let n = results.len().max(1) as f64;
+        let returns = || results.iter().map(|r| r.episode_return);
+        let mean = returns().sum::<f64>() / n;
+        let var = returns().map(|r| (r - mean).powi(2)).sum::<f64>() / n;
+        let count = |o: Outcome| results.iter().filter(|r| r.outcome == o).count();
+        Self {
+            episodes: results.len(),
+            mean,
+            std: var.sqrt(),
+            min: returns().fold(f64::INFINITY, f64::min),
+            max: returns().fold(f64::NEG_INFINITY, f64::max),
+            mean_length: results.iter().map(|r| f64::from(r.length)).sum::<f64>() / n,
+            fell: count(Outcome::Fell),
+            finished: count(Outcome::Finished),
+            time_limit: count(Outcome::TimeLimit),
+            solved: !results.is_empty() && mean >= SOLVED_RETURN,
+        }
+    }
+}
+
+impl std::fmt::Display for EvalReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} episodes: mean {:.1} ± {:.1}, min {:.1}, max {:.1}, mean length {:.0}; \
+             finished {}, fell {}, time limit {}; {}",
+            self.episodes,
+            self.mean,
+            self.std,
+            self.min,
+            self.max,
+            self.mean_length,
+            self.finished,
+            self.fell,
+            self.time_limit,
+            if self.solved {
+                format!("solved (mean ≥ {SOLVED_RETURN})")
+            } else {
+                format!("not solved (mean < {SOLVED_RETURN})")
+            }
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stride_common::policy::{ActorCritic, PolicySpec};
+
+    fn bundle() -> PolicyBundle {
+        let policy = ActorCritic::new(PolicySpec::new(24, 4, vec![8]), 3).expect("policy");
+        PolicyBundle {
+            version: 1,
+            policy,
+            obs_norm: None,
+            return_stats: None,
+        }
+    }
+
+    #[test]
+    fn results_do_not_depend_on_the_thread_count() {
+        let b = bundle();
+        let walker = WalkerConfig::normal();
+        for actor in [
+            Actor::Policy {
+                bundle: &b,
+                stochastic: false,
+            },
+            Actor::Policy {
+                bundle: &b,
+                stochastic: true,
+            },
+            Actor::Random,
+        ] {
+            let one = evaluate_episodes(actor, &walker, 4, 10, 1).expect("eval");
+            let three = evaluate_episodes(actor, &walker, 4, 10, 3).expect("eval");
+            assert_eq!(one, three);
+            let seeds: Vec<u64> = one.iter().map(|r| r.seed).collect();
+            assert_eq!(seeds, [10, 11, 12, 13]);
+        }
+    }
+
+    #[test]
+    fn the_report_counts_outcomes_and_the_threshold() {
+        let r = |ret: f64, outcome| EpisodeResult {
+            seed: 0,
+            episode_return: ret,
+            length: 100,
+            outcome,
+        };
+        let report = EvalReport::of(&[r(310.0, Outcome::Finished), r(290.0, Outcome::Fell)]);
+        assert_eq!((report.mean, report.std), (300.0, 10.0));
+        assert_eq!((report.finished, report.fell, report.time_limit), (1, 1, 0));
+        assert!(report.solved);
+        assert!(report.to_string().contains("solved (mean ≥ 300)"));
+        assert!(!EvalReport::of(&[r(299.9, Outcome::TimeLimit)]).solved);
+    }
+
+    #[test]
+    fn a_policy_of_the_wrong_width_is_refused() {
+        let policy = ActorCritic::new(PolicySpec::new(3, 4, vec![8]), 3).expect("policy");
+        let b = PolicyBundle {
+            version: 0,
+            policy,
+            obs_norm: None,
+            return_stats: None,
+        };
+        let actor = Actor::Policy {
+            bundle: &b,
+            stochastic: false,
+        };
+        let err = run_episode(actor, &WalkerConfig::normal(), 0, 0).expect_err("3 != 24");
+        assert!(matches!(err, Error::EnvMismatch(_)), "{err}");
+    }
+}

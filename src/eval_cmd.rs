@@ -1,0 +1,122 @@
+//! `stride eval`: runs episodes of a checkpoint's policy (or of random actions) and reports
+//! the return against the solved threshold.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Args, ValueEnum};
+use stride_common::env::WalkerConfig;
+use stride_learner::eval::{Actor, EvalReport, TEST_SEED, evaluate_episodes};
+use stride_learner::runs::load_policy;
+
+/// A policy that needs no checkpoint.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Baseline {
+    /// Uniform random actions in [-1, 1].
+    Random,
+}
+
+/// Options of `stride eval`.
+#[derive(Args, Clone, Debug)]
+pub struct EvalArgs {
+    /// Checkpoint file (e.g. runs/NAME/checkpoints/best.ckpt), policy bundle, or run
+    /// directory (its newest good checkpoint).
+    #[arg(long, required_unless_present = "policy")]
+    pub checkpoint: Option<PathBuf>,
+    /// Evaluate a baseline instead of a checkpoint.
+    #[arg(long, value_enum, conflicts_with = "checkpoint")]
+    pub policy: Option<Baseline>,
+    /// Episodes to run.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    pub episodes: u64,
+    /// BipedalWalkerHardcore-v3 instead of BipedalWalker-v3.
+    #[arg(long)]
+    pub hardcore: bool,
+    /// Seed of the first episode (episode i uses seed + i); default: the standard test
+    /// episodes, which training never uses.
+    #[arg(long, default_value_t = TEST_SEED)]
+    pub seed: u64,
+    /// Sample actions from the policy instead of taking its mean.
+    #[arg(long)]
+    pub stochastic: bool,
+    /// Threads to spread the episodes over (default: the number of CPU cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Print the report and every episode as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs the evaluation and prints the report.
+pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
+    let bundle = match &args.checkpoint {
+        Some(path) => Some(
+            load_policy(path)
+                .with_context(|| format!("loading a policy from {}", path.display()))?,
+        ),
+        None => None,
+    };
+    let actor = match &bundle {
+        Some(bundle) => Actor::Policy {
+            bundle,
+            stochastic: args.stochastic,
+        },
+        None => Actor::Random,
+    };
+    let walker = if args.hardcore {
+        WalkerConfig::hardcore()
+    } else {
+        WalkerConfig::normal()
+    };
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let episodes = usize::try_from(args.episodes).context("--episodes is too large")?;
+    let results = evaluate_episodes(actor, &walker, episodes, args.seed, threads)
+        .context("running the episodes")?;
+    let report = EvalReport::of(&results);
+    let what = match &bundle {
+        Some(b) => format!(
+            "policy version {}{}",
+            b.version,
+            if args.stochastic {
+                ", sampled actions"
+            } else {
+                ", mean action"
+            }
+        ),
+        None => "random actions".to_owned(),
+    };
+    if args.json {
+        let episodes: Vec<serde_json::Value> = results
+            .iter()
+            .map(|r| {
+                serde_json::json!({
+                    "seed": r.seed,
+                    "return": r.episode_return,
+                    "length": r.length,
+                    "outcome": r.outcome.name(),
+                })
+            })
+            .collect();
+        let doc = serde_json::json!({
+            "policy": what,
+            "env": walker_name(args.hardcore),
+            "first_seed": args.seed,
+            "report": report,
+            "episodes": episodes,
+        });
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+    } else {
+        println!("{} ({what}): {report}", walker_name(args.hardcore));
+    }
+    Ok(())
+}
+
+fn walker_name(hardcore: bool) -> &'static str {
+    if hardcore {
+        "BipedalWalkerHardcore-v3"
+    } else {
+        "BipedalWalker-v3"
+    }
+}
