@@ -32,6 +32,10 @@ pub struct ActorArgs {
     /// Give up after this many seconds without reaching the learner (default: retry forever).
     #[arg(long)]
     pub give_up_after: Option<u64>,
+    /// Sleep this many milliseconds after every env step: a deliberately slow actor, for
+    /// testing how the learner copes with one (its stale fragments are dropped and counted).
+    #[arg(long, default_value_t = 0)]
+    pub step_delay_ms: u64,
 }
 
 /// Runs the actor until ctrl-c or SIGTERM (exit status 0), or a fatal error.
@@ -41,6 +45,7 @@ pub async fn run(args: &ActorArgs, shutdown: CancellationToken) -> anyhow::Resul
     config.name = args.name.clone().unwrap_or_else(default_name);
     config.ca_cert = args.ca_cert.clone();
     config.give_up_after = args.give_up_after.map(Duration::from_secs);
+    config.step_delay = Duration::from_millis(args.step_delay_ms);
     let exit = stride_actor::run(config, shutdown).await?;
     tracing::info!(
         registrations = exit.registrations,

@@ -53,6 +53,9 @@ pub struct ActorConfig {
     /// Finished fragments buffered between the stepping thread and the upload stream. Small,
     /// so that a slow learner slows the actor down instead of piling up stale experience.
     pub fragment_queue: usize,
+    /// Sleep this long after every env step: an artificially slow actor, for testing how the
+    /// learner treats one. Zero in normal use.
+    pub step_delay: Duration,
 }
 
 impl ActorConfig {
@@ -78,6 +81,7 @@ impl ActorConfig {
             give_up_after: None,
             max_message_bytes: 64 << 20,
             fragment_queue: 2,
+            step_delay: Duration::ZERO,
         }
     }
 

@@ -254,7 +254,7 @@ async fn follow(
     }
 
     let stepper = match Stepper::new(registration.stepper, policy_rx.clone()) {
-        Ok(s) => s,
+        Ok(s) => s.with_step_delay(config.step_delay),
         Err(e) => return lost(e),
     };
     let (fragments_tx, fragments_rx) = mpsc::channel(config.fragment_queue);

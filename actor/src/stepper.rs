@@ -106,6 +106,7 @@ pub struct Stepper {
     actions: Vec<f32>,
     log_probs: Vec<f32>,
     stats: StepperStats,
+    step_delay: Duration,
 }
 
 impl Stepper {
@@ -186,12 +187,20 @@ impl Stepper {
             actions: vec![0.0; n * ACT_DIM],
             log_probs: vec![0.0; n],
             stats: StepperStats::default(),
+            step_delay: Duration::ZERO,
         })
     }
 
     /// The version the next fragment will be acted by, unless a newer one arrives first.
     pub fn policy_version(&self) -> u64 {
         self.policy.version
+    }
+
+    /// Sleeps `delay` after every env step: a slow actor on purpose, for fault-injection
+    /// tests of the learner's lag rule. Zero (the default) in normal use.
+    pub fn with_step_delay(mut self, delay: Duration) -> Self {
+        self.step_delay = delay;
+        self
     }
 
     /// Stepping totals so far.
@@ -223,6 +232,9 @@ impl Stepper {
             let result = self.env.step(&self.actions)?;
             self.stats.env_time += started.elapsed();
             self.stats.env_steps += self.rngs.len() as u64;
+            if !self.step_delay.is_zero() {
+                std::thread::sleep(self.step_delay);
+            }
             let stride = u128::from(self.seed_stride);
             if result
                 .episodes

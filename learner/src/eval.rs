@@ -54,7 +54,7 @@ pub fn run_episode(
     seed: u64,
     stream: u64,
 ) -> Result<EpisodeResult, Error> {
-    let mut env = BipedalWalker::new(walker.clone());
+    let mut env = BipedalWalker::new(*walker);
     let mut raw = env.reset(seed).to_vec();
     let mut obs = raw.clone();
     let mut rng = rng_from_seed(seed, stream);

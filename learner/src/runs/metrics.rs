@@ -162,7 +162,7 @@ mod tests {
         log.flush().expect("flush");
         drop(log);
         // A crash mid-row.
-        std::fs::OpenOptions::new()
+        OpenOptions::new()
             .append(true)
             .open(&path)
             .and_then(|mut f| f.write_all(b"5,0."))

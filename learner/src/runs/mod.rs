@@ -296,7 +296,7 @@ impl Recorder {
         if improved {
             checkpoint::write_atomically(&self.dir.best_path(), &bytes)?;
         }
-        if version % self.checkpoint_every == 0 {
+        if version.is_multiple_of(self.checkpoint_every) {
             checkpoint::write_atomically(&self.dir.periodic_path(version), &bytes)?;
         }
         Ok(())
