@@ -7,6 +7,13 @@
 //! - [`run_stride`]: runs the binary to completion and captures its output.
 //! - [`Process`]: a long-running child (learner, actor) killed when dropped.
 //! - [`TINY_CONFIG`]: a training config small enough for tests.
+//! - [`cluster`]: status queries and polling against a running learner, free ports, and
+//!   [`cluster::TwoHosts`], two network namespaces whose link can be cut.
+//! - [`synthetic`]: synthetic actors (gRPC clients streaming random valid fragments) for
+//!   load tests.
+
+pub mod cluster;
+pub mod synthetic;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -1,5 +1,6 @@
 //! Whole-system tests: the real `stride` binary, in separate processes.
 
+use stride_e2e::cluster::{self, TwoHosts, connected_actors};
 use stride_e2e::{Process, Scratch, run_stride};
 use stride_learner::runs::{Checkpoint, RunDir, load_policy};
 
@@ -50,22 +51,10 @@ fn help_lists_the_commands() {
     }
 }
 
-/// `stride status --json` against `url`, parsed.
 fn status(url: &str, token: &str) -> serde_json::Value {
-    let out = std::process::Command::new(STRIDE)
-        .args(["status", "--learner", url, "--json"])
-        .env("STRIDE_TOKEN", token)
-        .output()
-        .expect("running stride status");
-    assert!(
-        out.status.success(),
-        "status failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("status prints JSON")
+    cluster::status(STRIDE, url, token)
 }
 
-/// Polls the status until `done` holds or `secs` pass.
 fn wait_until(
     url: &str,
     token: &str,
@@ -73,30 +62,7 @@ fn wait_until(
     what: &str,
     done: impl Fn(&serde_json::Value) -> bool,
 ) -> serde_json::Value {
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(secs);
-    loop {
-        let s = status(url, token);
-        if done(&s) {
-            return s;
-        }
-        assert!(
-            std::time::Instant::now() < deadline,
-            "timed out waiting for {what}: {s}"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(200));
-    }
-}
-
-fn connected_actors(s: &serde_json::Value) -> Vec<u64> {
-    s["actors"]
-        .as_array()
-        .map(|a| {
-            a.iter()
-                .filter(|a| a["connected"].as_bool() == Some(true))
-                .filter_map(|a| a["actor_id"].as_u64())
-                .collect()
-        })
-        .unwrap_or_default()
+    cluster::wait_until(STRIDE, url, token, secs, what, done)
 }
 
 #[test]
@@ -213,83 +179,14 @@ fn status_needs_the_token() {
     assert_eq!(status(&url, "right")["env_id"], "BipedalWalker-v3");
 }
 
-/// Network namespaces joined by a veth pair, removed on drop.
-struct TwoHosts {
-    learner_ns: String,
-    actor_ns: String,
-}
-
-impl TwoHosts {
-    /// Namespaces `stride-l-<pid>` (10.77.0.1) and `stride-a-<pid>` (10.77.0.2). Needs root
-    /// and iproute2, as CI has.
-    fn create() -> TwoHosts {
-        let pid = std::process::id();
-        let hosts = TwoHosts {
-            learner_ns: format!("stride-l-{pid}"),
-            actor_ns: format!("stride-a-{pid}"),
-        };
-        let (veth_l, veth_a) = (
-            format!("sl{}", pid % 100_000),
-            format!("sa{}", pid % 100_000),
-        );
-        let ip = |args: &[&str]| {
-            let out = std::process::Command::new("ip")
-                .args(args)
-                .output()
-                .expect("running ip (iproute2)");
-            assert!(
-                out.status.success(),
-                "ip {args:?} failed (this test needs root): {}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-        };
-        let (l, a) = (hosts.learner_ns.as_str(), hosts.actor_ns.as_str());
-        ip(&["netns", "add", l]);
-        ip(&["netns", "add", a]);
-        ip(&[
-            "link", "add", &veth_l, "type", "veth", "peer", "name", &veth_a,
-        ]);
-        ip(&["link", "set", &veth_l, "netns", l]);
-        ip(&["link", "set", &veth_a, "netns", a]);
-        ip(&["-n", l, "addr", "add", "10.77.0.1/24", "dev", &veth_l]);
-        ip(&["-n", a, "addr", "add", "10.77.0.2/24", "dev", &veth_a]);
-        for (ns, dev) in [(l, veth_l.as_str()), (a, veth_a.as_str())] {
-            ip(&["-n", ns, "link", "set", dev, "up"]);
-            ip(&["-n", ns, "link", "set", "lo", "up"]);
-        }
-        hosts
-    }
-}
-
-impl Drop for TwoHosts {
-    fn drop(&mut self) {
-        for ns in [&self.learner_ns, &self.actor_ns] {
-            let _ = std::process::Command::new("ip")
-                .args(["netns", "del", ns])
-                .status();
-        }
-    }
-}
-
 #[test]
 fn actors_on_another_host_train_a_learner_across_a_veth_link() {
-    let hosts = TwoHosts::create();
+    let hosts = TwoHosts::create("e");
     let dir = Scratch::new("two-hosts");
     let config = dir.write("tiny.toml", stride_e2e::TINY_CONFIG);
     let token = "two-hosts";
     let env = [("STRIDE_TOKEN", token), ("RUST_LOG", "warn")];
-    let in_ns = |ns: &str, args: &[&str]| -> Vec<String> {
-        ["netns", "exec", ns, STRIDE]
-            .iter()
-            .chain(args)
-            .map(|s| s.to_string())
-            .collect()
-    };
-    let start = |ns: &str, args: &[&str]| {
-        let argv = in_ns(ns, args);
-        let argv: Vec<&str> = argv.iter().map(String::as_str).collect();
-        Process::start("ip", &argv, &env)
-    };
+    let start = |ns: &str, args: &[&str]| hosts.start(ns, STRIDE, args, &env);
     let mut learner = start(
         &hosts.learner_ns,
         &[
@@ -332,12 +229,12 @@ fn actors_on_another_host_train_a_learner_across_a_veth_link() {
     // Status queried from the actors' host, across the link.
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
     loop {
-        let argv = in_ns(&hosts.actor_ns, &["status", "--learner", url, "--json"]);
-        let out = std::process::Command::new("ip")
-            .args(&argv)
-            .env("STRIDE_TOKEN", token)
-            .output()
-            .expect("running stride status in the actors' namespace");
+        let out = hosts.output(
+            &hosts.actor_ns,
+            STRIDE,
+            &["status", "--learner", url, "--json"],
+            &[("STRIDE_TOKEN", token)],
+        );
         if out.status.success() {
             let s: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
             let remote = s["actors"]
