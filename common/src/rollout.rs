@@ -79,9 +79,10 @@ pub enum FragmentError {
 }
 
 impl Fragment {
-    /// Env steps in the fragment.
+    /// Env steps in the fragment (`usize::MAX` if the declared shape overflows; such a
+    /// fragment never passes [`Fragment::validate`]).
     pub fn steps(&self) -> usize {
-        self.num_steps * self.num_envs
+        self.num_steps.saturating_mul(self.num_envs)
     }
 
     /// Checks every shape and value against the env's dimensions: array lengths, indices of
@@ -100,27 +101,38 @@ impl Fragment {
                 self.num_envs, self.num_steps
             ));
         }
-        if self.steps() > max_steps {
+        // Declared counts come from the wire: multiply them without overflowing.
+        let Some(n) = self.num_steps.checked_mul(self.num_envs) else {
             return bad(format!(
-                "{} env steps exceed the limit of {max_steps} per fragment",
-                self.steps()
+                "{} steps of {} envs are more env steps than can be addressed",
+                self.num_steps, self.num_envs
+            ));
+        };
+        if n > max_steps {
+            return bad(format!(
+                "{n} env steps exceed the limit of {max_steps} per fragment"
             ));
         }
-        let n = self.steps();
         for (name, got, expected) in [
-            ("observations", self.observations.len(), n * obs_dim),
-            ("actions", self.actions.len(), n * act_dim),
-            ("log_probs", self.log_probs.len(), n),
-            ("rewards", self.rewards.len(), n),
-            ("terminated", self.terminated.len(), n),
-            ("truncated", self.truncated.len(), n),
+            (
+                "observations",
+                self.observations.len(),
+                n.checked_mul(obs_dim),
+            ),
+            ("actions", self.actions.len(), n.checked_mul(act_dim)),
+            ("log_probs", self.log_probs.len(), Some(n)),
+            ("rewards", self.rewards.len(), Some(n)),
+            ("terminated", self.terminated.len(), Some(n)),
+            ("truncated", self.truncated.len(), Some(n)),
             (
                 "bootstrap_observations",
                 self.bootstrap_observations.len(),
-                self.num_envs * obs_dim,
+                self.num_envs.checked_mul(obs_dim),
             ),
         ] {
-            if got != expected {
+            if Some(got) != expected {
+                let expected =
+                    expected.map_or_else(|| "more than can be addressed".into(), |e| e.to_string());
                 return bad(format!("{name} has {got} values, expected {expected}"));
             }
         }
