@@ -268,13 +268,15 @@ impl pb::learner_server::Learner for LearnerService {
             };
             let f = decode_fragment(m, &s.env, s.fragment_steps).map_err(|r| self.refuse(r))?;
             let admission = self.shared.board().admit(&f, Instant::now());
-            match admission.map_err(|r| self.refuse(r))? {
+            let admission = admission.map_err(|r| self.refuse(r))?;
+            // Admitted, even if stale: the actor is connected and streaming.
+            guard.note(f.actor_id);
+            match admission {
                 Admission::Stale { lag } => {
                     debug!(actor = f.actor_id, lag, "dropped a stale fragment");
                     dropped_stale += 1;
                 }
                 Admission::Queue { .. } => {
-                    guard.note(f.actor_id);
                     tokio::select! {
                         _ = self.stop.cancelled() => {
                             return Err(Status::from(Rejection::ShuttingDown));
