@@ -5,8 +5,8 @@
 //!
 //! [`Fragment::validate`]: stride_common::rollout::Fragment::validate
 
-use prost::Message;
 use proptest::prelude::*;
+use prost::Message;
 use stride_proto::convert::{fragment_from_pb, fragment_to_pb};
 use stride_proto::pb;
 
@@ -142,18 +142,16 @@ fn varint() -> impl Strategy<Value = Vec<u8>> {
         Just(vec![0]),
         (1u8..0x7f).prop_map(|b| vec![b]),
         Just(vec![0xff, 0xff, 0xff, 0xff, 0x0f]),
-        Just(vec![0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x01]),
+        Just(vec![
+            0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x01
+        ]),
         Just(vec![0x80, 0x80, 0x80]),
     ]
 }
 
 /// Byte strings made of plausible protobuf pieces: tags, edge-case varints, raw bytes.
 fn protobuf_like() -> impl Strategy<Value = Vec<u8>> {
-    let piece = prop_oneof![
-        tag(),
-        varint(),
-        prop::collection::vec(any::<u8>(), 0..16),
-    ];
+    let piece = prop_oneof![tag(), varint(), prop::collection::vec(any::<u8>(), 0..16),];
     prop::collection::vec(piece, 0..24).prop_map(|pieces| pieces.concat())
 }
 

@@ -17,6 +17,33 @@ pub const EPISODE_WINDOW: usize = 100;
 /// Most buckets of the lag histogram.
 const MAX_LAG_BUCKETS: usize = 64;
 
+/// Units of a rate-limit bucket per env step.
+const NANO_STEPS: u128 = 1_000_000_000;
+
+/// The per-actor rate limit on uploaded env steps: a token bucket per actor that holds up to
+/// `burst_fragments` whole fragments (the actor's registered env count × `fragment_steps`)
+/// and refills at `steps_per_second`. Admission takes a fragment's env steps from its actor's
+/// bucket and refuses the fragment ([`Rejection::RateLimited`]) when the bucket holds fewer.
+/// The bucket starts full; any single fragment the shape checks allow fits in it, so only a
+/// sustained excess is refused. One actor identity is limited; a client with the token can
+/// still register more identities (the token is the trust boundary).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RateLimit {
+    /// Sustained env steps per second per actor.
+    pub steps_per_second: u64,
+    /// Bucket size in whole fragments of the actor's shape.
+    pub burst_fragments: u32,
+}
+
+impl RateLimit {
+    /// The bucket size in env steps for an actor of `num_envs` envs.
+    pub fn burst_steps(&self, num_envs: u32, fragment_steps: u32) -> u64 {
+        u64::from(self.burst_fragments)
+            .saturating_mul(u64::from(num_envs))
+            .saturating_mul(u64::from(fragment_steps))
+    }
+}
+
 /// Steps per second over a sliding window.
 #[derive(Clone, Debug)]
 pub struct RateMeter {
@@ -155,6 +182,10 @@ pub struct ActorRecord {
     streams: u32,
     /// Reproducible mode: the env slots it holds, in the order of its columns.
     slots: Vec<u32>,
+    /// Its rate-limit bucket, as of `refilled`, in billionths of an env step (so that refills
+    /// of nanoseconds × steps per second are exact integers).
+    tokens: u128,
+    refilled: Instant,
 }
 
 /// What admission decided for a well-formed fragment.
@@ -224,6 +255,8 @@ pub struct Board {
     lag: LagHistogram,
     /// Reproducible mode: the holder of each env slot (else empty).
     slot_owner: Vec<Option<u64>>,
+    /// The per-actor rate limit; none by default.
+    rate_limit: Option<RateLimit>,
 }
 
 impl Board {
@@ -256,7 +289,14 @@ impl Board {
             rejections: RejectionCounts::default(),
             lag: LagHistogram::new(max_lag),
             slot_owner: Vec::new(),
+            rate_limit: None,
         }
+    }
+
+    /// Books that limit each actor's uploads with `limit` (see [`RateLimit`]).
+    pub fn with_rate_limit(mut self, limit: RateLimit) -> Self {
+        self.rate_limit = Some(limit);
+        self
     }
 
     /// Books for reproducible mode with `num_slots` env slots, all free.
@@ -360,6 +400,9 @@ impl Board {
     pub fn register(&mut self, name: String, peer: String, num_envs: u32, now: Instant) -> u64 {
         let id = self.next_actor_id;
         self.next_actor_id += 1;
+        let tokens = self.rate_limit.map_or(0, |l| {
+            u128::from(l.burst_steps(num_envs, self.fragment_steps)) * NANO_STEPS
+        });
         self.actors.insert(
             id,
             ActorRecord {
@@ -376,6 +419,8 @@ impl Board {
                 dropped: 0,
                 streams: 0,
                 slots: Vec::new(),
+                tokens,
+                refilled: now,
             },
         );
         id
@@ -430,9 +475,10 @@ impl Board {
 
     /// Checks a fragment whose shapes and values are valid against the books, in order: the
     /// run is not finished, the actor is registered, the fragment fits its registration, its
-    /// version is not in the future, its sequence is the next one; then measures its lag and
-    /// drops it (counted) if over the limit. A fragment that passes consumes its sequence
-    /// number whether queued or dropped; a refused one does not.
+    /// version is not in the future, its sequence is the next one, its actor's rate-limit
+    /// bucket holds its env steps; then measures its lag and drops it (counted) if over the
+    /// limit. A fragment that passes consumes its sequence number (and its steps from the
+    /// bucket) whether queued or dropped; a refused one does not.
     pub fn admit(&mut self, f: &Fragment, now: Instant) -> Result<Admission, Rejection> {
         if self.finished {
             return Err(Rejection::Finished(self.total_steps));
@@ -474,6 +520,27 @@ impl Board {
                 got: f.sequence,
                 expected: a.next_sequence,
             });
+        }
+        if let Some(limit) = self.rate_limit {
+            let burst = limit.burst_steps(a.num_envs, self.fragment_steps);
+            let earned = now
+                .saturating_duration_since(a.refilled)
+                .as_nanos()
+                .saturating_mul(u128::from(limit.steps_per_second));
+            a.tokens = a
+                .tokens
+                .saturating_add(earned)
+                .min(u128::from(burst) * NANO_STEPS);
+            a.refilled = a.refilled.max(now);
+            let cost = f.steps() as u128 * NANO_STEPS;
+            if cost > a.tokens {
+                return Err(Rejection::RateLimited {
+                    actor: f.actor_id,
+                    steps_per_second: limit.steps_per_second,
+                    burst_steps: burst,
+                });
+            }
+            a.tokens -= cost;
         }
         a.next_sequence += 1;
         let lag = current - f.policy_version;
@@ -579,6 +646,7 @@ impl Board {
                 oversized: r.oversized,
                 unauthenticated: r.unauthenticated,
                 other: r.other,
+                rate_limited: r.rate_limited,
             }),
             policy_lag: Some(pb::LagHistogram {
                 counts: self.lag.counts.clone(),

@@ -9,6 +9,7 @@ use stride_common::config::TrainConfig;
 use stride_common::env::constants::{MAX_STEPS_HARDCORE, MAX_STEPS_NORMAL};
 use stride_common::env::{ACT_DIM, OBS_DIM};
 
+use super::board::RateLimit;
 use crate::error::Error;
 
 /// Most env copies one actor may register; bounds the size of a fragment before its shape is
@@ -57,8 +58,16 @@ pub struct LearnerConfig {
     pub keepalive_interval: Duration,
     /// How long a keepalive ping may go unanswered before the connection is closed.
     pub keepalive_timeout: Duration,
-    /// Most concurrent HTTP/2 streams per connection.
+    /// Most concurrent HTTP/2 streams per connection. A client that opens more is made to
+    /// wait (a conforming HTTP/2 client such as tonic's queues the extra streams until one
+    /// ends) or, if it ignores the advertised limit, has them reset with REFUSED_STREAM.
     pub max_concurrent_streams: u32,
+    /// Per-actor rate limit: the env steps per second one actor may upload, sustained.
+    /// Fragments beyond it are refused with RESOURCE_EXHAUSTED and counted as `rate_limited`.
+    pub actor_steps_per_second: u64,
+    /// Per-actor rate limit: how many whole fragments (registered envs × `fragment_steps`)
+    /// an actor may upload at once above the sustained rate, e.g. after a pause.
+    pub actor_burst_fragments: u32,
     /// The run directory (see [`crate::runs`]): config, metrics, TensorBoard events and
     /// checkpoints are written there, and a run found there is resumed. None keeps nothing
     /// on disk.
@@ -73,7 +82,12 @@ pub struct LearnerConfig {
 
 impl LearnerConfig {
     /// A configuration with the defaults: policy lag 1, 256-step fragments, 64 MiB messages,
-    /// a 10 s status window, 1 MiB weight chunks, keepalive every 10 s with a 20 s timeout.
+    /// a 10 s status window, 1 MiB weight chunks, keepalive every 10 s with a 20 s timeout,
+    /// and a per-actor limit of 1M env steps per second with bursts of 64 fragments. An
+    /// actor steps its envs on one thread, about 40k steps per second on a core of the
+    /// development machine, so the limit is 25 times what an honest actor can send; it stops
+    /// one runaway actor from taking more than about one learner core's ingest capacity
+    /// (0.8-1.0M transitions per CPU-second measured).
     pub fn new(listen: SocketAddr, train: TrainConfig, token: impl Into<String>) -> Self {
         Self {
             listen,
@@ -89,6 +103,8 @@ impl LearnerConfig {
             keepalive_interval: Duration::from_secs(10),
             keepalive_timeout: Duration::from_secs(20),
             max_concurrent_streams: 256,
+            actor_steps_per_second: 1_000_000,
+            actor_burst_fragments: 64,
             run_dir: None,
             checkpoint_every: 10,
             reproducible: false,
@@ -161,7 +177,27 @@ impl LearnerConfig {
                 "must be at least 1".into(),
             ));
         }
+        if self.actor_steps_per_second == 0 {
+            return Err(invalid(
+                "actor_steps_per_second",
+                "must be at least 1".into(),
+            ));
+        }
+        if self.actor_burst_fragments == 0 {
+            return Err(invalid(
+                "actor_burst_fragments",
+                "must be at least 1 (a whole fragment must fit in the bucket)".into(),
+            ));
+        }
         Ok(())
+    }
+
+    /// The per-actor rate limit admission enforces.
+    pub fn rate_limit(&self) -> RateLimit {
+        RateLimit {
+            steps_per_second: self.actor_steps_per_second,
+            burst_fragments: self.actor_burst_fragments,
+        }
     }
 
     /// The environment actors step.

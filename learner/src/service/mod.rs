@@ -6,8 +6,8 @@
 //!   env spec and the seed ranges handed out.
 //! - [`reject`]: [`Rejection`], why a request is refused, its one conversion to a gRPC status,
 //!   and the per-reason counters.
-//! - [`board`]: the books: actors, admission (actor, shape, version, sequence, lag) and every
-//!   figure status reports.
+//! - [`board`]: the books: actors, admission (actor, shape, version, sequence, per-actor rate
+//!   limit, lag) and every figure status reports.
 //! - [`batcher`]: [`batcher::BatchAssembler`], fragments to normalised, scaled, GAE'd batches
 //!   and PPO updates, as the serial trainer does it.
 //! - `round`: reproducible mode's synchronous round, one fragment column per env slot, merged
@@ -141,7 +141,8 @@ pub async fn serve(
         config.status_window,
         Instant::now(),
     )
-    .with_slots(num_slots);
+    .with_slots(num_slots)
+    .with_rate_limit(config.rate_limit());
     if let Some(c) = &resumed {
         board.restore(&c.books, version);
         info!(
@@ -270,5 +271,7 @@ async fn serve_grpc(
         .with_context(|| format!("serving on {addr}"))
 }
 
+#[cfg(test)]
+mod hostile_tests;
 #[cfg(test)]
 mod tests;

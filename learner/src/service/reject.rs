@@ -46,6 +46,19 @@ pub enum Rejection {
     /// A message over the size limit.
     #[error("message too large: {0}; send shorter fragments (fewer steps or envs per fragment)")]
     Oversized(String),
+    /// An actor uploading env steps faster than the per-actor limit (a token bucket, see
+    /// [`super::board::RateLimit`]) allows.
+    #[error(
+        "actor {actor} is over the learner's per-actor rate limit of {steps_per_second} env steps per second (bursts of up to {burst_steps} steps); send fragments more slowly"
+    )]
+    RateLimited {
+        /// Sending actor.
+        actor: u64,
+        /// The sustained rate allowed.
+        steps_per_second: u64,
+        /// The most env steps allowed at once after a pause.
+        burst_steps: u64,
+    },
     /// A call without the right token.
     #[error("{0}")]
     Unauthenticated(&'static str),
@@ -112,7 +125,7 @@ impl Rejection {
             | Rejection::BadSequence { .. }
             | Rejection::WrongProtocol { .. }
             | Rejection::NoSlots(_) => Code::FailedPrecondition,
-            Rejection::Oversized(_) => Code::ResourceExhausted,
+            Rejection::Oversized(_) | Rejection::RateLimited { .. } => Code::ResourceExhausted,
             Rejection::Unauthenticated(_) => Code::Unauthenticated,
             Rejection::Finished(_) => Code::OutOfRange,
             Rejection::ShuttingDown => Code::Unavailable,
@@ -146,6 +159,8 @@ pub struct RejectionCounts {
     pub unauthenticated: u64,
     /// Other invalid requests (protocol version, field values, undecodable messages).
     pub other: u64,
+    /// Fragments over their actor's rate limit.
+    pub rate_limited: u64,
 }
 
 impl RejectionCounts {
@@ -159,6 +174,7 @@ impl RejectionCounts {
             Rejection::FutureVersion { .. } => &mut self.future_version,
             Rejection::BadSequence { .. } => &mut self.bad_sequence,
             Rejection::Oversized(_) => &mut self.oversized,
+            Rejection::RateLimited { .. } => &mut self.rate_limited,
             Rejection::Unauthenticated(_) => &mut self.unauthenticated,
             Rejection::WrongProtocol { .. } | Rejection::Invalid(_) | Rejection::NoSlots(_) => {
                 &mut self.other
@@ -196,6 +212,14 @@ mod tests {
                 Code::FailedPrecondition,
             ),
             (Rejection::Oversized("x".into()), Code::ResourceExhausted),
+            (
+                Rejection::RateLimited {
+                    actor: 1,
+                    steps_per_second: 100,
+                    burst_steps: 10,
+                },
+                Code::ResourceExhausted,
+            ),
             (Rejection::Unauthenticated("no"), Code::Unauthenticated),
             (
                 Rejection::WrongProtocol {
@@ -220,6 +244,7 @@ mod tests {
             oversized: 1,
             unauthenticated: 1,
             other: 2,
+            rate_limited: 1,
         };
         assert_eq!(counts, want);
         counts.count(&Rejection::Finished(10));

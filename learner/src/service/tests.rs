@@ -539,6 +539,7 @@ async fn bad_input_gets_its_code_and_counter_while_training_goes_on() {
         oversized: 2,
         unauthenticated: 0,
         other: 0,
+        rate_limited: 0,
     };
     assert_eq!(r, want);
     let bad_row = s
