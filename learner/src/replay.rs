@@ -25,20 +25,21 @@
 //! of it; the frames stay full size.
 //! `cargo run --release -p stride-learner --example bench_replay` measures it.
 
-use std::borrow::Cow;
 use std::path::Path;
 use std::sync::Mutex;
 use std::sync::mpsc::{self, SyncSender};
 
-use stride_common::env::constants::{ACT_DIM, FINISH_X, OBS_DIM};
+use stride_common::env::constants::{ACT_DIM, OBS_DIM};
 use stride_common::env::{BipedalWalker, Env, Outcome, WalkerConfig};
 use stride_common::policy::{ActOutput, PolicyBundle, PolicyCache, rng_from_seed};
-use stride_common::render::{self, Frame, SceneView};
-use stride_common::text::{draw_text, text_height, text_width};
-use tiny_skia::{Color, Pixmap};
+use stride_common::render;
 
 use crate::Error;
 use crate::runs::checkpoint::write_atomically;
+
+mod painter;
+
+use painter::{FrameJob, Painter, palette};
 
 /// How long the last frame stays up, in centiseconds, before the GIF loops.
 pub const FINAL_HOLD_CS: u16 = 100;
@@ -48,12 +49,6 @@ pub const MAX_FRAME_SKIP: u32 = 100;
 
 /// Separates the action-sampling stream of a stochastic replay from other uses of its seed.
 const SAMPLING_STREAM: u64 = 0x5245_504C_4159;
-
-/// Scale of the overlay's 8 × 8 glyphs.
-const TEXT_SCALE: u32 = 2;
-
-/// Distance of the overlay from the frame's top-left corner, in pixels.
-const TEXT_MARGIN: u32 = 8;
 
 /// What to record.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -204,14 +199,6 @@ pub fn record_episode(
     })
 }
 
-/// A frame to draw: the scene, the overlay and how long it stays up.
-struct FrameJob {
-    index: usize,
-    scene: SceneView,
-    lines: Vec<String>,
-    delay: u16,
-}
-
 /// What the episode came to.
 struct Episode {
     episode_return: f64,
@@ -293,23 +280,11 @@ fn simulate(
         ep.episode_return += f64::from(step.reward);
         ep.length = env.steps();
         if step.terminated || step.truncated {
-            ep.outcome = Some(outcome_of(step.terminated, env.hull_position().0));
+            ep.outcome = Some(Outcome::of_end(step.terminated, env.hull_position().0));
         }
         raw.copy_from_slice(&step.obs);
     }
     Ok(ep)
-}
-
-/// How an episode that just ended did, as `VecEnv` classifies it: a termination past the
-/// finish line is a finish, any other termination a fall, the time limit otherwise.
-fn outcome_of(terminated: bool, final_x: f32) -> Outcome {
-    if !terminated {
-        Outcome::TimeLimit
-    } else if final_x > FINISH_X {
-        Outcome::Finished
-    } else {
-        Outcome::Fell
-    }
 }
 
 fn outcome_label(outcome: Option<Outcome>) -> &'static str {
@@ -325,151 +300,6 @@ fn gif_err(e: gif::EncodingError) -> Error {
     Error::Io {
         what: "encoding the GIF".into(),
         source: std::io::Error::other(e),
-    }
-}
-
-/// Palette index that marks an unfilled lookup-table entry; the palette holds at most 255
-/// colours so that it never names a real one.
-const UNSET: u8 = 255;
-
-/// The GIF's global palette: the renderer's scene colours, a 6 × 6 × 6 cube, then half-way
-/// blends of pairs of scene colours (anti-aliased edges), up to 255 entries.
-fn palette() -> Vec<[u8; 3]> {
-    let keys = [
-        render::SKY,
-        render::GROUND,
-        render::TERRAIN_EDGE_EVEN,
-        render::TERRAIN_EDGE_ODD,
-        render::HULL_FILL,
-        render::HULL_OUTLINE,
-        render::LEG_MINUS_FILL,
-        render::LEG_MINUS_OUTLINE,
-        render::LEG_PLUS_FILL,
-        render::LEG_PLUS_OUTLINE,
-        render::CLOUD,
-        render::OBSTACLE_FILL,
-        render::OBSTACLE_OUTLINE,
-        render::LIDAR,
-        render::FLAG_FILL,
-        render::FLAG_OUTLINE,
-        render::BACKGROUND,
-    ];
-    let mut palette: Vec<[u8; 3]> = Vec::with_capacity(usize::from(UNSET));
-    let mut add = |c: [u8; 3]| {
-        if palette.len() < usize::from(UNSET) && !palette.contains(&c) {
-            palette.push(c);
-        }
-    };
-    keys.iter().for_each(|&c| add(c));
-    for r in 0..6u8 {
-        for g in 0..6u8 {
-            for b in 0..6u8 {
-                add([r * 51, g * 51, b * 51]);
-            }
-        }
-    }
-    // Sky and ground come first, so their blends, the most common edges, get the slots.
-    for (i, a) in keys.iter().enumerate() {
-        for b in &keys[i + 1..] {
-            add(std::array::from_fn(|k| {
-                ((u16::from(a[k]) + u16::from(b[k])) / 2) as u8
-            }));
-        }
-    }
-    palette
-}
-
-/// Draws frames with their overlay and turns them into palette indices; one per worker.
-struct Painter {
-    palette: Vec<[u8; 3]>,
-    /// Palette index of every 24-bit colour, [`UNSET`] until first seen.
-    lut: Vec<u8>,
-}
-
-impl Painter {
-    fn new() -> Self {
-        Self {
-            palette: palette(),
-            lut: vec![UNSET; 1 << 24],
-        }
-    }
-
-    /// The palette entry nearest to `rgb` (squared RGB distance), memoised.
-    fn index(&mut self, rgb: [u8; 3]) -> u8 {
-        let key = (usize::from(rgb[0]) << 16) | (usize::from(rgb[1]) << 8) | usize::from(rgb[2]);
-        let cached = self.lut[key];
-        if cached != UNSET {
-            return cached;
-        }
-        let d = |p: &[u8; 3]| -> i32 {
-            (0..3)
-                .map(|k| (i32::from(p[k]) - i32::from(rgb[k])).pow(2))
-                .sum()
-        };
-        let best = (0..self.palette.len())
-            .min_by_key(|&i| d(&self.palette[i]))
-            .unwrap_or(0);
-        // The palette holds at most 255 entries, so the index fits a u8 below UNSET.
-        let best = best as u8;
-        self.lut[key] = best;
-        best
-    }
-
-    /// Renders the job's scene, writes its lines in the top-left corner, and compresses the
-    /// frame.
-    fn frame(&mut self, job: &FrameJob) -> gif::Frame<'static> {
-        let Frame {
-            width,
-            height,
-            pixels,
-        } = render::render(&job.scene);
-        // Runs of one colour are the rule (sky, ground), so the last lookup is kept.
-        let mut last = ([0u8; 3], self.index([0, 0, 0]));
-        let mut indices: Vec<u8> = Vec::with_capacity(pixels.len() / 3);
-        for p in pixels.chunks_exact(3) {
-            let rgb = [p[0], p[1], p[2]];
-            if rgb != last.0 {
-                last = (rgb, self.index(rgb));
-            }
-            indices.push(last.1);
-        }
-        // The text is drawn into a small transparent pixmap and its opaque pixels set to
-        // black in the indexed frame, which spares converting the whole frame to RGBA.
-        let line_h = text_height(TEXT_SCALE) + 4;
-        let lines = &job.lines;
-        let text_w = lines
-            .iter()
-            .map(|l| text_width(l, TEXT_SCALE))
-            .max()
-            .unwrap_or(0);
-        let text_h = line_h * lines.len() as u32;
-        if let Some(mut overlay) =
-            Pixmap::new(text_w.min(width.saturating_sub(TEXT_MARGIN)), text_h)
-        {
-            for (i, line) in lines.iter().enumerate() {
-                let y = i as i32 * line_h as i32;
-                draw_text(&mut overlay, 0, y, line, TEXT_SCALE, Color::BLACK);
-            }
-            let black = self.index([0, 0, 0]);
-            let ow = overlay.width() as usize;
-            for (k, p) in overlay.pixels().iter().enumerate() {
-                if p.alpha() != 0 {
-                    let (x, y) = (TEXT_MARGIN as usize + k % ow, TEXT_MARGIN as usize + k / ow);
-                    if let Some(i) = indices.get_mut(y * width as usize + x) {
-                        *i = black;
-                    }
-                }
-            }
-        }
-        let mut frame = gif::Frame {
-            width: width as u16,
-            height: height as u16,
-            delay: job.delay,
-            buffer: Cow::Owned(indices),
-            ..gif::Frame::default()
-        };
-        frame.make_lzw_pre_encoded();
-        frame
     }
 }
 
