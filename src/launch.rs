@@ -31,7 +31,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub actors: Option<usize>,
     /// Env copies per actor (default: the config's num_envs shared among the actors).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
     pub envs_per_actor: Option<usize>,
     /// Name of the run: it is kept in runs/<NAME> (default: <env>-seed<S>-<unix time>).
     /// A run of that name that has a checkpoint is resumed.

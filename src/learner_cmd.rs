@@ -53,7 +53,7 @@ pub struct RunArgs {
     #[arg(long, default_value_t = 0)]
     pub max_policy_lag: u64,
     /// Steps per env in one rollout fragment.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = 256, value_parser = clap::value_parser!(u32).range(1..))]
     pub fragment_steps: u32,
     /// Run directory for the config, metrics (updates.csv, episodes.csv, TensorBoard events)
     /// and checkpoints. If it already holds a checkpoint of this config, the run resumes

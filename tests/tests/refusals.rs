@@ -1,0 +1,333 @@
+//! Refusals: a config file or a command-line value out of range is refused by the real
+//! binary with a message naming the offending field, before anything starts. Each case exits
+//! non-zero within a few seconds, never binds a port ("listening" is never printed), starts
+//! no process (none is left carrying the case's marker in its environment) and writes no
+//! run directory.
+
+use std::io::Read;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use stride_e2e::{Scratch, TINY_CONFIG};
+
+const STRIDE: &str = env!("CARGO_BIN_EXE_stride");
+/// A refusal must come faster than this (the debug binary takes well under a second).
+const QUICK: Duration = Duration::from_secs(5);
+/// A case still running after this is killed and fails.
+const KILL_AFTER: Duration = Duration::from_secs(20);
+/// The environment variable that marks the processes of one case.
+const MARK: &str = "STRIDE_REFUSAL_CASE";
+
+/// Runs `stride args` in a fresh scratch directory (with a token in the environment unless
+/// `token` is false) and checks that it is refused as described above, with stderr
+/// containing every phrase of `expect`. Returns stderr.
+fn refused_with(name: &str, args: &[&str], token: bool, expect: &[&str]) -> String {
+    let dir = Scratch::new(&format!("refusal-{name}"));
+    let marker = format!("{}-{name}", std::process::id());
+    let mut command = Command::new(STRIDE);
+    command
+        .args(args)
+        .current_dir(dir.path())
+        .env(MARK, &marker)
+        .env("RUST_LOG", "warn")
+        .env_remove("RUST_BACKTRACE")
+        .env_remove("RUST_LIB_BACKTRACE")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    if token {
+        command.env("STRIDE_TOKEN", "refusal-token");
+    } else {
+        command.env_remove("STRIDE_TOKEN");
+    }
+    let started = Instant::now();
+    let mut child = command.spawn().expect("starting stride");
+    let drain = |mut pipe: Box<dyn Read + Send>| {
+        std::thread::spawn(move || {
+            let mut text = String::new();
+            let _ = pipe.read_to_string(&mut text);
+            text
+        })
+    };
+    let stdout = drain(Box::new(child.stdout.take().expect("piped")));
+    let stderr = drain(Box::new(child.stderr.take().expect("piped")));
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("waiting for stride") {
+            break status;
+        }
+        if started.elapsed() > KILL_AFTER {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("stride {args:?} was not refused: still running after {KILL_AFTER:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let elapsed = started.elapsed();
+    let stdout = stdout.join().expect("stdout");
+    let stderr = stderr.join().expect("stderr");
+    let context = format!("stride {args:?}\nstdout: {stdout}\nstderr: {stderr}");
+    assert!(!status.success(), "accepted: {context}");
+    assert!(elapsed < QUICK, "refused only after {elapsed:?}: {context}");
+    for phrase in expect {
+        assert!(stderr.contains(phrase), "stderr lacks {phrase:?}: {context}");
+    }
+    assert!(
+        !stdout.contains("listening") && !stderr.contains("learner on"),
+        "a learner started: {context}"
+    );
+    let left = processes_marked(&marker);
+    assert!(left.is_empty(), "processes left running {left:?}: {context}");
+    assert!(
+        !dir.path().join("runs").exists(),
+        "a run directory was written: {context}"
+    );
+    stderr
+}
+
+fn refused(name: &str, args: &[&str], expect: &[&str]) -> String {
+    refused_with(name, args, true, expect)
+}
+
+/// Pids of live processes whose environment carries `MARK=marker` (children inherit it).
+fn processes_marked(marker: &str) -> Vec<u32> {
+    let needle = format!("{MARK}={marker}\0");
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    entries
+        .filter_map(Result::ok)
+        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|pid| {
+            std::fs::read(Path::new("/proc").join(pid.to_string()).join("environ"))
+                .map(|env| {
+                    env.windows(needle.len())
+                        .any(|w| w == needle.as_bytes())
+                })
+                .unwrap_or(false)
+        })
+        .collect()
+}
+
+/// TINY_CONFIG with the line starting with `key =` replaced by `line`.
+fn tiny_with(key: &str, line: &str) -> String {
+    let mut replaced = false;
+    let text: Vec<String> = TINY_CONFIG
+        .lines()
+        .map(|l| {
+            if l.starts_with(&format!("{key} =")) {
+                replaced = true;
+                line.to_owned()
+            } else {
+                l.to_owned()
+            }
+        })
+        .collect();
+    assert!(replaced, "TINY_CONFIG has no {key}");
+    text.join("\n")
+}
+
+/// Writes `contents` to a file outside the case's working directory and runs `stride
+/// learner` and `stride train` on it; both are refused naming `expect`.
+fn config_refused(name: &str, contents: &str, expect: &[&str]) {
+    let files = Scratch::new(&format!("refusal-config-{name}"));
+    let path = files.write("bad.toml", contents);
+    refused(
+        &format!("{name}-learner"),
+        &["learner", "--listen", "127.0.0.1:0", "--config", &path],
+        expect,
+    );
+    refused(
+        &format!("{name}-train"),
+        &["train", "--config", &path, "--eval-episodes", "0"],
+        expect,
+    );
+}
+
+/// A negative (or NaN) learning rate in the config is refused, naming `ppo.learning_rate`.
+#[test]
+fn a_negative_learning_rate_is_refused() {
+    config_refused(
+        "negative-lr",
+        &tiny_with("learning_rate", "learning_rate = -3e-4"),
+        &["ppo.learning_rate", "positive"],
+    );
+    config_refused(
+        "nan-lr",
+        &tiny_with("learning_rate", "learning_rate = nan"),
+        &["ppo.learning_rate"],
+    );
+}
+
+/// A minibatch larger than the rollout (num_envs × num_steps = 256 here) is refused, naming
+/// `ppo.minibatch_size` and the batch size.
+#[test]
+fn a_minibatch_larger_than_the_batch_is_refused() {
+    config_refused(
+        "minibatch",
+        &tiny_with("minibatch_size", "minibatch_size = 257"),
+        &["ppo.minibatch_size", "257", "256"],
+    );
+}
+
+/// An unknown key (a typo) is refused, naming the key and its line, at the top level and in
+/// a table.
+#[test]
+fn an_unknown_key_is_refused() {
+    config_refused(
+        "unknown-key",
+        &format!("learning_rat = 0.001\n{TINY_CONFIG}"),
+        &["unknown field `learning_rat`", "line 1"],
+    );
+    config_refused(
+        "unknown-ppo-key",
+        &tiny_with("gamma", "gama = 0.99"),
+        &["unknown field `gama`"],
+    );
+}
+
+/// A zero-sized setting in the config (num_envs = 0) is refused, naming the field.
+#[test]
+fn zero_envs_in_the_config_are_refused() {
+    config_refused(
+        "zero-envs",
+        &tiny_with("num_envs", "num_envs = 0"),
+        &["num_envs", "at least 1"],
+    );
+}
+
+/// A --config path that does not exist is refused, naming the path.
+#[test]
+fn a_missing_config_file_is_refused() {
+    let missing = "/nonexistent/stride/config.toml";
+    refused(
+        "missing-config-learner",
+        &["learner", "--listen", "127.0.0.1:0", "--config", missing],
+        &[missing, "No such file"],
+    );
+    refused(
+        "missing-config-train",
+        &["train", "--config", missing],
+        &[missing],
+    );
+}
+
+/// An invalid --listen address (not an address, a port out of range) is refused by the
+/// argument parser, naming --listen.
+#[test]
+fn an_invalid_listen_address_is_refused() {
+    for (k, address) in ["nonsense", "127.0.0.1:99999", "localhost:50051"]
+        .into_iter()
+        .enumerate()
+    {
+        refused(
+            &format!("listen-{k}"),
+            &["learner", "--listen", address],
+            &["--listen", address],
+        );
+    }
+}
+
+/// A --listen address that is already in use is refused, naming the address.
+#[test]
+fn a_listen_address_in_use_is_refused() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    let address = taken.local_addr().expect("address").to_string();
+    refused(
+        "listen-in-use",
+        &["learner", "--listen", &address],
+        &["cannot listen on", &address],
+    );
+}
+
+/// `stride train --actors 0` is refused, naming --actors.
+#[test]
+fn zero_actors_are_refused() {
+    refused(
+        "zero-actors",
+        &["train", "--actors", "0"],
+        &["--actors", "at least 1"],
+    );
+}
+
+/// `stride train --envs-per-actor 0` is refused by the argument parser, naming the flag;
+/// before the fix it started a learner and actors that failed, and the job then waited
+/// forever.
+#[test]
+fn zero_envs_per_actor_are_refused() {
+    refused(
+        "zero-envs-per-actor",
+        &["train", "--envs-per-actor", "0"],
+        &["--envs-per-actor"],
+    );
+}
+
+/// `--fragment-steps 0` is refused by the argument parser, naming the flag, by `stride
+/// learner` and by `stride train` (whose synchronous rounds used to ignore the value and
+/// train anyway).
+#[test]
+fn zero_fragment_steps_are_refused() {
+    refused(
+        "fragment-steps-learner",
+        &["learner", "--listen", "127.0.0.1:0", "--fragment-steps", "0"],
+        &["--fragment-steps"],
+    );
+    refused(
+        "fragment-steps-train",
+        &["train", "--fragment-steps", "0"],
+        &["--fragment-steps"],
+    );
+}
+
+/// `--checkpoint-every 0` is refused by the argument parser, naming the flag.
+#[test]
+fn zero_checkpoint_interval_is_refused() {
+    refused(
+        "checkpoint-every-learner",
+        &["learner", "--listen", "127.0.0.1:0", "--checkpoint-every", "0"],
+        &["--checkpoint-every"],
+    );
+    refused(
+        "checkpoint-every-train",
+        &["train", "--checkpoint-every", "0"],
+        &["--checkpoint-every"],
+    );
+}
+
+/// `--total-steps 0` is refused, naming total_timesteps.
+#[test]
+fn a_zero_step_budget_is_refused() {
+    refused(
+        "total-steps",
+        &["learner", "--listen", "127.0.0.1:0", "--total-steps", "0"],
+        &["total_timesteps"],
+    );
+}
+
+/// `stride actor --envs 0` is refused before it tries to reach the learner (the address
+/// here has nothing listening), naming num_envs.
+#[test]
+fn an_actor_with_zero_envs_is_refused() {
+    refused(
+        "actor-envs",
+        &["actor", "--learner", "http://127.0.0.1:9", "--envs", "0"],
+        &["num_envs", "at least 1"],
+    );
+}
+
+/// A learner or actor without a token is refused, saying how to give one.
+#[test]
+fn a_missing_token_is_refused() {
+    refused_with(
+        "no-token-learner",
+        &["learner", "--listen", "127.0.0.1:0"],
+        false,
+        &["shared token is required", "STRIDE_TOKEN"],
+    );
+    refused_with(
+        "no-token-actor",
+        &["actor", "--learner", "http://127.0.0.1:9"],
+        false,
+        &["shared token is required"],
+    );
+}
