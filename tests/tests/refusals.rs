@@ -70,14 +70,20 @@ fn refused_with(name: &str, args: &[&str], token: bool, expect: &[&str]) -> Stri
     assert!(!status.success(), "accepted: {context}");
     assert!(elapsed < QUICK, "refused only after {elapsed:?}: {context}");
     for phrase in expect {
-        assert!(stderr.contains(phrase), "stderr lacks {phrase:?}: {context}");
+        assert!(
+            stderr.contains(phrase),
+            "stderr lacks {phrase:?}: {context}"
+        );
     }
     assert!(
         !stdout.contains("listening") && !stderr.contains("learner on"),
         "a learner started: {context}"
     );
     let left = processes_marked(&marker);
-    assert!(left.is_empty(), "processes left running {left:?}: {context}");
+    assert!(
+        left.is_empty(),
+        "processes left running {left:?}: {context}"
+    );
     assert!(
         !dir.path().join("runs").exists(),
         "a run directory was written: {context}"
@@ -100,10 +106,7 @@ fn processes_marked(marker: &str) -> Vec<u32> {
         .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
         .filter(|pid| {
             std::fs::read(Path::new("/proc").join(pid.to_string()).join("environ"))
-                .map(|env| {
-                    env.windows(needle.len())
-                        .any(|w| w == needle.as_bytes())
-                })
+                .map(|env| env.windows(needle.len()).any(|w| w == needle.as_bytes()))
                 .unwrap_or(false)
         })
         .collect()
@@ -269,7 +272,13 @@ fn zero_envs_per_actor_are_refused() {
 fn zero_fragment_steps_are_refused() {
     refused(
         "fragment-steps-learner",
-        &["learner", "--listen", "127.0.0.1:0", "--fragment-steps", "0"],
+        &[
+            "learner",
+            "--listen",
+            "127.0.0.1:0",
+            "--fragment-steps",
+            "0",
+        ],
         &["--fragment-steps"],
     );
     refused(
@@ -284,7 +293,13 @@ fn zero_fragment_steps_are_refused() {
 fn zero_checkpoint_interval_is_refused() {
     refused(
         "checkpoint-every-learner",
-        &["learner", "--listen", "127.0.0.1:0", "--checkpoint-every", "0"],
+        &[
+            "learner",
+            "--listen",
+            "127.0.0.1:0",
+            "--checkpoint-every",
+            "0",
+        ],
         &["--checkpoint-every"],
     );
     refused(

@@ -969,7 +969,7 @@ async fn an_oversized_flood_is_refused_while_an_honest_actor_trains() {
             let id = register(&mut c, "flood").await;
             let mut sent = 0u64;
             while !stop.is_cancelled() && sent < 5000 {
-                let random = sent % 2 == 0;
+                let random = sent.is_multiple_of(2);
                 let err = push(&mut c, vec![oversized(id, random, k * 1000 + sent)])
                     .await
                     .expect_err("oversized is refused");
