@@ -6,8 +6,8 @@
 use std::thread;
 
 use rand::RngExt;
-use stride_common::env::{ACT_DIM, BipedalWalker, Env, Outcome, WalkerConfig};
-use stride_common::policy::{ActOutput, PolicyBundle, PolicyCache, rng_from_seed};
+use stride_common::env::{ACT_DIM, BipedalWalker, Env, OBS_DIM, Outcome, WalkerConfig};
+use stride_common::policy::{ActOutput, PolicyBundle, PolicyCache, PolicyRng, rng_from_seed};
 
 use crate::error::Error;
 
@@ -47,55 +47,89 @@ pub struct EpisodeResult {
     pub outcome: Outcome,
 }
 
-/// Runs one episode from `seed`; `stream` seeds the action sampling.
+/// The sampling stream of episode seeds: evaluation and replays of one seed sample alike.
+const SAMPLING_STREAM: u64 = 0x4556_414c;
+
+/// Chooses one env's actions as evaluation does: frozen observation normalisation, then the
+/// mean action, a sample, or uniform random actions.
+pub struct Chooser<'a> {
+    actor: Actor<'a>,
+    rng: PolicyRng,
+    obs: Vec<f32>,
+    cache: PolicyCache,
+    sampled: ActOutput,
+    action: Vec<f32>,
+}
+
+impl<'a> Chooser<'a> {
+    /// A chooser for the episode of `seed`; refuses a policy not shaped for BipedalWalker.
+    pub fn new(actor: Actor<'a>, seed: u64) -> Result<Self, Error> {
+        if let Actor::Policy { bundle, .. } = actor {
+            let spec = bundle.policy.spec();
+            if (spec.obs_dim, spec.act_dim) != (OBS_DIM, ACT_DIM) {
+                return Err(Error::EnvMismatch(format!(
+                    "the policy is {}x{}, BipedalWalker {OBS_DIM}x{ACT_DIM}",
+                    spec.obs_dim, spec.act_dim
+                )));
+            }
+        }
+        Ok(Self {
+            actor,
+            rng: rng_from_seed(seed, SAMPLING_STREAM),
+            obs: vec![0.0; OBS_DIM],
+            cache: PolicyCache::default(),
+            sampled: ActOutput::default(),
+            action: Vec::with_capacity(ACT_DIM),
+        })
+    }
+
+    /// The action for raw observation `raw`.
+    pub fn action(&mut self, raw: &[f32]) -> Result<&[f32], Error> {
+        match self.actor {
+            Actor::Policy { bundle, stochastic } => {
+                match &bundle.obs_norm {
+                    Some(norm) => norm.normalize(raw, &mut self.obs)?,
+                    None => self.obs.copy_from_slice(raw),
+                }
+                if stochastic {
+                    bundle.policy.act(
+                        &self.obs,
+                        &mut self.rng,
+                        &mut self.cache,
+                        &mut self.sampled,
+                    )?;
+                    self.action.clone_from(&self.sampled.actions);
+                } else {
+                    bundle.policy.act_deterministic(
+                        &self.obs,
+                        &mut self.cache,
+                        &mut self.action,
+                    )?;
+                }
+            }
+            Actor::Random => {
+                let rng = &mut self.rng;
+                self.action.clear();
+                self.action
+                    .extend((0..ACT_DIM).map(|_| rng.random_range(-1.0f32..=1.0)));
+            }
+        }
+        Ok(&self.action)
+    }
+}
+
+/// Runs the episode of `seed`.
 pub fn run_episode(
     actor: Actor<'_>,
     walker: &WalkerConfig,
     seed: u64,
-    stream: u64,
 ) -> Result<EpisodeResult, Error> {
+    let mut chooser = Chooser::new(actor, seed)?;
     let mut env = BipedalWalker::new(*walker);
     let mut raw = env.reset(seed).to_vec();
-    let mut obs = raw.clone();
-    let mut rng = rng_from_seed(seed, stream);
-    let (mut cache, mut action) = (PolicyCache::default(), Vec::with_capacity(ACT_DIM));
-    let mut sampled = ActOutput::default();
-    if let Actor::Policy { bundle, .. } = actor {
-        let spec = bundle.policy.spec();
-        if (spec.obs_dim, spec.act_dim) != (raw.len(), ACT_DIM) {
-            return Err(Error::EnvMismatch(format!(
-                "the policy is {}x{}, BipedalWalker {}x{ACT_DIM}",
-                spec.obs_dim,
-                spec.act_dim,
-                raw.len()
-            )));
-        }
-    }
     let mut total = 0.0f64;
     loop {
-        match actor {
-            Actor::Policy { bundle, stochastic } => {
-                match &bundle.obs_norm {
-                    Some(norm) => norm.normalize(&raw, &mut obs)?,
-                    None => obs.copy_from_slice(&raw),
-                }
-                if stochastic {
-                    bundle
-                        .policy
-                        .act(&obs, &mut rng, &mut cache, &mut sampled)?;
-                    action.clone_from(&sampled.actions);
-                } else {
-                    bundle
-                        .policy
-                        .act_deterministic(&obs, &mut cache, &mut action)?;
-                }
-            }
-            Actor::Random => {
-                action.clear();
-                action.extend((0..ACT_DIM).map(|_| rng.random_range(-1.0f32..=1.0)));
-            }
-        }
-        let step = env.step(&action)?;
+        let step = env.step(chooser.action(&raw)?)?;
         total += f64::from(step.reward);
         if step.terminated || step.truncated {
             return Ok(EpisodeResult {
@@ -127,7 +161,7 @@ pub fn evaluate_episodes(
             .map(|part| {
                 s.spawn(move || {
                     part.iter()
-                        .map(|&sd| run_episode(actor, walker, sd, 0x45_56_41_4c))
+                        .map(|&sd| run_episode(actor, walker, sd))
                         .collect::<Result<Vec<_>, Error>>()
                 })
             })
@@ -282,7 +316,7 @@ mod tests {
             bundle: &b,
             stochastic: false,
         };
-        let err = run_episode(actor, &WalkerConfig::normal(), 0, 0).expect_err("3 != 24");
+        let err = run_episode(actor, &WalkerConfig::normal(), 0).expect_err("3 != 24");
         assert!(matches!(err, Error::EnvMismatch(_)), "{err}");
     }
 }

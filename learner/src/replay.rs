@@ -29,12 +29,12 @@ use std::path::Path;
 use std::sync::Mutex;
 use std::sync::mpsc::{self, SyncSender};
 
-use stride_common::env::constants::{ACT_DIM, OBS_DIM};
 use stride_common::env::{BipedalWalker, Env, Outcome, WalkerConfig};
-use stride_common::policy::{ActOutput, PolicyBundle, PolicyCache, rng_from_seed};
+use stride_common::policy::PolicyBundle;
 use stride_common::render;
 
 use crate::Error;
+use crate::eval::{Actor, Chooser};
 use crate::runs::checkpoint::write_atomically;
 
 mod painter;
@@ -46,9 +46,6 @@ pub const FINAL_HOLD_CS: u16 = 100;
 
 /// Largest accepted [`ReplayOptions::frame_skip`] (one frame every two seconds).
 pub const MAX_FRAME_SKIP: u32 = 100;
-
-/// Separates the action-sampling stream of a stochastic replay from other uses of its seed.
-const SAMPLING_STREAM: u64 = 0x5245_504C_4159;
 
 /// What to record.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -147,13 +144,6 @@ pub fn record_episode(
     seed: u64,
     opts: &ReplayOptions,
 ) -> Result<Replay, Error> {
-    let spec = bundle.policy.spec();
-    if (spec.obs_dim, spec.act_dim) != (OBS_DIM, ACT_DIM) {
-        return Err(Error::EnvMismatch(format!(
-            "the walker is {OBS_DIM}x{ACT_DIM}, the policy {}x{}",
-            spec.obs_dim, spec.act_dim
-        )));
-    }
     if !(1..=MAX_FRAME_SKIP).contains(&opts.frame_skip) {
         return Err(stride_common::Error::InvalidConfig {
             field: "frame_skip".into(),
@@ -219,10 +209,14 @@ fn simulate(
     let limit = opts.max_steps.unwrap_or(u32::MAX);
     let mut env = BipedalWalker::new(walker);
     let mut raw = env.reset(seed).to_vec();
-    let mut obs = raw.clone();
-    let (mut cache, mut actions, mut sampled) =
-        (PolicyCache::default(), Vec::new(), ActOutput::default());
-    let mut rng = rng_from_seed(seed, SAMPLING_STREAM);
+    // The same choices as `stride eval` makes for this seed, sampled or not.
+    let mut chooser = Chooser::new(
+        Actor::Policy {
+            bundle,
+            stochastic: opts.stochastic,
+        },
+        seed,
+    )?;
     let mut ep = Episode {
         episode_return: 0.0,
         length: 0,
@@ -231,7 +225,7 @@ fn simulate(
     let mut index = 0;
     loop {
         let last = env.is_done() || env.steps() >= limit;
-        if last || env.steps() % skip == 0 {
+        if last || env.steps().is_multiple_of(skip) {
             let mut lines = vec![format!(
                 "seed {seed}  step {}  return {:.1}",
                 env.steps(),
@@ -262,21 +256,7 @@ fn simulate(
         if last {
             break;
         }
-        match &bundle.obs_norm {
-            Some(norm) => norm.normalize(&raw, &mut obs)?,
-            None => obs.copy_from_slice(&raw),
-        }
-        if opts.stochastic {
-            bundle
-                .policy
-                .act(&obs, &mut rng, &mut cache, &mut sampled)?;
-            actions.clone_from(&sampled.actions);
-        } else {
-            bundle
-                .policy
-                .act_deterministic(&obs, &mut cache, &mut actions)?;
-        }
-        let step = env.step(&actions)?;
+        let step = env.step(chooser.action(&raw)?)?;
         ep.episode_return += f64::from(step.reward);
         ep.length = env.steps();
         if step.terminated || step.truncated {
@@ -306,6 +286,7 @@ fn gif_err(e: gif::EncodingError) -> Error {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use stride_common::env::{ACT_DIM, OBS_DIM};
     use stride_common::policy::{ActorCritic, PolicySpec};
 
     fn policy() -> PolicyBundle {
