@@ -1,10 +1,11 @@
 //! Replays: one episode of a policy rendered as a looping animated GIF, with the seed, the
 //! step and the return so far drawn on every frame and the outcome on the last.
 //!
-//! The policy acts exactly as [`crate::trainer::evaluate`] has it act: observations
-//! normalised with the bundle's frozen statistics, then the mean action (or, with
-//! [`ReplayOptions::stochastic`], a sample of the Gaussian), clipped to [-1, 1] by the env. A
-//! replay therefore shows the behaviour that evaluation scores.
+//! The policy acts through [`crate::eval::Chooser`], exactly as [`crate::trainer::evaluate`]
+//! and `stride eval` have it act: observations normalised with the bundle's frozen
+//! statistics, then the mean action (or, with [`ReplayOptions::stochastic`], a sample of the
+//! Gaussian from the seed's own stream), clipped to [-1, 1] by the env. A replay of a seed
+//! therefore shows the episode that evaluation scored for it.
 //!
 //! The env runs at 50 steps per second. Every `frame_skip`-th step is drawn (and always the
 //! first and the last), each frame shown for `2 · frame_skip` centiseconds, so the GIF plays
