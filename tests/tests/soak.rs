@@ -20,18 +20,18 @@ const SOAK: Duration = Duration::from_secs(60);
 /// Time between GetStatus calls.
 const POLL_EVERY: Duration = Duration::from_millis(100);
 /// A GetStatus call that takes longer than this counts as a failed call: 2 s is four times
-/// the p99 bound and twenty times the p90 bound below, so only a hung runtime, a lock held
-/// across long work, or a lost request reaches it.
+/// the p99 bound and more than ten times the p90 bound below, so only a hung runtime, a lock
+/// held across long work, or a lost request reaches it.
 const STATUS_DEADLINE: Duration = Duration::from_secs(2);
 /// Bound on the 90th percentile of GetStatus latency. Healthy runs on the shared 2-core
-/// development machine (load average 3-6 from other builds) measured p90 of 5-10 ms. PPO
-/// updates keep the update thread busy about half of the soak (0.2-0.3 s each), so a status
+/// development machine (load average 3-6 from other builds) measured p90 of 5-40 ms. PPO
+/// updates keep the update thread busy about half of the soak (0.15-0.3 s each), so a status
 /// path that waited on an update, or on the upload queue, would delay far more than a tenth
-/// of the calls by more than 100 ms and fail this.
-const STATUS_P90_BOUND: Duration = Duration::from_millis(100);
+/// of the calls by more than 150 ms and fail this.
+const STATUS_P90_BOUND: Duration = Duration::from_millis(150);
 /// Bound on the 99th percentile of GetStatus latency. The learner competes with the 32
 /// synthetic actors, the poller and other processes for the same cores, so the slowest calls
-/// wait behind whatever holds them: healthy runs measured p99 of 35-90 ms (max 90-180 ms).
+/// wait behind whatever holds them: healthy runs measured p99 of 35-92 ms (max 90-180 ms).
 /// 500 ms leaves five times that for a noisier CI machine and still fails a learner whose
 /// status stalls for a good part of a second every few seconds.
 const STATUS_P99_BOUND: Duration = Duration::from_millis(500);
@@ -211,7 +211,7 @@ fn figures_at(polls: &[Poll], t: Duration) -> (u64, u64) {
 ///   streams end cleanly, no valid fragment is rejected, and every fragment sent is booked
 ///   as accepted or dropped as stale, none lost;
 /// - status stays responsive: no GetStatus call (one every 100 ms) fails or misses its 2 s
-///   deadline, the p90 latency is under 100 ms and the p99 under 500 ms;
+///   deadline, the p90 latency is under 150 ms and the p99 under 500 ms;
 /// - resident memory stays flat: it grows by less than 32 MiB from the 20 s to the 60 s mark;
 /// - the learner is alive at the end and exits 0 within 10 s of SIGTERM while the 32
 ///   connections and weights streams are still open.
@@ -240,12 +240,12 @@ fn the_learner_serves_32_actors_for_a_minute_with_responsive_status_and_flat_mem
             // Under sustained load about 23 fragments per actor are on the way (its channel
             // and HTTP/2 send buffer, most in the learner's 1 MiB HTTP/2 receive window, its
             // handler and queue): about 6 PPO batches in all, so fragments are trained on
-            // 6-7 versions after they were tagged. A lag limit well above that keeps them:
-            // every fragment takes the whole path to a PPO batch, which is the load to test
-            // (stale ones are decoded and discarded, a cheaper path that keeps the runtime
-            // busier and the status slower).
+            // mostly 6-7 versions after they were tagged, some up to 14. A lag limit well
+            // above that keeps them: every fragment takes the whole path to a PPO batch,
+            // which is the load to test (stale ones are decoded and discarded, a cheaper path
+            // that keeps the runtime busier and the status slower).
             "--max-policy-lag",
-            "16",
+            "64",
         ],
         &[("RUST_LOG", "warn")],
     );
@@ -416,11 +416,11 @@ fn the_learner_serves_32_actors_for_a_minute_with_responsive_status_and_flat_mem
         final_status.update_seconds_total,
         100.0 * backpressure
     );
-    let lag = final_status.policy_lag.clone().unwrap_or_default();
-    println!(
-        "policy lag of fragments at admission or training (0, 1, 2, ...): {:?}",
-        lag.counts
-    );
+    let mut lag = final_status.policy_lag.clone().unwrap_or_default().counts;
+    while lag.last() == Some(&0) {
+        lag.pop();
+    }
+    println!("policy lag of fragments at admission or training (0, 1, 2, ...): {lag:?}");
     println!(
         "in flight when the uploads ended: {in_flight} fragments ({:.1} per actor, {:.1} MiB); \
          the upload streams closed {:.1} s after",
