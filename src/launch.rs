@@ -136,7 +136,7 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
     }
 
     let started = Instant::now();
-    let outcome = follow(&url, &token, &mut learner, &shutdown).await;
+    let outcome = follow(&url, &token, &mut learner, &mut children, &shutdown).await;
     let last_status = match status_cmd::connect(&url, &token, None).await {
         Ok(mut client) => client
             .get_status(pb::StatusRequest {})
@@ -196,6 +196,7 @@ async fn follow(
     url: &str,
     token: &str,
     learner: &mut tokio::task::JoinHandle<anyhow::Result<()>>,
+    children: &mut [Child],
     shutdown: &CancellationToken,
 ) -> anyhow::Result<()> {
     let mut client = match status_cmd::connect(url, token, None).await {
@@ -227,14 +228,33 @@ async fn follow(
                 };
             }
             _ = ticker.tick() => {
-                let Ok(status) = client.get_status(pb::StatusRequest {}).await else {
-                    continue;
-                };
-                let s = status.into_inner();
-                eprintln!("{}", progress_line(&s, started.elapsed()));
-                if s.finished {
-                    return Ok(());
+                let status = client.get_status(pb::StatusRequest {}).await;
+                if let Ok(status) = &status {
+                    let s = status.get_ref();
+                    eprintln!("{}", progress_line(s, started.elapsed()));
+                    if s.finished {
+                        return Ok(());
+                    }
                 }
+                // With every actor gone (each failed: they exit early only on fatal errors)
+                // nothing would ever train; say so instead of waiting forever.
+                let exited: Vec<_> = children
+                    .iter_mut()
+                    .filter_map(|c| c.try_wait().ok().flatten())
+                    .collect();
+                if exited.len() == children.len() {
+                    // Actors also leave when the run finishes: ask once more.
+                    if let Ok(status) = client.get_status(pb::StatusRequest {}).await
+                        && status.get_ref().finished
+                    {
+                        return Ok(());
+                    }
+                    bail!(
+                        "every actor process exited ({}); see their errors above",
+                        exited.iter().map(ToString::to_string).collect::<Vec<_>>().join(", ")
+                    );
+                }
+
             }
         }
     }

@@ -162,13 +162,14 @@ pub fn table(s: &pb::TrainingStatus) -> String {
             &mut out,
             "rejected",
             format!(
-                "shape {} non-finite {} unknown-actor {} future-version {} sequence {} oversized {} unauthenticated {} other {}",
+                "shape {} non-finite {} unknown-actor {} future-version {} sequence {} oversized {} rate-limited {} unauthenticated {} other {}",
                 r.bad_shape,
                 r.non_finite,
                 r.unknown_actor,
                 r.future_version,
                 r.bad_sequence,
                 r.oversized,
+                r.rate_limited,
                 r.unauthenticated,
                 r.other
             ),
