@@ -46,8 +46,15 @@ fn help_lists_the_commands() {
         "actor",
         "status",
         "train-serial",
+        "eval",
+        "render",
+        "plot",
+        "export",
     ] {
-        assert!(text.contains(command), "--help lacks {command}: {text}");
+        let listed = text
+            .lines()
+            .any(|l| l.trim_start().starts_with(&format!("{command} ")));
+        assert!(listed, "--help lacks {command}: {text}");
     }
 }
 
