@@ -10,30 +10,25 @@ use std::time::{Duration, Instant};
 
 use proptest::prelude::*;
 use prost::Message;
-use stride_common::config::{NormalizeConfig, PolicyConfig, PpoConfig, TrainConfig};
+use stride_common::config::TrainConfig;
 use stride_common::policy::rng::{fill_standard_normal, rng_from_seed};
 use stride_common::rollout::FragmentError;
 use stride_proto::convert::fragment_from_pb;
 use stride_proto::pb;
-use stride_proto::pb::learner_client::LearnerClient;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::{TcpListener, TcpStream};
+use tokio::net::TcpStream;
 use tokio::task::JoinHandle;
 use tokio::time::timeout;
 use tokio_stream::wrappers::ReceiverStream;
 use tokio_util::sync::CancellationToken;
-use tonic::codec::CompressionEncoding;
-use tonic::metadata::{Ascii, MetadataValue};
-use tonic::service::Interceptor;
-use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Channel, Endpoint};
-use tonic::{Code, Request, Status};
+use tonic::{Code, Status};
 
 use super::board::{Admission, Board, RateLimit, UpdateReport};
 use super::config::EnvSpec;
 use super::reject::Rejection;
 use super::rpc::decode_fragment;
-use super::{LearnerConfig, serve};
+use super::LearnerConfig;
+use super::tests::{self, Client, ENVS, STEPS, TOKEN, client, start};
 use crate::ppo::UpdateStats;
 
 const OBS: usize = 24;
@@ -737,104 +732,20 @@ fn the_default_rate_limit_never_slows_an_honest_actor() {
 // A real server under abuse.
 // ---------------------------------------------------------------------------------------
 
-const TOKEN: &str = "hostile-token";
-const ENVS: u32 = 2;
-const STEPS: u32 = 16;
+/// Every wait of the abuse tests: generous, since floods load the machine.
 const DEADLINE: Duration = Duration::from_secs(20);
 
+/// The service tests' server config (tiny net, 2 × 16 fragments, 64 KiB messages) with a
+/// budget that is never reached.
 fn learner_config() -> LearnerConfig {
-    let train = TrainConfig {
-        env_id: "BipedalWalker-v3".into(),
-        seed: 5,
-        total_timesteps: u64::MAX / 2,
-        num_envs: 2,
-        num_steps: 32,
-        policy: PolicyConfig {
-            hidden_sizes: vec![16],
-            log_std_init: 0.0,
-        },
-        ppo: PpoConfig {
-            n_epochs: 1,
-            minibatch_size: 16,
-            ..PpoConfig::default()
-        },
-        normalize: NormalizeConfig {
-            obs: true,
-            reward: true,
-            ..NormalizeConfig::default()
-        },
-    };
-    let mut c = LearnerConfig::new("127.0.0.1:0".parse().expect("address"), train, TOKEN);
-    c.fragment_steps = STEPS;
-    c.max_message_bytes = 64 << 10;
-    c.weights_chunk_bytes = 1 << 10;
+    let mut c = tests::learner_config(u64::MAX / 2);
     // The honest actors here tag fragments with version 0 throughout.
     c.max_policy_lag = 1_000_000;
     c
 }
 
-struct Running {
-    addr: SocketAddr,
-    shutdown: CancellationToken,
-    task: JoinHandle<anyhow::Result<()>>,
-}
-
-async fn start(config: LearnerConfig) -> Running {
-    let listener = TcpListener::bind("127.0.0.1:0").await.expect("bind");
-    let addr = listener.local_addr().expect("bound address");
-    let shutdown = CancellationToken::new();
-    let task = tokio::spawn(serve(listener, config, shutdown.clone()));
-    Running {
-        addr,
-        shutdown,
-        task,
-    }
-}
-
-impl Running {
-    async fn stop(self) {
-        self.shutdown.cancel();
-        let served = timeout(DEADLINE, self.task).await.expect("stops in time");
-        served.expect("no panic").expect("clean shutdown");
-    }
-}
-
-#[derive(Clone)]
-struct Bearer(MetadataValue<Ascii>);
-
-impl Interceptor for Bearer {
-    fn call(&mut self, mut req: Request<()>) -> Result<Request<()>, Status> {
-        req.metadata_mut().insert("authorization", self.0.clone());
-        Ok(req)
-    }
-}
-
-type Client = LearnerClient<InterceptedService<Channel, Bearer>>;
-
-/// A client on its own connection.
-async fn client(addr: SocketAddr) -> Client {
-    let channel = Endpoint::from_shared(format!("http://{addr}"))
-        .expect("uri")
-        .connect_timeout(DEADLINE)
-        .connect()
-        .await
-        .expect("connect");
-    let bearer = Bearer(format!("Bearer {TOKEN}").parse().expect("ascii"));
-    LearnerClient::with_interceptor(channel, bearer)
-        .send_compressed(CompressionEncoding::Zstd)
-        .accept_compressed(CompressionEncoding::Zstd)
-}
-
 async fn register(c: &mut Client, name: &str) -> u64 {
-    c.register(pb::RegisterRequest {
-        protocol_version: 1,
-        name: name.into(),
-        num_envs: ENVS,
-    })
-    .await
-    .expect("register")
-    .into_inner()
-    .actor_id
+    tests::register(c, name).await.actor_id
 }
 
 /// A valid 2 × 16 fragment of random values (no episode ends).

@@ -1,5 +1,6 @@
 //! Service tests: a real server on 127.0.0.1:0 and a tonic client, with a tiny training
-//! config (2 envs × 32 steps per batch, one epoch) so updates take milliseconds.
+//! config (2 envs × 32 steps per batch, one epoch) so updates take milliseconds. The server and
+//! client helpers are shared with `hostile_tests`.
 
 use std::net::SocketAddr;
 use std::time::Duration;
@@ -23,9 +24,9 @@ use tonic::{Code, Request, Status, Streaming};
 
 use super::{LearnerConfig, serve};
 
-const TOKEN: &str = "test-token";
-const ENVS: u32 = 2;
-const STEPS: u32 = 16;
+pub(super) const TOKEN: &str = "test-token";
+pub(super) const ENVS: u32 = 2;
+pub(super) const STEPS: u32 = 16;
 /// Every wait in these tests; far above what any step needs.
 const DEADLINE: Duration = Duration::from_secs(10);
 
@@ -53,7 +54,7 @@ fn train_config(total_timesteps: u64) -> TrainConfig {
     }
 }
 
-fn learner_config(total_timesteps: u64) -> LearnerConfig {
+pub(super) fn learner_config(total_timesteps: u64) -> LearnerConfig {
     let mut c = LearnerConfig::new(
         "127.0.0.1:0".parse().expect("address"),
         train_config(total_timesteps),
@@ -65,13 +66,13 @@ fn learner_config(total_timesteps: u64) -> LearnerConfig {
     c
 }
 
-struct Running {
-    addr: SocketAddr,
+pub(super) struct Running {
+    pub(super) addr: SocketAddr,
     shutdown: CancellationToken,
     task: JoinHandle<anyhow::Result<()>>,
 }
 
-async fn start(config: LearnerConfig) -> Running {
+pub(super) async fn start(config: LearnerConfig) -> Running {
     let listener = TcpListener::bind("127.0.0.1:0").await.expect("bind");
     let addr = listener.local_addr().expect("bound address");
     let shutdown = CancellationToken::new();
@@ -84,7 +85,7 @@ async fn start(config: LearnerConfig) -> Running {
 }
 
 impl Running {
-    async fn stop(self) {
+    pub(super) async fn stop(self) {
         self.shutdown.cancel();
         let served = timeout(DEADLINE, self.task).await.expect("stops in time");
         served.expect("no panic").expect("clean shutdown");
@@ -93,7 +94,7 @@ impl Running {
 
 /// Adds the bearer token, if any, to every call.
 #[derive(Clone)]
-struct Bearer(Option<MetadataValue<tonic::metadata::Ascii>>);
+pub(super) struct Bearer(Option<MetadataValue<tonic::metadata::Ascii>>);
 
 impl Interceptor for Bearer {
     fn call(&mut self, mut req: Request<()>) -> Result<Request<()>, Status> {
@@ -104,7 +105,7 @@ impl Interceptor for Bearer {
     }
 }
 
-type Client = LearnerClient<InterceptedService<Channel, Bearer>>;
+pub(super) type Client = LearnerClient<InterceptedService<Channel, Bearer>>;
 
 async fn channel(addr: SocketAddr) -> Channel {
     Endpoint::from_shared(format!("http://{addr}"))
@@ -122,11 +123,11 @@ async fn client_with(addr: SocketAddr, token: Option<&str>) -> Client {
         .accept_compressed(CompressionEncoding::Zstd)
 }
 
-async fn client(addr: SocketAddr) -> Client {
+pub(super) async fn client(addr: SocketAddr) -> Client {
     client_with(addr, Some(TOKEN)).await
 }
 
-async fn register(c: &mut Client, name: &str) -> pb::RegisterReply {
+pub(super) async fn register(c: &mut Client, name: &str) -> pb::RegisterReply {
     c.register(pb::RegisterRequest {
         protocol_version: 1,
         name: name.into(),
