@@ -1,8 +1,9 @@
 //! Benchmark of the learner's ingest capacity (prints figures; not a test).
 //!
 //! Starts the learner in-process with [`stride_learner::service::serve`] on `127.0.0.1:0`
-//! and has K synthetic actors, each a tonic client on its own connection with the bearer
-//! token (and zstd, like the real actor), stream one prebuilt valid fragment over and over
+//! and has K synthetic actors (the soak test's clients and fragments, from
+//! `stride_e2e::synthetic`), each on its own connection with the bearer token (and zstd, like
+//! the real actor), stream one prebuilt valid fragment over and over
 //! (sequence numbers advancing, policy version 0) as fast as the learner takes them. The
 //! training config is `bipedal-walker.toml` with a batch too large ever to fill, so no PPO
 //! update runs and version 0 never goes stale: what is measured is the path from the socket
@@ -24,29 +25,19 @@ use std::time::{Duration, Instant};
 
 use prost::Message;
 use stride_common::config::TrainConfig;
-use stride_common::policy::rng::{fill_standard_normal, rng_from_seed};
+use stride_e2e::synthetic::{BoxError, Client, connect, fragment};
 use stride_learner::service::{LearnerConfig, serve};
 use stride_proto::PROTOCOL_VERSION;
 use stride_proto::pb;
-use stride_proto::pb::learner_client::LearnerClient;
 use tokio_util::sync::CancellationToken;
-use tonic::codec::CompressionEncoding;
-use tonic::metadata::{Ascii, MetadataValue};
-use tonic::service::Interceptor;
-use tonic::service::interceptor::InterceptedService;
-use tonic::transport::Channel;
 
 const PRESET: &str = include_str!("../../deploy/configs/bipedal-walker.toml");
-const OBS_DIM: usize = 24;
-const ACT_DIM: usize = 4;
 const TOKEN: &str = "bench-ingest-token";
 const WARM_UP: Duration = Duration::from_secs(2);
 /// Thread-name prefixes (the kernel keeps 15 bytes of a name).
 const LEARNER_THREADS: &str = "learner-rt";
 const UPDATE_THREAD: &str = "stride-update";
 const ACTOR_THREADS: &str = "actor-rt";
-
-type BoxError = Box<dyn std::error::Error + Send + Sync>;
 
 /// The benchmark's settings, from positional arguments.
 struct Args {
@@ -83,34 +74,6 @@ impl Args {
             zstd,
             learner_threads,
         })
-    }
-}
-
-/// A valid fragment of `envs × steps` finite random values, no episode ends.
-fn synthetic_fragment(actor_id: u64, envs: u32, steps: u32) -> pb::RolloutFragment {
-    let n = (envs * steps) as usize;
-    let mut rng = rng_from_seed(7, actor_id);
-    let mut random = |len: usize| {
-        let mut v = vec![0.0; len];
-        fill_standard_normal(&mut rng, &mut v);
-        v
-    };
-    pb::RolloutFragment {
-        actor_id,
-        sequence: 0,
-        policy_version: 0,
-        num_envs: envs,
-        num_steps: steps,
-        observations: random(n * OBS_DIM),
-        actions: random(n * ACT_DIM),
-        log_probs: random(n),
-        rewards: random(n),
-        terminated: vec![false; n],
-        truncated: vec![false; n],
-        final_observations: Vec::new(),
-        bootstrap_observations: random(envs as usize * OBS_DIM),
-        episodes: Vec::new(),
-        slots: Vec::new(),
     }
 }
 
@@ -155,36 +118,6 @@ fn clock_tick() -> f64 {
         .map_or(0.01, |hz| 1.0 / hz)
 }
 
-/// Adds `authorization: Bearer <token>` to every request, as the real actor does.
-#[derive(Clone)]
-struct Bearer(MetadataValue<Ascii>);
-
-impl Interceptor for Bearer {
-    fn call(&mut self, mut r: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
-        r.metadata_mut().insert("authorization", self.0.clone());
-        Ok(r)
-    }
-}
-
-type Client = LearnerClient<InterceptedService<Channel, Bearer>>;
-
-async fn connect(addr: SocketAddr, zstd: bool) -> Result<Client, BoxError> {
-    let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))?
-        .tcp_nodelay(true)
-        .connect()
-        .await?;
-    let auth = Bearer(format!("Bearer {TOKEN}").parse()?);
-    let mut client = LearnerClient::with_interceptor(channel, auth)
-        .max_decoding_message_size(64 << 20)
-        .max_encoding_message_size(64 << 20);
-    if zstd {
-        client = client
-            .send_compressed(CompressionEncoding::Zstd)
-            .accept_compressed(CompressionEncoding::Zstd);
-    }
-    Ok(client)
-}
-
 /// Registers, then streams copies of one fragment until `end`; returns the reply.
 async fn actor(
     addr: SocketAddr,
@@ -192,7 +125,7 @@ async fn actor(
     end: Instant,
 ) -> Result<pb::PushRolloutsReply, BoxError> {
     let (envs, steps, zstd) = args;
-    let mut client = connect(addr, zstd).await?;
+    let mut client = connect(&format!("http://{addr}"), TOKEN, zstd).await?;
     let reg = client
         .register(pb::RegisterRequest {
             protocol_version: PROTOCOL_VERSION,
@@ -201,7 +134,7 @@ async fn actor(
         })
         .await?
         .into_inner();
-    let template = synthetic_fragment(reg.actor_id, envs, steps);
+    let template = fragment(reg.actor_id, envs, steps);
     let fragments = (0u64..)
         .map(move |sequence| {
             let mut f = template.clone();
@@ -253,7 +186,7 @@ fn main() -> Result<(), BoxError> {
     let addr = listener.local_addr()?;
     let server = learner_rt.spawn(serve(listener, config, shutdown.clone()));
 
-    let sample = synthetic_fragment(1, args.envs, args.steps);
+    let sample = fragment(1, args.envs, args.steps);
     let plain_bytes = sample.encoded_len();
     let encoded = sample.encode_to_vec();
     let zstd_bytes = zstd::bulk::compress(&encoded, 0)?.len();
@@ -287,7 +220,7 @@ fn main() -> Result<(), BoxError> {
                 end,
             )));
         }
-        let mut status = connect(addr, false).await?;
+        let mut status = connect(&format!("http://{addr}"), TOKEN, false).await?;
         tokio::time::sleep_until((start + WARM_UP).into()).await;
         let (t0, s0, c0) = (
             Instant::now(),
