@@ -43,6 +43,22 @@ fn alive(p: &mut Process) -> bool {
     matches!(p.child.try_wait(), Ok(None))
 }
 
+/// Every listed actor's env steps are its accepted fragments times a fragment (no partial
+/// fragment was booked), and they add up to the run's env steps (none was booked twice).
+fn assert_whole_fragments_booked_once(s: &serde_json::Value) {
+    let mut sum = 0;
+    for a in s["actors"].as_array().expect("actors") {
+        let steps = field(a, "env_steps");
+        assert_eq!(steps, field(a, "fragments_accepted") * FRAGMENT, "{a}");
+        sum += steps;
+    }
+    assert_eq!(
+        field(s, "env_steps"),
+        sum,
+        "whole fragments, each booked once: {s}"
+    );
+}
+
 /// A small deterministic sequence of delays in `lo..hi` ms (xorshift from `seed`), so the
 /// kill moments vary between kills but a failure can be replayed.
 fn delays(seed: u64, n: usize, lo: u64, hi: u64) -> Vec<Duration> {
@@ -96,24 +112,14 @@ fn actors_killed_while_streaming_rejoin_and_training_goes_on() {
             rejoined.elapsed()
         );
     }
-    let actors = s["actors"].as_array().expect("actors").clone();
+    let actors = s["actors"].as_array().expect("actors");
     assert!(actors.len() >= 6, "steady + 5 victims are listed: {s}");
     let disconnected = actors.iter().filter(|a| a["connected"] != true).count();
     assert!(
         disconnected >= 4,
         "the killed actors show as disconnected: {s}"
     );
-    let mut sum = 0;
-    for a in &actors {
-        let steps = field(a, "env_steps");
-        assert_eq!(steps, field(a, "fragments_accepted") * FRAGMENT, "{a}");
-        sum += steps;
-    }
-    assert_eq!(
-        field(&s, "env_steps"),
-        sum,
-        "no steps from a partial fragment: {s}"
-    );
+    assert_whole_fragments_booked_once(&s);
 }
 
 /// Proves: a learner killed with SIGKILL at varied moments (mid-update, mid-checkpoint or
@@ -276,17 +282,7 @@ fn actors_ride_out_a_network_partition() {
     for a in &mut actors {
         assert!(alive(a), "an actor died after the partition");
     }
-    let mut sum = 0;
-    for a in s["actors"].as_array().expect("actors") {
-        let steps = field(a, "env_steps");
-        assert_eq!(steps, field(a, "fragments_accepted") * FRAGMENT, "{a}");
-        sum += steps;
-    }
-    assert_eq!(
-        field(&s, "env_steps"),
-        sum,
-        "each fragment booked once: {s}"
-    );
+    assert_whole_fragments_booked_once(&s);
     l.signal("TERM");
     assert!(
         l.wait_timeout(Duration::from_secs(15))
