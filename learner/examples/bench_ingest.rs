@@ -25,6 +25,7 @@ use std::time::{Duration, Instant};
 
 use prost::Message;
 use stride_common::config::TrainConfig;
+use stride_e2e::procfs;
 use stride_e2e::synthetic::{BoxError, Client, connect, fragment};
 use stride_learner::service::{LearnerConfig, serve};
 use stride_proto::PROTOCOL_VERSION;
@@ -77,45 +78,18 @@ impl Args {
     }
 }
 
-/// CPU seconds (user + system) of this process's live threads, summed by thread name.
-fn thread_cpu(tick: f64) -> HashMap<String, f64> {
-    let mut by_name = HashMap::new();
-    let Ok(dir) = std::fs::read_dir("/proc/self/task") else {
-        return by_name;
-    };
-    for entry in dir.flatten() {
-        let path = entry.path();
-        let (Ok(comm), Ok(stat)) = (
-            std::fs::read_to_string(path.join("comm")),
-            std::fs::read_to_string(path.join("stat")),
-        ) else {
-            continue;
-        };
-        // Fields after the parenthesised name: state is field 3, utime 14, stime 15.
-        let Some((_, rest)) = stat.rsplit_once(')') else {
-            continue;
-        };
-        let f: Vec<&str> = rest.split_whitespace().collect();
-        let ticks = |i: usize| f.get(i).and_then(|s| s.parse::<f64>().ok()).unwrap_or(0.0);
-        let name = comm.trim();
+/// CPU seconds (user + system) of this process's live threads, summed by thread group
+/// (learner runtime, update thread, actor runtime, other).
+fn thread_cpu() -> HashMap<String, f64> {
+    let mut by_group = HashMap::new();
+    for (name, cpu) in procfs::thread_cpu_seconds("self") {
         let group = [LEARNER_THREADS, UPDATE_THREAD, ACTOR_THREADS]
             .into_iter()
             .find(|p| name.starts_with(p))
             .unwrap_or("other");
-        *by_name.entry(group.to_string()).or_insert(0.0) += (ticks(11) + ticks(12)) * tick;
+        *by_group.entry(group.to_string()).or_insert(0.0) += cpu;
     }
-    by_name
-}
-
-/// Seconds per clock tick of `/proc` times (`getconf CLK_TCK`, 100 on Linux in practice).
-fn clock_tick() -> f64 {
-    std::process::Command::new("getconf")
-        .arg("CLK_TCK")
-        .output()
-        .ok()
-        .and_then(|o| String::from_utf8(o.stdout).ok())
-        .and_then(|s| s.trim().parse::<f64>().ok())
-        .map_or(0.01, |hz| 1.0 / hz)
+    by_group
 }
 
 /// Registers, then streams copies of one fragment until `end`; returns the reply.
@@ -159,7 +133,6 @@ async fn env_steps(client: &mut Client) -> Result<u64, BoxError> {
 
 fn main() -> Result<(), BoxError> {
     let args = Args::parse()?;
-    let tick = clock_tick();
 
     // Training settings: the preset with a batch that never fills (no update, so version 0
     // never goes stale) and a budget that is never reached.
@@ -222,17 +195,9 @@ fn main() -> Result<(), BoxError> {
         }
         let mut status = connect(&format!("http://{addr}"), TOKEN, false).await?;
         tokio::time::sleep_until((start + WARM_UP).into()).await;
-        let (t0, s0, c0) = (
-            Instant::now(),
-            env_steps(&mut status).await?,
-            thread_cpu(tick),
-        );
+        let (t0, s0, c0) = (Instant::now(), env_steps(&mut status).await?, thread_cpu());
         tokio::time::sleep_until((end - Duration::from_millis(50)).into()).await;
-        let (t1, s1, c1) = (
-            Instant::now(),
-            env_steps(&mut status).await?,
-            thread_cpu(tick),
-        );
+        let (t1, s1, c1) = (Instant::now(), env_steps(&mut status).await?, thread_cpu());
         let mut done = Vec::new();
         for a in actors {
             done.push(a.await??);

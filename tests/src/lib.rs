@@ -9,10 +9,12 @@
 //! - [`TINY_CONFIG`]: a training config small enough for tests.
 //! - [`cluster`]: status queries and polling against a running learner, free ports, and
 //!   [`cluster::TwoHosts`], two network namespaces whose link can be cut.
+//! - [`procfs`]: a process's resident memory and per-thread CPU time from `/proc`.
 //! - [`synthetic`]: synthetic actors (gRPC clients streaming random valid fragments) for
 //!   load tests.
 
 pub mod cluster;
+pub mod procfs;
 pub mod synthetic;
 
 use std::path::{Path, PathBuf};

@@ -4,6 +4,7 @@
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
+use stride_e2e::procfs;
 use stride_e2e::synthetic::{self, ActorPlan, ActorReport};
 use stride_e2e::{Process, Scratch};
 use stride_proto::pb;
@@ -136,20 +137,13 @@ fn poll_status(url: String, start: Instant, until: Instant) -> (Vec<Poll>, pb::T
     })
 }
 
-/// The learner's resident set size in KiB, from `/proc/<pid>/status`.
-fn rss_kib(pid: u32) -> Option<u64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
-    line.split_whitespace().nth(1)?.parse().ok()
-}
-
 /// Samples the learner's RSS at every whole second from 1 s to `seconds` after `start`.
 fn sample_rss(pid: u32, start: Instant, seconds: u64) -> Vec<(u64, u64)> {
     let mut samples = Vec::new();
     for s in 1..=seconds {
         let due = start + Duration::from_secs(s);
         std::thread::sleep(due.saturating_duration_since(Instant::now()));
-        if let Some(kib) = rss_kib(pid) {
+        if let Some(kib) = procfs::rss_kib(&pid.to_string()) {
             samples.push((s, kib));
         }
     }
@@ -158,33 +152,16 @@ fn sample_rss(pid: u32, start: Instant, seconds: u64) -> Vec<(u64, u64)> {
 
 /// CPU seconds (user + system) of `pid`'s live threads: (the update thread, all threads).
 fn thread_cpu(pid: u32) -> (f64, f64) {
-    // Linux reports these times in clock ticks of 1/100 s (USER_HZ) on every common
-    // architecture.
-    const TICK: f64 = 0.01;
-    let (mut update, mut all) = (0.0, 0.0);
-    let Ok(dir) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
-        return (update, all);
-    };
-    for entry in dir.flatten() {
-        let (Ok(comm), Ok(stat)) = (
-            std::fs::read_to_string(entry.path().join("comm")),
-            std::fs::read_to_string(entry.path().join("stat")),
-        ) else {
-            continue;
-        };
-        // After the parenthesised name, utime and stime are the 12th and 13th fields.
-        let Some((_, rest)) = stat.rsplit_once(')') else {
-            continue;
-        };
-        let f: Vec<&str> = rest.split_whitespace().collect();
-        let ticks = |i: usize| f.get(i).and_then(|s| s.parse::<f64>().ok()).unwrap_or(0.0);
-        let cpu = (ticks(11) + ticks(12)) * TICK;
-        all += cpu;
-        if comm.trim() == "stride-update" {
-            update += cpu;
-        }
-    }
-    (update, all)
+    procfs::thread_cpu_seconds(&pid.to_string())
+        .into_iter()
+        .fold((0.0, 0.0), |(update, all), (name, cpu)| {
+            let update = if name == "stride-update" {
+                update + cpu
+            } else {
+                update
+            };
+            (update, all + cpu)
+        })
 }
 
 /// The `q`-quantile (0..=1) of sorted values, by the nearest-rank method.
