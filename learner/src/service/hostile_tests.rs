@@ -23,11 +23,11 @@ use tokio_stream::wrappers::ReceiverStream;
 use tokio_util::sync::CancellationToken;
 use tonic::{Code, Status};
 
+use super::LearnerConfig;
 use super::board::{Admission, Board, RateLimit, UpdateReport};
 use super::config::EnvSpec;
 use super::reject::Rejection;
 use super::rpc::decode_fragment;
-use super::LearnerConfig;
 use super::tests::{self, Client, ENVS, STEPS, TOKEN, client, start};
 use crate::ppo::UpdateStats;
 
