@@ -380,12 +380,6 @@ impl Board {
         self.next_actor_id = self.next_actor_id.max(books.next_actor_id);
     }
 
-    /// The mean return of the recent episodes, if any has finished.
-    pub fn recent_mean_return(&self) -> Option<f64> {
-        let n = self.episodes.recent.len();
-        (n > 0).then(|| self.episodes.recent.iter().map(|(r, _)| r).sum::<f64>() / n as f64)
-    }
-
     /// Whether the step budget is used up.
     pub fn finished(&self) -> bool {
         self.finished
