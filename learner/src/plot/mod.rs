@@ -18,10 +18,10 @@ use chart::{Figure, HLine, Layer, Mark, Panel, Rgb, alpha, rgb};
 use series::{Band, EpisodeRow, Series, UpdateRow, band, moving_average};
 use tiny_skia::Color;
 
+use crate::eval::SOLVED_RETURN;
+
 /// Episodes in the moving average of the return plot.
 pub const RETURN_WINDOW: usize = 50;
-/// The return at which BipedalWalker-v3 counts as solved.
-pub const SOLVED_RETURN: f64 = 300.0;
 /// Grid points of the mean ± std band across runs.
 const BAND_POINTS: usize = 200;
 /// Image size of the single-panel plots.
