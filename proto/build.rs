@@ -15,6 +15,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     tonic_prost_build::configure()
         .build_server(true)
         .build_client(true)
+        // Decodes from one contiguous slice; see src/codec.rs.
+        .codec_path("crate::codec::SliceProstCodec")
         // Status messages are printed as JSON by `stride status --json`.
         .message_attribute(".stride.v1.TrainingStatus", "#[derive(serde::Serialize)]")
         .message_attribute(".stride.v1.EpisodeWindow", "#[derive(serde::Serialize)]")

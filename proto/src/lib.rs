@@ -3,6 +3,7 @@
 //! Layout:
 //! - `proto/stride/v1/*.proto`: the contract itself, every message and field documented.
 //! - [`pb`]: the code generated from it by `build.rs` (prost messages, tonic client and server).
+//! - [`codec`]: the gRPC codec the generated services use.
 //! - [`convert`]: conversions to and from stride-common's domain types, weight chunking.
 //!
 //! Only this crate includes generated code; other crates convert at its boundary.
@@ -17,6 +18,7 @@ pub mod pb {
         include_bytes!(concat!(env!("OUT_DIR"), "/stride_descriptor.bin"));
 }
 
+pub mod codec;
 pub mod convert;
 
 /// The contract version this crate speaks (`stride.v1`).
