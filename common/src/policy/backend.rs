@@ -4,11 +4,26 @@
 //! nalgebra's `gemm`, which hands matrices with every dimension above 5 to `matrixmultiply`'s
 //! runtime-dispatched (AVX2/FMA where present) sgemm; the workspace forbids `unsafe`, and
 //! `matrixmultiply` itself only offers an `unsafe fn`, so nalgebra is the safe door to it.
-//! Products with a small dimension (the 4-wide policy head, the 1-wide value head) use plain
-//! loops written so the compiler can vectorise them. Swapping the backend means rewriting this
-//! file only: every caller passes plain slices with explicit shapes.
+//! Products with a small dimension (the 4-wide policy head, the 1-wide value head) and the
+//! element-wise passes (tanh and its derivative) are plain loops written so the compiler can
+//! vectorise them, run through [`simd`], which compiles them for the widest instruction set
+//! the CPU has (SSE2, AVX2 or AVX-512). Rust never reassociates or fuses float operations, so
+//! every instruction set gives bit-identical results. Swapping the backend means rewriting
+//! this file only: every caller passes plain slices with explicit shapes.
+
+use std::sync::LazyLock;
 
 use nalgebra::{DMatrixView, DMatrixViewMut, Dyn};
+
+/// The instruction-set level of this CPU, detected once.
+static ARCH: LazyLock<pulp::Arch> = LazyLock::new(pulp::Arch::new);
+
+/// Runs `f` compiled for the widest SIMD level this CPU supports. `f` should be plain loops
+/// that LLVM can vectorise; it is inlined into one copy per level.
+#[inline(always)]
+fn simd<R>(f: impl FnOnce() -> R) -> R {
+    ARCH.dispatch(f)
+}
 
 /// Largest dimension handled by the plain loops instead of gemm (nalgebra's own cut-off is 5).
 const SMALL: usize = 8;
@@ -34,7 +49,7 @@ fn view_mut(
 }
 
 /// Dot product with eight independent accumulators, so it vectorises without reassociation.
-#[inline]
+#[inline(always)]
 pub fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; 8];
     let ca = a.chunks_exact(8);
@@ -53,7 +68,7 @@ pub fn dot(a: &[f32], b: &[f32]) -> f32 {
 }
 
 /// `y += alpha * x`, elementwise.
-#[inline]
+#[inline(always)]
 pub fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
     for (yi, xi) in y.iter_mut().zip(x) {
         *yi += alpha * xi;
@@ -76,11 +91,13 @@ pub fn linear_forward(
         return;
     }
     if n <= SMALL || k <= SMALL || m <= SMALL {
-        for (xi, yi) in x.chunks_exact(k).zip(y.chunks_exact_mut(n)).take(m) {
-            for ((yij, wj), bj) in yi.iter_mut().zip(w.chunks_exact(k)).zip(b) {
-                *yij = bj + dot(xi, wj);
+        simd(|| {
+            for (xi, yi) in x.chunks_exact(k).zip(y.chunks_exact_mut(n)).take(m) {
+                for ((yij, wj), bj) in yi.iter_mut().zip(w.chunks_exact(k)).zip(b) {
+                    *yij = bj + dot(xi, wj);
+                }
             }
-        }
+        });
         return;
     }
     for yi in y.chunks_exact_mut(n).take(m) {
@@ -105,17 +122,21 @@ pub fn linear_backward_params(
     if m == 0 {
         return;
     }
-    for dyi in dy.chunks_exact(n).take(m) {
-        for (dbj, d) in db.iter_mut().zip(dyi) {
-            *dbj += d;
-        }
-    }
-    if n <= SMALL || k <= SMALL || m <= SMALL {
-        for (xi, dyi) in x.chunks_exact(k).zip(dy.chunks_exact(n)).take(m) {
-            for (dwj, &d) in dw.chunks_exact_mut(k).zip(dyi) {
-                axpy(d, xi, dwj);
+    simd(|| {
+        for dyi in dy.chunks_exact(n).take(m) {
+            for (dbj, d) in db.iter_mut().zip(dyi) {
+                *dbj += d;
             }
         }
+    });
+    if n <= SMALL || k <= SMALL || m <= SMALL {
+        simd(|| {
+            for (xi, dyi) in x.chunks_exact(k).zip(dy.chunks_exact(n)).take(m) {
+                for (dwj, &d) in dw.chunks_exact_mut(k).zip(dyi) {
+                    axpy(d, xi, dwj);
+                }
+            }
+        });
         return;
     }
     let dyt = view(dy, n, m, 1, n);
@@ -130,12 +151,14 @@ pub fn linear_backward_input(dy: &[f32], w: &[f32], dx: &mut [f32], m: usize, k:
         return;
     }
     if n <= SMALL || k <= SMALL || m <= SMALL {
-        for (dxi, dyi) in dx.chunks_exact_mut(k).zip(dy.chunks_exact(n)).take(m) {
-            dxi.fill(0.0);
-            for (wj, &d) in w.chunks_exact(k).zip(dyi) {
-                axpy(d, wj, dxi);
+        simd(|| {
+            for (dxi, dyi) in dx.chunks_exact_mut(k).zip(dy.chunks_exact(n)).take(m) {
+                dxi.fill(0.0);
+                for (wj, &d) in w.chunks_exact(k).zip(dyi) {
+                    axpy(d, wj, dxi);
+                }
             }
-        }
+        });
         return;
     }
     let dyv = view(dy, m, n, n, 1);
@@ -150,7 +173,7 @@ const TANH_CLAMP: f32 = 7.905_311;
 /// `ptanh` for float), branch-free so that a loop over a slice vectorises. The maximum absolute
 /// error against f64 tanh is about 2e-7 (checked in the tests), far below what matters for
 /// gradients computed in f32.
-#[inline]
+#[inline(always)]
 pub fn tanh_approx(x: f32) -> f32 {
     const A1: f32 = 4.893_524_6e-3;
     const A3: f32 = 6.372_619_3e-4;
@@ -182,16 +205,20 @@ pub fn tanh_approx(x: f32) -> f32 {
 
 /// Applies [`tanh_approx`] to every element.
 pub fn tanh_inplace(v: &mut [f32]) {
-    for x in v.iter_mut() {
-        *x = tanh_approx(*x);
-    }
+    simd(|| {
+        for x in v.iter_mut() {
+            *x = tanh_approx(*x);
+        }
+    });
 }
 
 /// Backward through tanh given its output `y`: `delta *= 1 - y²`.
 pub fn tanh_backward_inplace(delta: &mut [f32], y: &[f32]) {
-    for (d, yi) in delta.iter_mut().zip(y) {
-        *d *= 1.0 - yi * yi;
-    }
+    simd(|| {
+        for (d, yi) in delta.iter_mut().zip(y) {
+            *d *= 1.0 - yi * yi;
+        }
+    });
 }
 
 /// Sum of squares, accumulated in f64 (used for gradient norms over ~10⁴ elements).
@@ -309,6 +336,22 @@ mod tests {
         assert_eq!(tanh_approx(-50.0), -1.0);
         // Odd symmetry holds exactly, so the net has no bias towards either sign.
         assert_eq!(tanh_approx(0.3), -tanh_approx(-0.3));
+    }
+
+    /// The passes compiled for this CPU's SIMD level give exactly what the scalar code
+    /// gives, element by element (so results never depend on the machine's instruction set).
+    #[test]
+    fn simd_passes_match_scalar_code_bit_for_bit() {
+        let x: Vec<f32> = fill(1001, 9).iter().map(|v| v * 20.0).collect();
+        let mut y = x.clone();
+        tanh_inplace(&mut y);
+        for (a, b) in x.iter().zip(&y) {
+            assert_eq!(tanh_approx(*a).to_bits(), b.to_bits());
+        }
+        let mut d = fill(1001, 10);
+        let want: Vec<f32> = d.iter().zip(&y).map(|(d, y)| d * (1.0 - y * y)).collect();
+        tanh_backward_inplace(&mut d, &y);
+        assert!(d.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()));
     }
 
     #[test]
