@@ -17,6 +17,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .build_client(true)
         // Decodes from one contiguous slice; see src/codec.rs.
         .codec_path("crate::codec::SliceProstCodec")
+        // Hand-written to decode its packed floats in bulk; see src/fragment_message.rs.
+        .extern_path(
+            ".stride.v1.RolloutFragment",
+            "crate::fragment_message::RolloutFragment",
+        )
         // Status messages are printed as JSON by `stride status --json`.
         .message_attribute(".stride.v1.TrainingStatus", "#[derive(serde::Serialize)]")
         .message_attribute(".stride.v1.EpisodeWindow", "#[derive(serde::Serialize)]")

@@ -2,7 +2,8 @@
 //!
 //! Layout:
 //! - `proto/stride/v1/*.proto`: the contract itself, every message and field documented.
-//! - [`pb`]: the code generated from it by `build.rs` (prost messages, tonic client and server).
+//! - [`pb`]: the code generated from it by `build.rs` (prost messages, tonic client and server),
+//!   plus `RolloutFragment`, whose message code is written by hand (`fragment_message`).
 //! - [`codec`]: the gRPC codec the generated services use.
 //! - [`convert`]: conversions to and from stride-common's domain types, weight chunking.
 //!
@@ -13,6 +14,8 @@
 pub mod pb {
     tonic::include_proto!("stride.v1");
 
+    pub use crate::fragment_message::RolloutFragment;
+
     /// The encoded file descriptor set of the contract, for gRPC server reflection.
     pub const FILE_DESCRIPTOR_SET: &[u8] =
         include_bytes!(concat!(env!("OUT_DIR"), "/stride_descriptor.bin"));
@@ -20,6 +23,7 @@ pub mod pb {
 
 pub mod codec;
 pub mod convert;
+mod fragment_message;
 
 /// The contract version this crate speaks (`stride.v1`).
 pub const PROTOCOL_VERSION: u32 = 1;
