@@ -36,6 +36,19 @@ pub struct ActorArgs {
     /// testing how the learner copes with one (its stale fragments are dropped and counted).
     #[arg(long, default_value_t = 0)]
     pub step_delay_ms: u64,
+    /// Message compression, both ways. zstd shrinks real fragments only to about 84 % and
+    /// costs the learner about a third more CPU per transition: use it only on thin links.
+    #[arg(long, value_enum, default_value_t = Compression::None)]
+    pub compression: Compression,
+}
+
+/// `--compression` values.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Compression {
+    /// Send and accept uncompressed messages.
+    None,
+    /// zstd (level 3) both ways.
+    Zstd,
 }
 
 /// Runs the actor until ctrl-c or SIGTERM (exit status 0), or a fatal error.
@@ -46,6 +59,7 @@ pub async fn run(args: &ActorArgs, shutdown: CancellationToken) -> anyhow::Resul
     config.ca_cert = args.ca_cert.clone();
     config.give_up_after = args.give_up_after.map(Duration::from_secs);
     config.step_delay = Duration::from_millis(args.step_delay_ms);
+    config.zstd = args.compression == Compression::Zstd;
     let exit = stride_actor::run(config, shutdown).await?;
     tracing::info!(
         registrations = exit.registrations,

@@ -53,6 +53,7 @@ pub(crate) struct Connector {
     url: String,
     connect_timeout: Duration,
     max_message_bytes: usize,
+    zstd: bool,
 }
 
 impl Connector {
@@ -83,10 +84,12 @@ impl Connector {
             url,
             connect_timeout: config.connect_timeout,
             max_message_bytes: config.max_message_bytes,
+            zstd: config.zstd,
         })
     }
 
-    /// Opens a channel (zstd both ways, explicit message limits) within the connect timeout.
+    /// Opens a channel (explicit message limits, zstd both ways if configured) within the
+    /// connect timeout.
     pub(crate) async fn connect(&self) -> Result<Client, ActorError> {
         // The endpoint's own timeout covers TCP; this one also bounds DNS and TLS.
         let channel = tokio::time::timeout(self.connect_timeout * 2, self.endpoint.connect())
@@ -96,11 +99,16 @@ impl Connector {
                 after: self.connect_timeout * 2,
             })?
             .map_err(|e| ActorError::connect(&self.url, &e))?;
-        Ok(LearnerClient::with_interceptor(channel, self.token.clone())
-            .send_compressed(CompressionEncoding::Zstd)
-            .accept_compressed(CompressionEncoding::Zstd)
+        let client = LearnerClient::with_interceptor(channel, self.token.clone())
             .max_decoding_message_size(self.max_message_bytes)
-            .max_encoding_message_size(self.max_message_bytes))
+            .max_encoding_message_size(self.max_message_bytes);
+        Ok(if self.zstd {
+            client
+                .send_compressed(CompressionEncoding::Zstd)
+                .accept_compressed(CompressionEncoding::Zstd)
+        } else {
+            client
+        })
     }
 }
 

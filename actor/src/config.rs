@@ -56,12 +56,18 @@ pub struct ActorConfig {
     /// Sleep this long after every env step: an artificially slow actor, for testing how the
     /// learner treats one. Zero in normal use.
     pub step_delay: Duration,
+    /// Compress messages with zstd both ways (rollout uploads and weight broadcasts). Off by
+    /// default: real fragments shrink only to about 84 % (104 instead of 124 bytes per
+    /// transition), while decompressing costs the learner about a third more CPU per
+    /// transition; it pays only on links too thin for the uncompressed stream.
+    pub zstd: bool,
 }
 
 impl ActorConfig {
     /// A configuration with the defaults: 8 envs, 5 s connect timeout, 10 s call deadline,
     /// 2 s deregistration deadline and shutdown grace, keepalive every 10 s (20 s timeout),
-    /// backoff 100 ms doubling to 5 s, retry forever, 64 MiB messages, 2 queued fragments.
+    /// backoff 100 ms doubling to 5 s, retry forever, 64 MiB messages, 2 queued fragments, no
+    /// compression.
     pub fn new(learner_url: impl Into<String>, token: impl Into<String>) -> Self {
         Self {
             learner_url: learner_url.into(),
@@ -82,6 +88,7 @@ impl ActorConfig {
             max_message_bytes: 64 << 20,
             fragment_queue: 2,
             step_delay: Duration::ZERO,
+            zstd: false,
         }
     }
 

@@ -2,8 +2,9 @@
 //!
 //! Starts the learner in-process with [`stride_learner::service::serve`] on `127.0.0.1:0`
 //! and has K synthetic actors (the soak test's clients and fragments, from
-//! `stride_e2e::synthetic`), each on its own connection with the bearer token (and zstd, like
-//! the real actor), stream one prebuilt valid fragment over and over
+//! `stride_e2e::synthetic`), each on its own connection with the bearer token (uncompressed,
+//! like the real actor's default, or zstd as with `stride actor --compression zstd`), stream
+//! one prebuilt valid fragment over and over
 //! (sequence numbers advancing, policy version 0) as fast as the learner takes them. The
 //! training config is `bipedal-walker.toml` with a batch too large ever to fill, so no PPO
 //! update runs and version 0 never goes stale: what is measured is the path from the socket
@@ -17,7 +18,7 @@
 //!
 //! `cargo run --release -p stride-learner --example bench_ingest [actors] [envs] [steps]
 //! [seconds] [zstd|plain] [learner_threads]` (defaults: 4 actors, 8 envs and 64 steps per
-//! fragment, 10 s measured after a 2 s warm-up, zstd, 1 learner runtime thread).
+//! fragment, 10 s measured after a 2 s warm-up, plain, 1 learner runtime thread).
 
 use std::collections::HashMap;
 use std::net::SocketAddr;
@@ -59,8 +60,8 @@ impl Args {
         let steps = next().map(|s| s.parse()).transpose()?.unwrap_or(64);
         let seconds = next().map(|s| s.parse()).transpose()?.unwrap_or(10.0);
         let zstd = match next().as_deref() {
-            None | Some("zstd") => true,
-            Some("plain") => false,
+            Some("zstd") => true,
+            None | Some("plain") => false,
             Some(other) => return Err(format!("expected `zstd` or `plain`, got `{other}`").into()),
         };
         let learner_threads = next().map(|s| s.parse()).transpose()?.unwrap_or(1);

@@ -95,15 +95,26 @@ fn a_learner_and_two_actor_processes_train_and_survive_a_killed_actor() {
         "http://{}",
         learner.wait_for_line("learner listening on ").trim()
     );
-    let actor = |name: &str| {
+    let actor = |name: &str, compression: &str| {
         Process::start(
             STRIDE,
-            &["actor", "--learner", &url, "--envs", "2", "--name", name],
+            &[
+                "actor",
+                "--learner",
+                &url,
+                "--envs",
+                "2",
+                "--name",
+                name,
+                "--compression",
+                compression,
+            ],
             &env,
         )
     };
-    let mut a = actor("a");
-    let mut b = actor("b");
+    // One actor talks zstd both ways, the other sends and receives plain messages.
+    let mut a = actor("a", "zstd");
+    let mut b = actor("b", "none");
 
     let s = wait_until(&url, token, 60, "3 updates from two actors", |s| {
         s["updates"].as_u64().unwrap_or(0) >= 3 && connected_actors(s).len() == 2
@@ -134,7 +145,7 @@ fn a_learner_and_two_actor_processes_train_and_survive_a_killed_actor() {
         .iter()
         .filter_map(|a| a["actor_id"].as_u64())
         .collect();
-    let _c = actor("c");
+    let _c = actor("c", "none");
     wait_until(&url, token, 30, "the restarted actor to rejoin", |s| {
         connected_actors(s).iter().any(|id| !old.contains(id))
     });
