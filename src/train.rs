@@ -1,5 +1,7 @@
-//! `stride train`: PPO on BipedalWalker with the serial in-process trainer. Writes per-update
-//! metrics and the final and best policy bundles, then evaluates both on test seeds.
+//! `stride train-serial`: PPO on BipedalWalker with the serial in-process trainer. Writes the
+//! run directory's metric files (`updates.csv` and `episodes.csv`, as the learner writes them,
+//! so `stride plot` reads both kinds of run), `validation.csv`, and the final and best policy
+//! bundles, then evaluates both on test seeds.
 //!
 //! The best bundle is chosen as rl-baselines3-zoo chooses it (SB3's `EvalCallback`): every
 //! `--eval-every` updates a short deterministic evaluation runs on validation seeds, and the
@@ -9,7 +11,7 @@
 
 use std::collections::VecDeque;
 use std::fs::{self, File};
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
@@ -19,8 +21,12 @@ use clap::Args;
 use stride_common::config::TrainConfig;
 use stride_common::env::{EpisodeRecord, Outcome, WalkerConfig};
 use stride_common::policy::PolicyBundle;
+use stride_common::rollout::EpisodeSummary;
 use stride_learner::eval::SOLVED_RETURN;
 use stride_learner::ppo::UpdateStats;
+use stride_learner::runs::metrics::{
+    CsvLog, EPISODES_HEADER, UPDATES_HEADER, UpdateRow, episode_line, update_line,
+};
 use stride_learner::trainer::{EpisodeStats, SerialTrainer, evaluate};
 use stride_learner::walker_env::WalkerVecEnv;
 use tracing::{debug, info};
@@ -29,7 +35,7 @@ const WALKER_PRESET: &str = include_str!("../deploy/configs/bipedal-walker.toml"
 const HARDCORE_PRESET: &str = include_str!("../deploy/configs/bipedal-walker-hardcore.toml");
 const WALKER_ID: &str = "BipedalWalker-v3";
 const HARDCORE_ID: &str = "BipedalWalkerHardcore-v3";
-/// Episodes in the window behind the "recent return" of metrics.csv.
+/// Episodes in the window behind the recent mean return and length of updates.csv.
 const RECENT_EPISODES: usize = 100;
 /// The final test evaluation resets from base seed `seed + TEST_SEED_OFFSET` (wrapping).
 const TEST_SEED_OFFSET: u64 = 1 << 40;
@@ -55,8 +61,8 @@ pub struct TrainArgs {
     /// Train on BipedalWalkerHardcore-v3 (overrides the config's env_id).
     #[arg(long)]
     hardcore: bool,
-    /// Output folder for metrics.csv, best.bundle, final.bundle, config.toml and eval.csv;
-    /// default runs/<env>-seed<S>-<unix time>.
+    /// Output folder for updates.csv, episodes.csv, validation.csv, best.bundle,
+    /// final.bundle, config.toml and eval.csv; default runs/<env>-seed<S>-<unix time>.
     #[arg(long)]
     out: Option<PathBuf>,
     /// Evaluation episodes for each of the best and final bundles (0 skips evaluation).
@@ -92,7 +98,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let cfg_text = toml::to_string(&cfg).context("serialising the config")?;
     write_atomic(&out.join("config.toml"), cfg_text.as_bytes())?;
-    let mut metrics = MetricsCsv::create(&out.join("metrics.csv"))?;
+    let mut logs = Logs::create(&out)?;
 
     let env = WalkerVecEnv::new(walker, cfg.num_envs);
     let mut trainer = SerialTrainer::new(env, cfg.clone()).context("setting up the trainer")?;
@@ -116,8 +122,11 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let start = Instant::now();
     while !trainer.is_done() {
         let report = trainer.train_iteration().context("training iteration")?;
-        recent.extend(trainer.env_mut().take_episodes());
         let update = trainer.learner().num_updates();
+        let finished = trainer.env_mut().take_episodes();
+        // Collected by the policy before this update, which trained on them.
+        logs.episodes(report.global_step, update - 1, &finished)?;
+        recent.extend(finished);
         let bundle = trainer.bundle();
         let validation = if args.validates(update, trainer.is_done()) {
             let episodes = evaluate(
@@ -135,7 +144,6 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         let row = Row {
             global_step: report.global_step,
             update,
-            episodes: recent.total,
             recent_return: recent.mean_return(),
             recent_length: recent.mean_length(),
             recent_finished: recent.finished_fraction(),
@@ -143,7 +151,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
             sps: report.global_step as f64 / elapsed.max(1e-9),
             validation,
         };
-        metrics.write(&row)?;
+        logs.update(&row, recent.total, elapsed)?;
         debug!(
             global_step = row.global_step,
             charts_episodic_return = row.recent_return,
@@ -350,11 +358,10 @@ impl RecentEpisodes {
     }
 }
 
-/// One update's line of metrics.csv.
+/// What is known after one update, for the metric files and the progress line.
 struct Row {
     global_step: u64,
     update: u64,
-    episodes: u64,
     recent_return: Option<f64>,
     recent_length: Option<f64>,
     recent_finished: Option<f64>,
@@ -364,64 +371,65 @@ struct Row {
     validation: Option<EvalSummary>,
 }
 
-/// metrics.csv, one row per update, flushed as it goes so a running job can be watched.
-struct MetricsCsv {
-    path: PathBuf,
-    out: BufWriter<File>,
+/// Header of validation.csv: one row per validation evaluation (SB3's `EvalCallback` logs
+/// the same as `eval/mean_reward` and `eval/mean_ep_length`). The mean is written in full, as
+/// best.bundle was chosen by it.
+const VALIDATION_HEADER: &str = "version,env_steps,episodes,mean_return,std_return,mean_length";
+
+/// The run's metric files, flushed after every update so a running job can be watched or
+/// plotted: updates.csv and episodes.csv in the learner's formats (actor id 0), and
+/// validation.csv. Files left by an earlier run in the same folder are started over.
+struct Logs {
+    updates: CsvLog,
+    episodes: CsvLog,
+    validation: CsvLog,
 }
 
-/// Column names follow CleanRL's TensorBoard tags; the `charts/episodic_*` columns are means
-/// over the last 100 finished training episodes (empty before the first one). The `eval/*`
-/// columns (named after SB3's `EvalCallback` tags) hold the validation evaluation, empty on
-/// updates without one.
-const CSV_HEADER: &str = "global_step,update,episodes,charts/episodic_return,\
-charts/episodic_length,charts/finished_fraction,losses/policy_loss,losses/value_loss,\
-losses/entropy,losses/approx_kl,losses/clipfrac,losses/explained_variance,losses/grad_norm,\
-charts/learning_rate,charts/SPS,eval/mean_return,eval/std_return,eval/mean_length";
-
-impl MetricsCsv {
-    fn create(path: &Path) -> anyhow::Result<Self> {
-        let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        let mut csv = Self {
-            path: path.to_owned(),
-            out: BufWriter::new(file),
-        };
-        csv.line(CSV_HEADER)?;
-        Ok(csv)
+impl Logs {
+    fn create(out: &Path) -> anyhow::Result<Self> {
+        let open = |name: &str, header: &str| CsvLog::open(&out.join(name), header, |_| false);
+        Ok(Self {
+            updates: open("updates.csv", UPDATES_HEADER)?,
+            episodes: open("episodes.csv", EPISODES_HEADER)?,
+            validation: open("validation.csv", VALIDATION_HEADER)?,
+        })
     }
 
-    fn write(&mut self, r: &Row) -> anyhow::Result<()> {
-        let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
-        let s = &r.stats;
-        let v = r.validation.as_ref();
-        let line = format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.1},{},{},{}",
-            r.global_step,
-            r.update,
-            r.episodes,
-            opt(r.recent_return),
-            opt(r.recent_length),
-            opt(r.recent_finished),
-            s.policy_loss,
-            s.value_loss,
-            s.entropy,
-            s.approx_kl,
-            s.clipfrac,
-            s.explained_variance,
-            s.grad_norm,
-            s.learning_rate,
-            r.sps,
-            opt(v.map(|v| v.mean)),
-            opt(v.map(|v| v.std)),
-            opt(v.map(|v| v.mean_length)),
-        );
-        self.line(&line)
+    /// Books episodes that finished by `env_steps` under policy version `version`.
+    fn episodes(
+        &mut self,
+        env_steps: u64,
+        version: u64,
+        finished: &[EpisodeRecord],
+    ) -> anyhow::Result<()> {
+        for e in finished {
+            let line = episode_line(env_steps, version, 0, &EpisodeSummary::from(e));
+            self.episodes.row(&line)?;
+        }
+        Ok(())
     }
 
-    fn line(&mut self, line: &str) -> anyhow::Result<()> {
-        writeln!(self.out, "{line}")
-            .and_then(|()| self.out.flush())
-            .with_context(|| format!("writing {}", self.path.display()))
+    /// Writes the update's row (and its validation row) and flushes every file.
+    fn update(&mut self, r: &Row, episodes: u64, wall_seconds: f64) -> anyhow::Result<()> {
+        self.updates.row(&update_line(&UpdateRow {
+            version: r.update,
+            env_steps: r.global_step,
+            wall_seconds,
+            sps: r.sps,
+            stats: r.stats,
+            episodes,
+            recent: r.recent_return.zip(r.recent_length),
+        }))?;
+        if let Some(v) = &r.validation {
+            self.validation.row(&format!(
+                "{},{},{},{},{:.3},{:.1}",
+                r.update, r.global_step, v.episodes, v.mean, v.std, v.mean_length
+            ))?;
+        }
+        self.updates.flush()?;
+        self.episodes.flush()?;
+        self.validation.flush()?;
+        Ok(())
     }
 }
 
@@ -757,7 +765,7 @@ mod tests {
         assert_eq!(best.0.map(|(m, b)| (m, b.version)), Some((7.0, 2)));
     }
 
-    /// A whole tiny run: metrics rows, loadable bundles, evaluation output.
+    /// A whole tiny run: metric files `stride plot` reads, loadable bundles, evaluation output.
     #[test]
     fn a_tiny_run_writes_metrics_bundles_and_evaluation() {
         let dir = temp_dir("tiny-run");
@@ -781,33 +789,43 @@ mod tests {
             ..args()
         })
         .expect("run");
-        let csv = fs::read_to_string(out.join("metrics.csv")).expect("metrics");
-        let lines: Vec<&str> = csv.lines().collect();
-        assert_eq!(lines[0], CSV_HEADER);
-        assert_eq!(lines.len(), 4, "header and one row per update: {csv}");
-        assert!(lines[3].starts_with("384,3,"), "{csv}");
-        let columns: Vec<&str> = CSV_HEADER.split(',').collect();
+        let read = |name: &str| fs::read_to_string(out.join(name)).expect(name);
+        let updates = read("updates.csv");
+        let lines: Vec<&str> = updates.lines().collect();
+        assert_eq!(lines[0], UPDATES_HEADER);
+        assert_eq!(lines.len(), 4, "header and one row per update: {updates}");
+        assert!(lines[3].starts_with("3,384,"), "{updates}");
+        let episodes = read("episodes.csv");
+        assert_eq!(episodes.lines().next(), Some(EPISODES_HEADER));
         assert!(
-            lines[1..]
-                .iter()
-                .all(|l| l.split(',').count() == columns.len())
+            episodes.lines().count() > 1,
+            "some episodes ended: {episodes}"
         );
-        let eval_col = columns
-            .iter()
-            .position(|c| *c == "eval/mean_return")
-            .expect("eval column");
-        let validation: Vec<Option<f64>> = lines[1..]
-            .iter()
-            .map(|l| {
-                let cell = l.split(',').nth(eval_col).expect("cell");
-                (!cell.is_empty()).then(|| cell.parse().expect("a number"))
-            })
+        // Each episode is booked under the version that collected it: 0, 1 or 2.
+        for line in episodes.lines().skip(1) {
+            let version: u64 = line
+                .split(',')
+                .nth(1)
+                .expect("version")
+                .parse()
+                .expect("int");
+            assert!(version < 3, "{line}");
+        }
+        // The validated updates, 2 and 3, in validation.csv.
+        let validation = read("validation.csv");
+        let rows: Vec<Vec<&str>> = validation
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').collect())
             .collect();
-        assert!(validation[0].is_none(), "update 1 is not validated: {csv}");
-        let (v2, v3) = (
-            validation[1].expect("update 2 is validated"),
-            validation[2].expect("the last update is validated"),
-        );
+        assert_eq!(validation.lines().next(), Some(VALIDATION_HEADER));
+        assert_eq!(rows.iter().map(|r| r[0]).collect::<Vec<_>>(), ["2", "3"]);
+        let mean = |r: &Vec<&str>| -> f64 { r[3].parse().expect("mean_return") };
+        let (v2, v3) = (mean(&rows[0]), mean(&rows[1]));
+        // `stride plot` reads the run like a learner's.
+        let plots = stride_learner::plot::plot_runs(std::slice::from_ref(&out), &dir.join("plots"))
+            .expect("the run plots");
+        assert!(!plots.is_empty());
         let fin = PolicyBundle::from_bytes(&fs::read(out.join("final.bundle")).expect("final"))
             .expect("final bundle parses");
         assert_eq!(fin.version, 3);
@@ -816,7 +834,7 @@ mod tests {
         // a tie), written on its eval update.
         let best = PolicyBundle::from_bytes(&fs::read(out.join("best.bundle")).expect("best"))
             .expect("best bundle parses");
-        assert_eq!(best.version, if v3 > v2 { 3 } else { 2 }, "{csv}");
+        assert_eq!(best.version, if v3 > v2 { 3 } else { 2 }, "{validation}");
         let eval = fs::read_to_string(out.join("eval.csv")).expect("eval");
         assert_eq!(eval.lines().filter(|l| l.starts_with("final,")).count(), 2);
         assert_eq!(eval.lines().filter(|l| l.starts_with("best,")).count(), 2);

@@ -174,14 +174,7 @@ impl FragmentBuilder {
         f.terminated.extend_from_slice(&r.terminated);
         f.truncated.extend_from_slice(&r.truncated);
         f.episodes
-            .extend(r.episodes.iter().map(|rec| EpisodeSummary {
-                env: rec.env_index,
-                seed: rec.seed,
-                episode_return: rec.episode_return,
-                length: rec.length,
-                outcome: rec.outcome,
-                final_x: rec.final_x,
-            }));
+            .extend(r.episodes.iter().map(EpisodeSummary::from));
         self.steps += 1;
         Ok(())
     }

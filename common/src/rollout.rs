@@ -1,6 +1,6 @@
 //! Rollout fragments: the experience an actor sends the learner, and its validation.
 
-use crate::env::Outcome;
+use crate::env::{EpisodeRecord, Outcome};
 
 /// `num_steps` consecutive steps of each of `num_envs` env copies, all acted by one policy
 /// version. Arrays are flat, step-major: element (t, e, i) of a `[num_steps, num_envs, dim]`
@@ -65,6 +65,19 @@ pub struct EpisodeSummary {
     pub outcome: Outcome,
     /// Final hull x.
     pub final_x: f32,
+}
+
+impl From<&EpisodeRecord> for EpisodeSummary {
+    fn from(r: &EpisodeRecord) -> Self {
+        Self {
+            env: r.env_index,
+            seed: r.seed,
+            episode_return: r.episode_return,
+            length: r.length,
+            outcome: r.outcome,
+            final_x: r.final_x,
+        }
+    }
 }
 
 /// Why a fragment is invalid.
