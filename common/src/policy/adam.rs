@@ -1,5 +1,6 @@
 //! Adam over a flat f32 parameter buffer, with denormal flushing of its moment estimates.
 
+use super::backend;
 use crate::error::{Error, check_len};
 
 /// Adam's state and hyperparameters (PyTorch's formulation, no weight decay).
@@ -78,24 +79,23 @@ impl Adam {
         let step_size = (f64::from(lr) / bc1) as f32;
         let inv_sqrt_bc2 = (1.0 / bc2.sqrt()) as f32;
         let (b1, b2, eps) = (self.beta1, self.beta2, self.eps);
-        for (((p, g), m), v) in params
-            .iter_mut()
-            .zip(grads)
-            .zip(&mut self.m)
-            .zip(&mut self.v)
-        {
-            let mut mi = b1 * *m + (1.0 - b1) * g;
-            let mut vi = b2 * *v + (1.0 - b2) * g * g;
-            if mi.abs() < FLUSH {
-                mi = 0.0;
+        let (ms, vs) = (&mut self.m, &mut self.v);
+        // Element-wise, so every SIMD level gives the same bits.
+        backend::simd(|| {
+            for (((p, g), m), v) in params.iter_mut().zip(grads).zip(ms).zip(vs) {
+                let mut mi = b1 * *m + (1.0 - b1) * g;
+                let mut vi = b2 * *v + (1.0 - b2) * g * g;
+                if mi.abs() < FLUSH {
+                    mi = 0.0;
+                }
+                if vi < FLUSH {
+                    vi = 0.0;
+                }
+                *m = mi;
+                *v = vi;
+                *p -= step_size * mi / (vi.sqrt() * inv_sqrt_bc2 + eps);
             }
-            if vi < FLUSH {
-                vi = 0.0;
-            }
-            *m = mi;
-            *v = vi;
-            *p -= step_size * mi / (vi.sqrt() * inv_sqrt_bc2 + eps);
-        }
+        });
         Ok(())
     }
 }

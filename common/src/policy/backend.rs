@@ -19,9 +19,11 @@ use nalgebra::{DMatrixView, DMatrixViewMut, Dyn};
 static ARCH: LazyLock<pulp::Arch> = LazyLock::new(pulp::Arch::new);
 
 /// Runs `f` compiled for the widest SIMD level this CPU supports. `f` should be plain loops
-/// that LLVM can vectorise; it is inlined into one copy per level.
+/// that LLVM can vectorise; it is inlined into one copy per level. Element-wise loops give
+/// the same bits on every level; reductions should keep a fixed number of accumulators (as
+/// [`dot`] does) so that they do too.
 #[inline(always)]
-fn simd<R>(f: impl FnOnce() -> R) -> R {
+pub fn simd<R>(f: impl FnOnce() -> R) -> R {
     ARCH.dispatch(f)
 }
 
@@ -223,7 +225,22 @@ pub fn tanh_backward_inplace(delta: &mut [f32], y: &[f32]) {
 
 /// Sum of squares, accumulated in f64 (used for gradient norms over ~10⁴ elements).
 pub fn sum_squares(v: &[f32]) -> f64 {
-    v.iter().map(|&x| f64::from(x) * f64::from(x)).sum()
+    simd(|| {
+        // Eight independent accumulators, so it vectorises without reassociation.
+        let mut acc = [0.0f64; 8];
+        let chunks = v.chunks_exact(8);
+        let rest = chunks.remainder();
+        for c in chunks {
+            for l in 0..8 {
+                acc[l] += f64::from(c[l]) * f64::from(c[l]);
+            }
+        }
+        let mut s = acc.iter().sum::<f64>();
+        for &x in rest {
+            s += f64::from(x) * f64::from(x);
+        }
+        s
+    })
 }
 
 /// Multiplies every element by `s`.
@@ -352,6 +369,19 @@ mod tests {
         let want: Vec<f32> = d.iter().zip(&y).map(|(d, y)| d * (1.0 - y * y)).collect();
         tanh_backward_inplace(&mut d, &y);
         assert!(d.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()));
+    }
+
+    #[test]
+    fn sum_squares_matches_a_plain_sum_at_every_length() {
+        for n in (0..20).chain([1001]) {
+            let v: Vec<f32> = fill(n, n as u32).iter().map(|x| x * 3.0).collect();
+            let want: f64 = v.iter().map(|&x| f64::from(x) * f64::from(x)).sum();
+            let got = sum_squares(&v);
+            assert!(
+                (got - want).abs() <= 1e-12 * want.max(1.0),
+                "n={n}: {got} vs {want}"
+            );
+        }
     }
 
     #[test]
