@@ -780,10 +780,7 @@ async fn push(
     c: &mut Client,
     fragments: Vec<pb::RolloutFragment>,
 ) -> Result<pb::PushRolloutsReply, Status> {
-    timeout(DEADLINE, c.push_rollouts(tokio_stream::iter(fragments)))
-        .await
-        .expect("push answers in time")
-        .map(|r| r.into_inner())
+    tests::push_within(DEADLINE, c, fragments).await
 }
 
 async fn status(c: &mut Client) -> pb::TrainingStatus {

@@ -191,7 +191,16 @@ async fn push(
     c: &mut Client,
     fragments: Vec<pb::RolloutFragment>,
 ) -> Result<pb::PushRolloutsReply, Status> {
-    timeout(DEADLINE, c.push_rollouts(tokio_stream::iter(fragments)))
+    push_within(DEADLINE, c, fragments).await
+}
+
+/// Streams `fragments` in one PushRollouts call, which must answer within `deadline`.
+pub(super) async fn push_within(
+    deadline: Duration,
+    c: &mut Client,
+    fragments: Vec<pb::RolloutFragment>,
+) -> Result<pb::PushRolloutsReply, Status> {
+    timeout(deadline, c.push_rollouts(tokio_stream::iter(fragments)))
         .await
         .expect("push answers in time")
         .map(|r| r.into_inner())
