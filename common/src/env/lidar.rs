@@ -85,20 +85,21 @@ fn ray_box(o: (f32, f32), d: (f32, f32), min: (f32, f32), max: (f32, f32)) -> Op
 mod tests {
     use super::*;
     use crate::env::constants::TERRAIN_HEIGHT;
+    use crate::env::np_random::NpRandom;
     use crate::env::scene::{PhysicsSettings, Scene, StartPose};
     use rand::{RngExt, SeedableRng};
     use rand_pcg::Pcg64;
 
     #[test]
     fn rays_read_one_with_nothing_in_range() {
-        let terrain = Terrain::generate(&mut Pcg64::seed_from_u64(0), false);
+        let terrain = Terrain::generate(&mut NpRandom::from_seed(0), false);
         let high = (10.0, TERRAIN_HEIGHT + LIDAR_RANGE + 0.5);
         assert!(scan(&terrain, high).iter().all(|&(f, _)| f == 1.0));
     }
 
     #[test]
     fn rays_over_flat_ground_read_height_over_range_and_cosine() {
-        let terrain = Terrain::generate(&mut Pcg64::seed_from_u64(0), false);
+        let terrain = Terrain::generate(&mut NpRandom::from_seed(0), false);
         // Over the start pad; rays reaching past the pad's end (x = 9.33 m) are not flat.
         let origin = (2.0, TERRAIN_HEIGHT + 2.0);
         for (i, &(fraction, end)) in scan(&terrain, origin).iter().enumerate() {
@@ -118,7 +119,7 @@ mod tests {
     fn analytic_rays_agree_with_rapier_on_hardcore_terrain() {
         let mut rng = Pcg64::seed_from_u64(1);
         for seed in 0..20 {
-            let terrain = Terrain::generate(&mut Pcg64::seed_from_u64(seed), true);
+            let terrain = Terrain::generate(&mut NpRandom::from_seed(seed), true);
             let pose = StartPose::assembled((4.7, 200.0), 0.0, [0.0; 4]);
             let mut scene = Scene::build(&terrain, &pose, &PhysicsSettings::default());
             scene.step(); // fills rapier's broad phase, which its ray casts search

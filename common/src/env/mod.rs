@@ -12,6 +12,7 @@
 
 pub mod constants;
 pub mod lidar;
+pub mod np_random;
 pub mod scene;
 pub mod terrain;
 pub mod vec_env;

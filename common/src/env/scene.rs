@@ -510,14 +510,13 @@ fn sign(a: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::env::np_random::NpRandom;
     use crate::env::terrain::Terrain;
-    use rand::SeedableRng;
-    use rand_pcg::Pcg64;
 
     /// A walker in free fall far above the terrain: every body falls alike, so the joints
     /// carry no load.
     fn floating() -> Scene {
-        let terrain = Terrain::generate(&mut Pcg64::seed_from_u64(0), false);
+        let terrain = Terrain::generate(&mut NpRandom::from_seed(0), false);
         let pose = StartPose::assembled((4.7, 200.0), 0.0, [0.0, -0.8, 0.0, -0.8]);
         Scene::build(&terrain, &pose, &PhysicsSettings::default())
     }

@@ -1,13 +1,17 @@
 //! Terrain generation (env-spec.md §4): the grass random walk and, in hardcore mode, stumps,
 //! stairs and pits, plus the cosmetic clouds. Pure data and RNG draws; no physics.
 
-use rand::RngExt;
-use rand_pcg::Pcg64;
-
 use super::constants::{
     SCALE, TERRAIN_GRASS, TERRAIN_HEIGHT, TERRAIN_LENGTH, TERRAIN_STARTPAD, TERRAIN_STEP,
     VIEWPORT_H,
 };
+use super::np_random::NpRandom;
+
+/// The terrain step in f64, as the original computes it (14 / 30), not widened from f32: the
+/// surface is computed in f64 and only then stored as f32, so the f64 value decides the bits.
+const TS: f64 = 14.0 / SCALE as f64;
+/// The terrain height in f64 (400 / 30 / 4), for the same reason.
+const TH: f64 = VIEWPORT_H as f64 / SCALE as f64 / 4.0;
 
 /// The kind of a terrain feature (the generator's states other than grass).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -96,11 +100,12 @@ fn sign(v: f64) -> f64 {
 }
 
 impl Terrain {
-    /// Generates a terrain with the algorithm of env-spec.md §4.2 followed by the clouds of §4.4.
-    /// The surface is computed in f64, as the original does, and stored as f32.
-    pub fn generate(rng: &mut Pcg64, hardcore: bool) -> Terrain {
-        let ts = f64::from(TERRAIN_STEP);
-        let th = f64::from(TERRAIN_HEIGHT);
+    /// Generates a terrain with Gymnasium's algorithm (docs/env-fidelity.md, "Terrain")
+    /// followed by the clouds, drawing from `rng` in the original's order, so that the
+    /// generator of `np_random(seed)` gives Gymnasium's terrain for that seed. The surface is
+    /// computed in f64, as the original does, and stored as f32 (as Box2D stores it).
+    pub fn generate(rng: &mut NpRandom, hardcore: bool) -> Terrain {
+        let (ts, th) = (TS, TH);
         let mut state = State::Grass;
         let mut velocity = 0.0f64;
         let mut y = th;
@@ -126,15 +131,23 @@ impl Terrain {
                 (State::Grass, false) => {
                     velocity = 0.8 * velocity + 0.01 * sign(th - y);
                     if i > TERRAIN_STARTPAD {
-                        velocity += rng.random_range(-1.0..1.0) / f64::from(SCALE);
+                        velocity += rng.uniform(-1.0, 1.0) / f64::from(SCALE);
                     }
                     y += velocity;
                 }
                 (State::Pit, true) => {
-                    let c = rng.random_range(3..5usize);
-                    let shift = c as f64 * ts;
+                    let c = rng.integers(3, 5) as usize;
+                    let shift = ts * c as f64;
+                    // The right wall is the left one's corners moved by c steps, each corner
+                    // shifted on its own, as the original does.
                     push_box(FeatureKind::Pit, x, y - 4.0 * ts, x + ts, y);
-                    push_box(FeatureKind::Pit, x + shift, y - 4.0 * ts, x + shift + ts, y);
+                    push_box(
+                        FeatureKind::Pit,
+                        x + shift,
+                        y - 4.0 * ts,
+                        (x + ts) + shift,
+                        y,
+                    );
                     features.push(Feature {
                         kind: FeatureKind::Pit,
                         start: i,
@@ -149,7 +162,7 @@ impl Terrain {
                     }
                 }
                 (State::Stump, true) => {
-                    let c = rng.random_range(1..3usize);
+                    let c = rng.integers(1, 3) as usize;
                     let size = c as f64 * ts;
                     push_box(FeatureKind::Stump, x, y, x + size, y + size);
                     features.push(Feature {
@@ -159,9 +172,9 @@ impl Terrain {
                     counter = c;
                 }
                 (State::Stairs, true) => {
-                    stair_height = if rng.random::<f64>() > 0.5 { 1 } else { -1 };
-                    stair_width = rng.random_range(4..5usize);
-                    stair_steps = rng.random_range(3..5usize);
+                    stair_height = if rng.random() > 0.5 { 1 } else { -1 };
+                    stair_width = rng.integers(4, 5) as usize;
+                    stair_steps = rng.integers(3, 5) as usize;
                     original_y = y;
                     let (w, h) = (stair_width as f64, f64::from(stair_height));
                     for s in 0..stair_steps {
@@ -193,9 +206,9 @@ impl Terrain {
             points.push((x as f32, y as f32));
             counter -= 1;
             if counter == 0 {
-                counter = rng.random_range(TERRAIN_GRASS / 2..TERRAIN_GRASS);
+                counter = rng.integers(TERRAIN_GRASS as i64 / 2, TERRAIN_GRASS as i64) as usize;
                 state = if state == State::Grass && hardcore {
-                    match rng.random_range(1..4u32) {
+                    match rng.integers(1, 4) {
                         1 => State::Stump,
                         2 => State::Stairs,
                         _ => State::Pit,
@@ -234,17 +247,17 @@ impl Terrain {
 
 /// Ten clouds along the course (env-spec.md §4.4); note the original's 3.14 for π.
 #[allow(clippy::approx_constant)]
-fn generate_clouds(rng: &mut Pcg64) -> Vec<Cloud> {
-    let ts = f64::from(TERRAIN_STEP);
-    let cy = f64::from(VIEWPORT_H / SCALE) * 3.0 / 4.0;
+fn generate_clouds(rng: &mut NpRandom) -> Vec<Cloud> {
+    let ts = TS;
+    let cy = f64::from(VIEWPORT_H) / f64::from(SCALE) * 3.0 / 4.0;
     (0..TERRAIN_LENGTH / 20)
         .map(|_| {
-            let cx = rng.random_range(0.0..TERRAIN_LENGTH as f64) * ts;
+            let cx = rng.uniform(0.0, TERRAIN_LENGTH as f64) * ts;
             let polygon: Vec<(f32, f32)> = (0..5)
                 .map(|a| {
                     let phase = 3.14 * 2.0 * f64::from(a) / 5.0;
-                    let px = cx + 15.0 * ts * phase.sin() + rng.random_range(0.0..5.0 * ts);
-                    let py = cy + 5.0 * ts * phase.cos() + rng.random_range(0.0..5.0 * ts);
+                    let px = cx + 15.0 * ts * phase.sin() + rng.uniform(0.0, 5.0 * ts);
+                    let py = cy + 5.0 * ts * phase.cos() + rng.uniform(0.0, 5.0 * ts);
                     (px as f32, py as f32)
                 })
                 .collect();
@@ -261,10 +274,9 @@ fn generate_clouds(rng: &mut Pcg64) -> Vec<Cloud> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::SeedableRng;
 
     fn terrain(seed: u64, hardcore: bool) -> Terrain {
-        Terrain::generate(&mut Pcg64::seed_from_u64(seed), hardcore)
+        Terrain::generate(&mut NpRandom::from_seed(seed), hardcore)
     }
 
     #[test]
@@ -283,8 +295,8 @@ mod tests {
 
     #[test]
     fn normal_mode_is_grass_within_the_observed_range() {
-        // Gymnasium's heights over seeds 0..199 lie in [2.706, 4.012] m (env-spec.md §4.2);
-        // allow a little more for a different random stream.
+        // Gymnasium's heights over seeds 0..199 lie in [2.706, 4.012] m; the generator is
+        // Gymnasium's, so the same seeds give the same range.
         let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
         for seed in 0..200 {
             let t = terrain(seed, false);
@@ -294,7 +306,10 @@ mod tests {
                 hi = hi.max(y);
             }
         }
-        assert!(lo > 2.5 && hi < 4.2, "heights in [{lo}, {hi}]");
+        assert!(
+            (lo - 2.706).abs() < 1e-3 && (hi - 4.012).abs() < 1e-3,
+            "heights in [{lo}, {hi}]"
+        );
         assert!(hi - lo > 0.6, "terrain is suspiciously flat: [{lo}, {hi}]");
     }
 
@@ -383,6 +398,78 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Gymnasium's terrains, recorded by tools/gym-reference/record.py.
+    fn recorded() -> Vec<serde_json::Value> {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/data/gym-reference/terrains.json"
+        );
+        let text = std::fs::read_to_string(path).expect("recorded terrains");
+        let data: serde_json::Value = serde_json::from_str(&text).expect("json");
+        data["terrains"].as_array().expect("terrains").clone()
+    }
+
+    fn f64s(v: &serde_json::Value) -> Vec<f64> {
+        v.as_array()
+            .expect("array")
+            .iter()
+            .map(|x| x.as_f64().expect("number"))
+            .collect()
+    }
+
+    #[test]
+    fn every_vertex_obstacle_cloud_and_push_equals_gymnasiums_for_the_same_seed() {
+        let recorded = recorded();
+        assert!(recorded.len() > 100);
+        let mut boxes = 0;
+        for r in &recorded {
+            let seed = r["seed"].as_u64().expect("seed");
+            let hardcore = r["hardcore"].as_bool().expect("mode");
+            let mut rng = NpRandom::from_seed(seed);
+            let t = Terrain::generate(&mut rng, hardcore);
+            let (xs, ys) = (f64s(&r["terrain_x"]), f64s(&r["terrain_y"]));
+            assert_eq!(t.points.len(), xs.len());
+            for (i, (&(x, y), (&gx, &gy))) in t.points.iter().zip(xs.iter().zip(&ys)).enumerate() {
+                // Box2D stores the f64 surface as f32: the same bits, not merely close.
+                assert_eq!((x, y), (gx as f32, gy as f32), "seed {seed} point {i}");
+            }
+            // Gymnasium keeps its terrain bodies in reverse creation order.
+            let theirs = r["obstacles"].as_array().expect("obstacles");
+            assert_eq!(t.obstacles.len(), theirs.len(), "seed {seed}");
+            for (ours, polygon) in t.obstacles.iter().zip(theirs.iter().rev()) {
+                let mut want: Vec<(f32, f32)> = polygon
+                    .as_array()
+                    .expect("polygon")
+                    .iter()
+                    .map(|v| {
+                        let v = f64s(v);
+                        (v[0] as f32, v[1] as f32)
+                    })
+                    .collect();
+                let mut got = ours.polygon().to_vec();
+                let key = |p: &(f32, f32)| (p.0.to_bits(), p.1.to_bits());
+                want.sort_by_key(key);
+                got.sort_by_key(key);
+                assert_eq!(got, want, "seed {seed} obstacle");
+                boxes += 1;
+            }
+            let clouds = r["clouds"].as_array().expect("clouds");
+            assert_eq!(t.clouds.len(), clouds.len());
+            for (ours, theirs) in t.clouds.iter().zip(clouds) {
+                for (&(x, y), v) in ours.polygon.iter().zip(theirs.as_array().expect("cloud")) {
+                    let v = f64s(v);
+                    assert!(
+                        (f64::from(x) - v[0]).abs() < 1e-5 && (f64::from(y) - v[1]).abs() < 1e-5
+                    );
+                }
+            }
+            // The initial push is the draw right after the clouds.
+            let push = rng.uniform(-5.0, 5.0);
+            assert_eq!(push, r["push"].as_f64().expect("push"), "seed {seed}");
+        }
+        assert!(boxes > 1000, "{boxes} obstacles compared");
     }
 
     #[test]

@@ -10,6 +10,7 @@ use super::constants::{
     VIEWPORT_H, VIEWPORT_W,
 };
 use super::lidar::{self, LidarRay};
+use super::np_random::NpRandom;
 use super::scene::{PhysicsSettings, Scene, StartPose, wrap_angle};
 use super::terrain::Terrain;
 use super::{Env, EnvError, Observation, Step, validate_action};
@@ -111,8 +112,7 @@ pub struct BipedalWalker {
 impl BipedalWalker {
     /// Creates an env, already reset with seed 0.
     pub fn new(config: WalkerConfig) -> BipedalWalker {
-        let mut rng = Pcg64::seed_from_u64(0);
-        let terrain = Terrain::generate(&mut rng, config.hardcore);
+        let terrain = Terrain::generate(&mut NpRandom::from_seed(0), config.hardcore);
         let scene = Scene::build(
             &terrain,
             &start_pose(config.physics.terrain_skin),
@@ -219,10 +219,11 @@ impl BipedalWalker {
 
 impl Env for BipedalWalker {
     fn reset(&mut self, seed: u64) -> Observation {
-        // Draw order as in the original: terrain, clouds, then the initial push.
-        let mut rng = Pcg64::seed_from_u64(seed);
+        // Gymnasium's generator for the seed, drawn in its order: terrain, clouds, then the
+        // initial push.
+        let mut rng = NpRandom::from_seed(seed);
         self.terrain = Terrain::generate(&mut rng, self.config.hardcore);
-        let push = rng.random_range(-INITIAL_RANDOM..INITIAL_RANDOM);
+        let push = rng.uniform(-f64::from(INITIAL_RANDOM), f64::from(INITIAL_RANDOM)) as f32;
         let pose = start_pose(self.config.physics.terrain_skin);
         self.scene = Scene::build(&self.terrain, &pose, &self.config.physics);
         self.hull_angle = pose.hull.angle;
