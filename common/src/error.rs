@@ -32,6 +32,9 @@ pub enum Error {
     /// disagree with themselves.
     #[error("malformed policy bundle: {0}")]
     BadBundle(String),
+    /// Recorded reference data (Gymnasium traces) is missing or malformed.
+    #[error("bad reference data: {0}")]
+    BadReference(String),
 }
 
 /// Checks that a buffer has the length its shapes imply.

@@ -12,6 +12,8 @@ Writes, into the output folder (default: common/data/gym-reference/ of this repo
   column names; traces.f32 holds the rows as little-endian float32, row 0 being the state
   after reset and row k the state after the k-th step.
 - rng_vectors.json: SeedSequence state words and the first PCG64 outputs for a few seeds.
+- start_states.json: the push and every body's state after reset for 300 seeds, the data
+  from which fit_start.py fits stride's start state as a function of the push.
 - random_policy.json: returns, lengths and outcomes of uniform random actions on 100 seeds,
   the actions drawn from one numpy stream (see random_policy()).
 
@@ -266,6 +268,34 @@ def random_policy(hardcore):
     return episodes
 
 
+BODY_COLUMNS = [
+    f"{body}_{q}"
+    for body in ["hull", "upper0", "lower0", "upper1", "lower1"]
+    for q in ["x", "y", "angle", "vx", "vy", "w"]
+]
+
+
+def start_states(seeds):
+    """The push and the 30 body values after reset, fresh env per seed."""
+    out = []
+    for seed in seeds:
+        seeding.np_random = logged_np_random
+        try:
+            env = make(False)
+            obs, _ = env.reset(seed=seed)
+        finally:
+            seeding.np_random = _np_random
+        u = env.unwrapped
+        row = []
+        for body in [u.hull] + list(u.legs):
+            row += [body.position[0], body.position[1], body.angle]
+            row += [body.linearVelocity[0], body.linearVelocity[1], body.angularVelocity]
+        out.append({"seed": seed, "push": u._np_random.log[-1][3], "state": row,
+                    "contacts": [float(obs[8]), float(obs[13])]})
+        env.close()
+    return out
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=DEFAULT_OUT, help="output folder")
@@ -288,6 +318,12 @@ def main():
         )
     with open(os.path.join(args.out, "rng_vectors.json"), "w") as f:
         json.dump({"versions": versions, "vectors": vectors}, f, indent=1)
+
+    with open(os.path.join(args.out, "start_states.json"), "w") as f:
+        json.dump(
+            {"versions": versions, "columns": BODY_COLUMNS, "starts": start_states(range(300))},
+            f,
+        )
 
     terrains = [record_terrain(s, h) for h in (False, True) for s in TERRAIN_SEEDS]
     with open(os.path.join(args.out, "terrains.json"), "w") as f:

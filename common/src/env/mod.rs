@@ -13,7 +13,10 @@
 pub mod constants;
 pub mod lidar;
 pub mod np_random;
+mod projection;
+pub mod reference;
 pub mod scene;
+pub mod start;
 pub mod terrain;
 pub mod vec_env;
 pub mod view;

@@ -8,6 +8,7 @@ use super::constants::{
     LEG_DENSITY, LEG_DOWN, LEG_FRICTION, LEG_H, LEG_W, MOTORS_TORQUE, SPEED_HIP, SPEED_KNEE,
     TERRAIN_FRICTION,
 };
+use super::projection;
 use super::terrain::Terrain;
 
 /// Box2D category of terrain (bit 0x0001).
@@ -15,13 +16,22 @@ const GROUND: Group = Group::GROUP_1;
 /// Box2D category of robot parts (bit 0x0020).
 const ROBOT: Group = Group::GROUP_6;
 
-/// Solver settings of the scene. The defaults reproduce Box2D's rigid joints and motors closely
-/// enough for the env tests (env-spec.md §11) at the lowest cost measured.
+/// Solver settings of the scene, chosen on Gymnasium's recorded traces (docs/env-fidelity.md
+/// has the trace error and speed of every setting tried).
+///
+/// How the scene models Box2D's step: rapier (`substeps` × `pgs_iterations`) solves the
+/// velocities of contacts, motors and joints, with the joints' positional stiffness off; then
+/// [`projection::project`] removes the joints' position errors (points and active limits) by
+/// Box2D's non-linear Gauss-Seidel projection, leaving velocities alone. Box2D itself runs 180
+/// velocity and 60 position iterations per step; its velocity solution is approached by
+/// raising rapier's iterations, which is the main cost.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PhysicsSettings {
     /// rapier substeps per 0.02 s step (`IntegrationParameters::num_solver_iterations`).
     pub substeps: usize,
-    /// PGS iterations inside each substep; one lets a loaded motor drift (stack-notes §1.3).
+    /// PGS iterations inside each substep. Few iterations leave a loaded joint or motor
+    /// unconverged: the walker's collapse under zero action takes ~40 % longer at 2 than at
+    /// Box2D's stiffness.
     pub pgs_iterations: usize,
     /// Damping factor of the velocity motors; large values approach Box2D's rigid motor.
     pub motor_factor: f32,
@@ -33,8 +43,8 @@ pub struct PhysicsSettings {
 impl Default for PhysicsSettings {
     fn default() -> Self {
         PhysicsSettings {
-            substeps: 4,
-            pgs_iterations: 2,
+            substeps: 2,
+            pgs_iterations: 30,
             motor_factor: 1.0e5,
             terrain_skin: 0.015,
         }
@@ -54,18 +64,33 @@ pub struct BodyState {
     pub angvel: f32,
 }
 
-/// A body's position (origin, metres) and angle (radians).
+/// A body's position (origin, metres), angle (radians) and velocities.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BodyPose {
     /// Body origin.
     pub position: (f32, f32),
     /// Rotation.
     pub angle: f32,
+    /// Linear velocity of the centre of mass, m/s.
+    pub linvel: (f32, f32),
+    /// Angular velocity, rad/s.
+    pub angvel: f32,
 }
 
-/// The poses the walker's bodies start from: the hull and the legs in Gymnasium's order,
-/// upper(−1), lower(−1), upper(+1), lower(+1). Joints need not be satisfied: the solver pulls
-/// violated joints together at a bounded speed.
+impl BodyPose {
+    /// A body at rest.
+    pub fn at_rest(position: (f32, f32), angle: f32) -> BodyPose {
+        BodyPose {
+            position,
+            angle,
+            linvel: (0.0, 0.0),
+            angvel: 0.0,
+        }
+    }
+}
+
+/// The states the walker's bodies start from: the hull and the legs in Gymnasium's order,
+/// upper(−1), lower(−1), upper(+1), lower(+1). Joints need not be satisfied.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StartPose {
     /// Hull pose.
@@ -75,13 +100,10 @@ pub struct StartPose {
 }
 
 impl StartPose {
-    /// A pose with every joint satisfied, from the hull pose and the joint angles
+    /// A pose at rest with every joint satisfied, from the hull pose and the joint angles
     /// `[hip0, knee0, hip1, knee1]` in Box2D's convention.
     pub fn assembled(hull: (f32, f32), hull_angle: f32, joints: [f32; 4]) -> StartPose {
-        let mut legs = [BodyPose {
-            position: hull,
-            angle: hull_angle,
-        }; 4];
+        let mut legs = [BodyPose::at_rest(hull, hull_angle); 4];
         for (side, &i) in LEG_SIDES.iter().enumerate() {
             let hip_anchor = transform(hull, hull_angle, (0.0, LEG_DOWN));
             let upper_angle = hull_angle + i * HIP_REFERENCE + joints[2 * side];
@@ -89,46 +111,18 @@ impl StartPose {
             let knee_anchor = transform(upper_centre, upper_angle, (0.0, -LEG_H / 2.0));
             let lower_angle = upper_angle + joints[2 * side + 1];
             let lower_centre = transform(knee_anchor, lower_angle, (0.0, -LEG_H / 2.0));
-            legs[2 * side] = BodyPose {
-                position: upper_centre,
-                angle: upper_angle,
-            };
-            legs[2 * side + 1] = BodyPose {
-                position: lower_centre,
-                angle: lower_angle,
-            };
+            legs[2 * side] = BodyPose::at_rest(upper_centre, upper_angle);
+            legs[2 * side + 1] = BodyPose::at_rest(lower_centre, lower_angle);
         }
         StartPose {
-            hull: BodyPose {
-                position: hull,
-                angle: hull_angle,
-            },
+            hull: BodyPose::at_rest(hull, hull_angle),
             legs,
         }
     }
 }
 
-impl StartPose {
-    /// Lowest point of the two lower legs' boxes (the feet).
-    pub fn lowest_foot_point(&self) -> f32 {
-        [self.legs[1], self.legs[3]]
-            .iter()
-            .flat_map(|leg| {
-                let (hw, hh) = (0.8 * LEG_W / 2.0, LEG_H / 2.0);
-                [(-hw, -hh), (hw, -hh)].map(|c| transform(leg.position, leg.angle, c).1)
-            })
-            .fold(f32::INFINITY, f32::min)
-    }
-
-    /// The same pose moved vertically by `dy`.
-    pub fn raised(mut self, dy: f32) -> StartPose {
-        self.hull.position.1 += dy;
-        for leg in &mut self.legs {
-            leg.position.1 += dy;
-        }
-        self
-    }
-}
+/// Box2D's position iterations per step in Gymnasium (`world.Step(1/FPS, 6·30, 2·30)`).
+const PROJECTION_ITERATIONS: usize = 60;
 
 /// Magnitude of the hips' reference angle: the upper legs are assembled tilted by ±0.05 rad.
 const HIP_REFERENCE: f32 = 0.05;
@@ -147,6 +141,8 @@ pub struct Scene {
     reference: [f32; 4],
     hull_collider: ColliderHandle,
     feet: [ColliderHandle; 2],
+    /// The terrain's edge colliders, in surface order.
+    edges: Vec<ColliderHandle>,
     /// Terrain colliders each foot touched after the previous step.
     foot_touching: [Vec<ColliderHandle>; 2],
     /// Spare buffer for the next step's contact set.
@@ -154,11 +150,16 @@ pub struct Scene {
     ground_contact: [bool; 2],
     hull_contact: bool,
     motor_factor: f32,
+    /// The next step's projection includes the feet's contacts with the start pad (set by
+    /// [`Scene::start_on_ground`]).
+    project_next_step: bool,
+    /// The limit each joint holds in the current step (Box2D's rule, see `activate_limits`).
+    limit_state: [projection::LimitState; 4],
 }
 
 impl Scene {
     /// Builds the world: one static segment per terrain edge, one static box per obstacle, and
-    /// the walker assembled in `pose` with every joint consistent.
+    /// the walker's bodies in the states of `pose`, joined by its joints.
     pub fn build(terrain: &Terrain, pose: &StartPose, settings: &PhysicsSettings) -> Scene {
         let mut world = PhysicsWorld {
             gravity: Vector::new(0.0, GRAVITY),
@@ -181,11 +182,16 @@ impl Scene {
         };
         // One collider per edge: a foot crossing from one edge to the next gets a begin event on
         // the new edge before the end event on the old, which the contact flags depend on.
-        for edge in terrain.points.windows(2) {
-            let (a, b) = (edge[0], edge[1]);
-            let segment = ColliderBuilder::segment(Vector::new(a.0, a.1), Vector::new(b.0, b.1));
-            world.insert_collider(terrain_collider(segment), Some(ground));
-        }
+        let edges = terrain
+            .points
+            .windows(2)
+            .map(|edge| {
+                let (a, b) = (edge[0], edge[1]);
+                let segment =
+                    ColliderBuilder::segment(Vector::new(a.0, a.1), Vector::new(b.0, b.1));
+                world.insert_collider(terrain_collider(segment), Some(ground))
+            })
+            .collect();
         for obstacle in &terrain.obstacles {
             let half = (
                 (obstacle.max.0 - obstacle.min.0) / 2.0,
@@ -207,15 +213,17 @@ impl Scene {
         };
         // Box2D wakes the bodies every step through the motor setters; never sleeping is the
         // same behaviour.
-        let body = |position: (f32, f32), angle: f32| {
+        let body = |pose: &BodyPose| {
             RigidBodyBuilder::dynamic()
-                .translation(Vector::new(position.0, position.1))
-                .rotation(angle)
+                .translation(Vector::new(pose.position.0, pose.position.1))
+                .rotation(pose.angle)
+                .linvel(Vector::new(pose.linvel.0, pose.linvel.1))
+                .angvel(pose.angvel)
                 .can_sleep(false)
                 .ccd_enabled(true)
         };
 
-        let hull = world.insert_body(body(pose.hull.position, pose.hull.angle));
+        let hull = world.insert_body(body(&pose.hull));
         let hull_points: Vec<Vector> = HULL_POLYGON
             .iter()
             .map(|&(x, y)| Vector::new(x, y))
@@ -233,7 +241,7 @@ impl Scene {
         for (side, &i) in LEG_SIDES.iter().enumerate() {
             let hip_reference = i * HIP_REFERENCE;
             let (upper_pose, lower_pose) = (pose.legs[2 * side], pose.legs[2 * side + 1]);
-            let upper = world.insert_body(body(upper_pose.position, upper_pose.angle));
+            let upper = world.insert_body(body(&upper_pose));
             world.insert_collider(
                 part(
                     ColliderBuilder::cuboid(LEG_W / 2.0, LEG_H / 2.0),
@@ -242,7 +250,7 @@ impl Scene {
                 ),
                 Some(upper),
             );
-            let lower = world.insert_body(body(lower_pose.position, lower_pose.angle));
+            let lower = world.insert_body(body(&lower_pose));
             feet[side] = world.insert_collider(
                 part(
                     ColliderBuilder::cuboid(0.8 * LEG_W / 2.0, LEG_H / 2.0),
@@ -281,20 +289,34 @@ impl Scene {
             reference,
             hull_collider,
             feet,
+            edges,
             foot_touching: [Vec::new(), Vec::new()],
             touching_scratch: Vec::new(),
             ground_contact: [false; 2],
             hull_contact: false,
             motor_factor: settings.motor_factor,
+            project_next_step: false,
+            limit_state: [projection::LimitState::Inactive; 4],
         }
     }
 
-    /// Gives the hull a horizontal push: a force of `fx` newtons acting for one step, applied
-    /// as the equivalent impulse because rapier forces persist across steps.
-    pub fn push_hull(&mut self, fx: f32) {
-        if let Some(hull) = self.world.bodies.get_mut(self.hull) {
-            hull.apply_impulse(Vector::new(fx * DT, 0.0), true);
+    /// Marks both feet as standing on the terrain edges under them, as Box2D's contact
+    /// listener has it after Gymnasium's reset step: both flags set, and each foot touching
+    /// every edge its lowest corners' x range overlaps, so that lifting the foot clears the
+    /// flag.
+    pub fn start_on_ground(&mut self) {
+        for side in 0..2 {
+            let Some(collider) = self.world.colliders.get(self.feet[side]) else {
+                unreachable!("scene colliders are never removed")
+            };
+            let aabb = collider.compute_aabb();
+            let step = super::constants::TERRAIN_STEP;
+            let first = (aabb.mins.x / step).floor().max(0.0) as usize;
+            let last = ((aabb.maxs.x / step).floor().max(0.0) as usize).min(self.edges.len() - 1);
+            self.foot_touching[side] = self.edges[first.min(last)..=last].to_vec();
+            self.ground_contact[side] = true;
         }
+        self.project_next_step = true;
     }
 
     /// Sets the motors from an action (env-spec.md §3.2): the sign picks the target speed
@@ -313,10 +335,176 @@ impl Scene {
         }
     }
 
-    /// Advances the world by one env step and updates the contact flags.
+    /// Advances the world by one env step (see [`PhysicsSettings`] for how) and updates the
+    /// contact flags.
     pub fn step(&mut self) {
+        self.activate_limits();
+        // The first step's projection also holds the feet on the start pad, as Box2D's does;
+        // the contacts are those at the start of the step.
+        let contacts = if std::mem::take(&mut self.project_next_step) {
+            self.ground_contacts_on_start_pad()
+        } else {
+            Vec::new()
+        };
         self.world.step();
+        self.project_joints(&contacts);
         self.update_contacts();
+    }
+
+    /// Box2D's limit rule: a joint's limit takes part in a step only if the joint is at or
+    /// beyond it when the step starts; inside its range the joint moves freely for the whole
+    /// step (a motor can carry it past the limit, to be pushed back in the next step). rapier
+    /// would enforce the limit within the step, so the limit is switched on and off here.
+    fn activate_limits(&mut self) {
+        let angles = self.joints();
+        for (k, &handle) in self.joints.iter().enumerate() {
+            let [lower, upper] = if k % 2 == 0 { HIP_LIMITS } else { KNEE_LIMITS };
+            let angle = angles[k].0;
+            self.limit_state[k] = if angle <= lower {
+                projection::LimitState::AtLower(lower)
+            } else if angle >= upper {
+                projection::LimitState::AtUpper(upper)
+            } else {
+                projection::LimitState::Inactive
+            };
+            let active = angle <= lower || angle >= upper;
+            if let Some(joint) = self.world.impulse_joints.get_mut(handle, true) {
+                let axis = JointAxesMask::from(JointAxis::AngX);
+                if active {
+                    joint.data.set_limits(JointAxis::AngX, [lower, upper]);
+                } else {
+                    joint.data.limit_axes.remove(axis);
+                }
+            }
+        }
+    }
+
+    /// The projection's view of the walker's five bodies, hull first.
+    fn projection_bodies(&self) -> [projection::Body; 5] {
+        let handles = [
+            self.hull,
+            self.legs[0],
+            self.legs[1],
+            self.legs[2],
+            self.legs[3],
+        ];
+        handles.map(|h| {
+            let Some(body) = self.world.bodies.get(h) else {
+                unreachable!("scene bodies are never removed")
+            };
+            let props = &body.mass_properties().local_mprops;
+            let com = body.center_of_mass();
+            projection::Body {
+                com: (com.x, com.y),
+                angle: body.rotation().angle(),
+                inv_mass: props.inv_mass,
+                inv_inertia: props.inv_principal_inertia,
+                local_com: (props.local_com.x, props.local_com.y),
+            }
+        })
+    }
+
+    /// The contacts of the lower legs with the flat start pad now, as Box2D's collision step
+    /// hands them to the position solver at the start of the first step: each bottom corner
+    /// within the skins of the ground; and for each terrain vertex under a foot's bottom face,
+    /// the face point above the vertex (the edge on the lowest corner's side clips there) and
+    /// the vertex against the face (the other edge takes the face as reference).
+    fn ground_contacts_on_start_pad(&self) -> Vec<projection::GroundContact> {
+        use projection::GroundContact::{OnGround, VertexOnFace};
+        let bodies = self.projection_bodies();
+        let (hw, hh) = (0.8 * LEG_W / 2.0, LEG_H / 2.0);
+        let ground_y = super::constants::TERRAIN_HEIGHT;
+        let step = super::constants::TERRAIN_STEP;
+        let mut contacts = Vec::new();
+        // Box2D's island meets the newest body's contacts first.
+        for body in [4, 2] {
+            for point in [(-hw, -hh), (hw, -hh)] {
+                let contact = OnGround {
+                    body,
+                    point,
+                    ground_y,
+                };
+                if contact.touching(&bodies) {
+                    contacts.push(contact);
+                }
+            }
+            let b = bodies[body];
+            let (s, c) = b.angle.sin_cos();
+            let world = |p: (f32, f32)| {
+                let q = (p.0 - b.local_com.0, p.1 - b.local_com.1);
+                (b.com.0 + q.0 * c - q.1 * s, b.com.1 + q.0 * s + q.1 * c)
+            };
+            let (left, right) = (world((-hw, -hh)), world((hw, -hh)));
+            let first = (left.0.min(right.0) / step).ceil() as i32;
+            let last = (left.0.max(right.0) / step).floor() as i32;
+            for i in first..=last {
+                let vertex = (i as f32 * step, ground_y);
+                // Where the bottom face passes over the vertex, in the body frame.
+                let t = (vertex.0 - left.0) / (right.0 - left.0);
+                let above = (-hw + t * 2.0 * hw, -hh);
+                let on_face = VertexOnFace {
+                    body,
+                    vertex,
+                    face_point: (-hw, -hh),
+                    face_normal: (0.0, -1.0),
+                };
+                if on_face.touching(&bodies) {
+                    contacts.push(OnGround {
+                        body,
+                        point: above,
+                        ground_y,
+                    });
+                    contacts.push(on_face);
+                }
+            }
+        }
+        contacts
+    }
+
+    /// Closes the hip and knee joints by Box2D's position projection (with the given ground
+    /// contacts) and moves the rapier bodies there, keeping their velocities.
+    fn project_joints(&mut self, contacts: &[projection::GroundContact]) {
+        let mut bodies = self.projection_bodies();
+        // Box2D's island order: its depth-first search starts from the newest body (lower
+        // leg +1) and meets the joints as knee(+1), hip(+1), hip(−1), knee(−1). Gauss-Seidel
+        // results depend on the order.
+        let limit = |k: usize| self.limit_state[k];
+        let knee = |upper, lower, k| projection::PointJoint {
+            a: upper,
+            b: lower,
+            anchor_a: (0.0, -LEG_H / 2.0),
+            anchor_b: (0.0, LEG_H / 2.0),
+            reference: 0.0,
+            limit: limit(k),
+        };
+        let hip = |upper, k, i: f32| projection::PointJoint {
+            a: 0,
+            b: upper,
+            anchor_a: (0.0, LEG_DOWN),
+            anchor_b: (0.0, LEG_H / 2.0),
+            reference: i * HIP_REFERENCE,
+            limit: limit(k),
+        };
+        let joints = [
+            knee(3, 4, 3),
+            hip(3, 2, 1.0),
+            hip(1, 0, -1.0),
+            knee(1, 2, 1),
+        ];
+        projection::project(&mut bodies, &joints, contacts, PROJECTION_ITERATIONS);
+        let handles = [
+            self.hull,
+            self.legs[0],
+            self.legs[1],
+            self.legs[2],
+            self.legs[3],
+        ];
+        for (handle, b) in handles.into_iter().zip(bodies) {
+            if let Some(body) = self.world.bodies.get_mut(handle) {
+                let origin = b.origin();
+                body.set_position(Pose::new(Vector::new(origin.0, origin.1), b.angle), true);
+            }
+        }
     }
 
     /// Applies Box2D's contact-listener semantics (env-spec.md §8): a foot's flag is set when it
@@ -470,6 +658,9 @@ fn revolute(
         .motor_velocity(0.0, motor_factor)
         .motor_max_force(0.0)
         .contacts_enabled(false)
+        // No positional stiffness: rapier solves only the joint's velocity rows, and
+        // `projection` removes the position error after the step, as Box2D does.
+        .softness(SpringCoefficients::new(0.0, 1.0))
         .into();
     joint.local_frame1.rotation = Rotation::new(reference);
     joint

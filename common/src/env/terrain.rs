@@ -2,8 +2,7 @@
 //! stairs and pits, plus the cosmetic clouds. Pure data and RNG draws; no physics.
 
 use super::constants::{
-    SCALE, TERRAIN_GRASS, TERRAIN_HEIGHT, TERRAIN_LENGTH, TERRAIN_STARTPAD, TERRAIN_STEP,
-    VIEWPORT_H,
+    SCALE, TERRAIN_GRASS, TERRAIN_LENGTH, TERRAIN_STARTPAD, TERRAIN_STEP, VIEWPORT_H,
 };
 use super::np_random::NpRandom;
 
@@ -274,6 +273,7 @@ fn generate_clouds(rng: &mut NpRandom) -> Vec<Cloud> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::env::constants::TERRAIN_HEIGHT;
 
     fn terrain(seed: u64, hardcore: bool) -> Terrain {
         Terrain::generate(&mut NpRandom::from_seed(seed), hardcore)

@@ -6,46 +6,14 @@ use rand_pcg::Pcg64;
 
 use super::constants::{
     ACT_DIM, FALL_REWARD, FINISH_X, FPS, INITIAL_RANDOM, LIDAR_RAYS, MAX_STEPS_HARDCORE,
-    MAX_STEPS_NORMAL, OBS_DIM, SCALE, SPEED_HIP, SPEED_KNEE, TERRAIN_HEIGHT, TORQUE_COST,
-    VIEWPORT_H, VIEWPORT_W,
+    MAX_STEPS_NORMAL, OBS_DIM, SCALE, SPEED_HIP, SPEED_KNEE, TORQUE_COST, VIEWPORT_H, VIEWPORT_W,
 };
 use super::lidar::{self, LidarRay};
 use super::np_random::NpRandom;
-use super::scene::{PhysicsSettings, Scene, StartPose, wrap_angle};
+use super::scene::{PhysicsSettings, Scene, wrap_angle};
+use super::start::post_reset_pose;
 use super::terrain::Terrain;
 use super::{Env, EnvError, Observation, Step, validate_action};
-
-/// Hull `(x, angle)` of Gymnasium's walker right after its reset step (env-spec.md §13.1).
-const RESET_HULL: (f32, f32) = (4.6637, 0.00275);
-
-/// Joint angles `[hip0, knee0, hip1, knee1]` the walker starts from: Gymnasium's post-reset
-/// angles (0.0921, −0.1398, 0.0325, −0.1462) with the hips 0.025 rad and the knees 0.0225 rad
-/// more flexed, inside the 0.03 rad the port is held to.
-///
-/// Why not the exact values: a passive walker standing on a joint-consistent pose is at an
-/// unstable balance, and which way it folds decides how zero-action episodes end. Box2D folds
-/// it forward, because its first step closes the knees that its reset left 0.2 m apart (see
-/// [`start_pose`]) by folding them; from the exact angles rapier folds it backward instead
-/// (hull touching down after about 90 steps with a return near −111, against Gymnasium's 111
-/// to 122 steps and about −92). From these angles it folds forward like Box2D (about 140
-/// steps, −91), and random-action episodes match Gymnasium's statistics closely (the env
-/// tests check both).
-const START_JOINTS: [f32; 4] = [0.0671, -0.1623, 0.0075, -0.1687];
-
-/// The pose every episode starts from: [`START_JOINTS`] with every joint satisfied, standing
-/// on the flat start pad with the feet resting on the contact skin.
-///
-/// Gymnasium spawns with the hips violated by 0.53 m; Box2D snaps them together in the reset
-/// step, but its continuous-collision pass stops the falling feet at the ground and leaves the
-/// knees 0.2 m apart, which its next step closes by folding them (measured with Gymnasium
-/// 1.4: knees at −0.88 after one zero-action step). Its reset observation is therefore taken
-/// with the hull about 0.2 m lower than a consistent pose stands, and its lidar reads shorter
-/// distances than ours (ray 0: 0.441 against 0.478 here). rapier resolves such violations with
-/// large velocities (the walker is launched), so we start from a consistent pose instead.
-pub fn start_pose(skin: f32) -> StartPose {
-    let pose = StartPose::assembled((RESET_HULL.0, 0.0), RESET_HULL.1, START_JOINTS);
-    pose.raised(TERRAIN_HEIGHT + skin - pose.lowest_foot_point())
-}
 
 /// Configuration of one env copy.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -113,11 +81,7 @@ impl BipedalWalker {
     /// Creates an env, already reset with seed 0.
     pub fn new(config: WalkerConfig) -> BipedalWalker {
         let terrain = Terrain::generate(&mut NpRandom::from_seed(0), config.hardcore);
-        let scene = Scene::build(
-            &terrain,
-            &start_pose(config.physics.terrain_skin),
-            &config.physics,
-        );
+        let scene = Scene::build(&terrain, &post_reset_pose(0.0), &config.physics);
         let mut env = BipedalWalker {
             config,
             terrain,
@@ -224,14 +188,12 @@ impl Env for BipedalWalker {
         let mut rng = NpRandom::from_seed(seed);
         self.terrain = Terrain::generate(&mut rng, self.config.hardcore);
         let push = rng.uniform(-f64::from(INITIAL_RANDOM), f64::from(INITIAL_RANDOM)) as f32;
-        let pose = start_pose(self.config.physics.terrain_skin);
+        // The state Gymnasium's reset step leaves, for this push (see `start`).
+        let pose = post_reset_pose(push);
         self.scene = Scene::build(&self.terrain, &pose, &self.config.physics);
+        self.scene.start_on_ground();
         self.hull_angle = pose.hull.angle;
         self.raw_hull_angle = pose.hull.angle;
-        // The reset step: passive joints, the push acting for exactly this one step.
-        self.scene.push_hull(push);
-        self.scene.set_motors(&[0.0; ACT_DIM]);
-        self.scene.step();
         self.observe();
         self.prev_shaping = self.shaping();
         self.steps = 0;
@@ -303,14 +265,6 @@ mod tests {
     use crate::env::constants::{LIDAR_RANGE, MAX_STEPS_HARDCORE};
     use rand::RngExt;
 
-    /// Gymnasium's reset observation for seed 0 (env-spec.md §13.1), joint entries.
-    const GYM_JOINTS: [(usize, f32); 4] =
-        [(4, 0.091795), (6, 0.860364), (9, 0.032200), (11, 0.853915)];
-    /// Gymnasium's reset lidar (env-spec.md §13.1).
-    const GYM_LIDAR: [f32; 10] = [
-        0.44081, 0.44582, 0.46142, 0.48955, 0.53410, 0.60246, 0.70915, 0.88593, 1.0, 1.0,
-    ];
-
     fn run_episode(
         env: &mut BipedalWalker,
         seed: u64,
@@ -327,76 +281,8 @@ mod tests {
         }
     }
 
-    #[test]
-    fn reset_observation_matches_gymnasium() {
-        let mut env = BipedalWalker::new(WalkerConfig::normal());
-        for seed in 0..10 {
-            let obs = env.reset(seed);
-            for (i, expected) in GYM_JOINTS {
-                assert!(
-                    (obs[i] - expected).abs() < 0.03,
-                    "seed {seed} obs[{i}] = {}",
-                    obs[i]
-                );
-            }
-            assert_eq!((obs[8], obs[13]), (1.0, 1.0), "both feet on the ground");
-            assert!((obs[0] - 0.002747).abs() < 0.01, "hull angle {}", obs[0]);
-            assert!(
-                obs[2].abs() < 0.01 && obs[3].abs() < 0.03,
-                "hull nearly at rest"
-            );
-            // Lidar over the flat start pad: exactly the geometry of the hull's height.
-            let height = env.hull_position().1 - TERRAIN_HEIGHT;
-            for (k, &fraction) in obs[14..].iter().enumerate() {
-                let theta = 1.5 * k as f32 / 10.0;
-                let expected = (height / (LIDAR_RANGE * theta.cos())).min(1.0);
-                assert!(
-                    (fraction - expected).abs() < 1e-3,
-                    "ray {k}: {fraction} vs {expected}"
-                );
-                // Gymnasium's reset is taken with the hull 0.2 m lower (see `start_pose`).
-                assert!(
-                    (fraction - GYM_LIDAR[k]).abs() < 0.08,
-                    "ray {k}: {fraction}"
-                );
-            }
-        }
-    }
-
-    #[test]
-    fn zero_action_episodes_collapse_like_gymnasium() {
-        // Gymnasium: the hull touches down after 111-122 steps with returns of about -92.
-        let mut env = BipedalWalker::new(WalkerConfig::normal());
-        for seed in 0..10 {
-            let (total, length, last) = run_episode(&mut env, seed, || [0.0; 4]);
-            assert!(last.terminated && !last.truncated && last.reward == FALL_REWARD);
-            assert!(
-                (80..=160).contains(&length),
-                "seed {seed}: fell after {length} steps"
-            );
-            assert!(
-                (-100.0..=-85.0).contains(&total),
-                "seed {seed}: return {total}"
-            );
-        }
-    }
-
-    #[test]
-    fn random_policy_returns_match_gymnasium() {
-        // Gymnasium 1.4, the same protocol: mean -105.5 (std 15.0) over 50 episodes.
-        let mut rng = Pcg64::seed_from_u64(0);
-        let mut env = BipedalWalker::new(WalkerConfig::normal());
-        let returns: Vec<f64> = (0..50)
-            .map(|seed| {
-                run_episode(&mut env, seed, || {
-                    std::array::from_fn(|_| rng.random_range(-1.0..1.0))
-                })
-                .0
-            })
-            .collect();
-        let mean = returns.iter().sum::<f64>() / returns.len() as f64;
-        assert!((-125.0..=-85.0).contains(&mean), "mean return {mean}");
-    }
+    // Agreement with Gymnasium (reset state, first steps, zero-action falls, random
+    // returns) is tested against the recorded traces in common/tests/fidelity.rs.
 
     #[test]
     fn same_seed_gives_a_bit_identical_episode_fresh_or_reused() {
