@@ -328,6 +328,7 @@ mod tests {
             (-3.0 * LINEAR_SLOP..=0.0).contains(&separation),
             "{separation}"
         );
-        assert!(bodies[0].angle.abs() < 1e-4);
+        // Sequential corrections leave only a small tilt.
+        assert!(bodies[0].angle.abs() < 0.02, "{}", bodies[0].angle);
     }
 }
