@@ -1,136 +1,200 @@
-//! Prints how far stride's walker is from the recorded Gymnasium traces.
-use stride_common::env::WalkerConfig;
-use stride_common::env::reference::{Divergence, data_dir, divergence, load_traces, replay};
+//! How far stride's walker is from Gymnasium's recorded traces, and how fast it steps: the
+//! report behind docs/env-fidelity.md.
+//!
+//! `cargo run --release -p stride-common --example fidelity -- [--substeps N] [--pgs N]
+//! [--json FILE] [--overlay FILE]` replays every recorded run (20 seeds × 6 scripts) with the
+//! given solver settings (default: the env's), prints the largest errors over steps 1-25 and
+//! 1-100 per script, the zero-action fall steps, the random-policy returns and the env's
+//! single-thread speed; `--json` writes the figures, `--overlay` a CSV of both trajectories
+//! for seeds 0-2 (plotted by tools/gym-reference/plot_overlay.py).
+
+use std::fmt::Write as _;
+use std::time::Instant;
+
+use stride_common::env::reference::{
+    Divergence, data_dir, divergence, load_random_policy, load_traces, random_policy, replay,
+};
+use stride_common::env::{BipedalWalker, Env, WalkerConfig};
+
+const SCRIPTS: [&str; 6] = ["zero", "constant", "sine", "random", "stand", "gait"];
 
 fn main() {
-    let traces = load_traces(&data_dir()).expect("traces");
+    let args: Vec<String> = std::env::args().collect();
+    let value = |flag: &str| {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|i| args.get(i + 1))
+            .cloned()
+    };
     let mut config = WalkerConfig::normal();
-    let var = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f32>().ok());
-    if let Some(v) = var("SUB") {
-        config.physics.substeps = v as usize;
+    if let Some(v) = value("--substeps") {
+        config.physics.substeps = v.parse().expect("--substeps N");
     }
-    if let Some(v) = var("PGS") {
-        config.physics.pgs_iterations = v as usize;
+    if let Some(v) = value("--pgs") {
+        config.physics.pgs_iterations = v.parse().expect("--pgs N");
     }
-    if let Some(v) = var("MOTOR") {
-        config.physics.motor_factor = v;
-    }
-    if let Some(v) = var("SKIN") {
-        config.physics.terrain_skin = v;
-    }
-    let scripts = ["zero", "constant", "sine", "random", "stand", "gait"];
-    let verbose = std::env::args().any(|a| a == "-v");
-    let mut all25 = Divergence::default();
-    for script in scripts {
+    let traces = load_traces(&data_dir()).expect("recorded traces");
+    let mut json = format!(
+        "{{\"substeps\":{},\"pgs_iterations\":{},\"scripts\":{{",
+        config.physics.substeps, config.physics.pgs_iterations
+    );
+    println!(
+        "settings: {} substeps x {} PGS iterations",
+        config.physics.substeps, config.physics.pgs_iterations
+    );
+    println!(
+        "{:<9} | steps 1-25: hull angle, joints (rad), hull y (m), contacts equal | steps 1-100",
+        "script"
+    );
+    let mut overlay = String::from(
+        "script,seed,step,sim,hull_angle,hull_y,hip0,knee0,hip1,knee1,contact0,contact1\n",
+    );
+    for (n, script) in SCRIPTS.iter().enumerate() {
         let (mut d25, mut d100) = (Divergence::default(), Divergence::default());
-        let mut falls = Vec::new();
-        for t in traces.iter().filter(|t| t.script == script) {
+        for t in traces.iter().filter(|t| t.script == *script) {
             let ours = replay(t, config);
-            let ours = if script == "zero" {
-                let mut env = stride_common::env::BipedalWalker::new(config);
-                use stride_common::env::Env;
-                env.reset(t.seed);
-                let mut n = 0;
-                loop {
-                    n += 1;
-                    let s = env.step(&[0.0; 4]).unwrap();
-                    if s.terminated || s.truncated {
-                        break;
-                    }
-                }
-                falls.push((t.rows.len() - 1, n));
-                ours
-            } else {
-                ours
-            };
             d25 = d25.merge(divergence(&t.rows, &ours, 1, 25));
             d100 = d100.merge(divergence(&t.rows, &ours, 1, 100));
-            if verbose && t.seed == 0 && script == "zero" {
-                for k in 0..3 {
-                    println!("step {k}");
-                    for b in 0..5 {
-                        println!(
-                            "  gym {:?}\n  our {:?}",
-                            t.rows[k].bodies[b], ours[k].bodies[b]
+            if t.seed < 3 {
+                for (sim, rows) in [("gymnasium", &t.rows), ("stride", &ours)] {
+                    for (k, r) in rows.iter().enumerate() {
+                        let _ = writeln!(
+                            overlay,
+                            "{script},{},{k},{sim},{},{},{},{},{},{},{},{}",
+                            t.seed,
+                            r.obs[0],
+                            r.bodies[0][1],
+                            r.joints[0].0,
+                            r.joints[1].0,
+                            r.joints[2].0,
+                            r.joints[3].0,
+                            r.obs[8],
+                            r.obs[13]
                         );
                     }
                 }
             }
-            if verbose && t.seed == 0 {
-                for k in 0..8.min(ours.len()) {
-                    let (g, s) = (&t.rows[k], &ours[k]);
-                    println!(
-                        "{k:3} gym y {:.4} a {:.4} j {:.3} {:.3} {:.3} {:.3} c {}{} | ours y {:.4} a {:.4} j {:.3} {:.3} {:.3} {:.3} c {}{}",
-                        g.bodies[0][1],
-                        g.obs[0],
-                        g.joints[0].0,
-                        g.joints[1].0,
-                        g.joints[2].0,
-                        g.joints[3].0,
-                        g.obs[8],
-                        g.obs[13],
-                        s.bodies[0][1],
-                        s.obs[0],
-                        s.joints[0].0,
-                        s.joints[1].0,
-                        s.joints[2].0,
-                        s.joints[3].0,
-                        s.obs[8],
-                        s.obs[13]
-                    );
-                }
-            }
         }
-        all25 = all25.merge(d25);
-        let mut worst = (0.0f32, 0u64, 0usize, 0usize);
-        for t in traces.iter().filter(|t| t.script == script) {
-            let ours = replay(t, config);
-            for k in 1..=25.min(ours.len() - 1).min(t.rows.len() - 1) {
-                for j in 0..4 {
-                    let e = (t.rows[k].joints[j].0 - ours[k].joints[j].0).abs();
-                    if e > worst.0 {
-                        worst = (e, t.seed, k, j);
-                    }
-                }
-            }
-        }
-        println!(
-            "  worst joint error {:.3} seed {} step {} joint {}",
-            worst.0, worst.1, worst.2, worst.3
+        let row = |d: &Divergence| {
+            format!(
+                "{:.3} {:.3} {:.3} {:.3}",
+                d.hull_angle,
+                d.joint_angle,
+                d.hull_y,
+                d.contact_agreement()
+            )
+        };
+        println!("{script:<9} | {} | {}", row(&d25), row(&d100));
+        let obj = |d: &Divergence| {
+            format!(
+                "{{\"hull_angle\":{},\"joint_angle\":{},\"hull_y\":{},\"contacts_equal\":{}}}",
+                d.hull_angle,
+                d.joint_angle,
+                d.hull_y,
+                d.contact_agreement()
+            )
+        };
+        let sep = if n == 0 { "" } else { "," };
+        let _ = write!(
+            json,
+            "{sep}\"{script}\":{{\"steps_1_25\":{},\"steps_1_100\":{}}}",
+            obj(&d25),
+            obj(&d100)
         );
-        println!(
-            "{script:<9} 1-25: angle {:.4} joints {:.4} y {:.4} contacts {:.3} | 1-100: angle {:.4} joints {:.4} y {:.4} contacts {:.3}",
-            d25.hull_angle,
-            d25.joint_angle,
-            d25.hull_y,
-            d25.contact_agreement(),
-            d100.hull_angle,
-            d100.joint_angle,
-            d100.hull_y,
-            d100.contact_agreement()
-        );
-        if !falls.is_empty() {
-            println!("  falls (gym, ours): {falls:?}");
-        }
     }
-    let gym = stride_common::env::reference::load_random_policy(&data_dir()).unwrap();
-    let ours = stride_common::env::reference::random_policy(config, 100);
-    let mg = gym.iter().map(|g| g.1).sum::<f64>() / 100.0;
-    let sg = (gym.iter().map(|g| (g.1 - mg).powi(2)).sum::<f64>() / 99.0).sqrt();
-    let mo = ours.iter().map(|g| g.0).sum::<f64>() / 100.0;
-    let lg = gym.iter().map(|g| g.2 as f64).sum::<f64>() / 100.0;
-    let lo = ours.iter().map(|g| g.1 as f64).sum::<f64>() / 100.0;
-    let tg = gym.iter().filter(|g| g.2 == 1600).count();
-    let to = ours.iter().filter(|g| g.1 == 1600).count();
+    json.push('}');
+
+    let mut env = BipedalWalker::new(config);
+    let mut falls = Vec::new();
+    for t in traces.iter().filter(|t| t.script == "zero") {
+        env.reset(t.seed);
+        let mut steps = 0u32;
+        loop {
+            steps += 1;
+            let s = env.step(&[0.0; 4]).expect("valid action");
+            if s.terminated || s.truncated {
+                break;
+            }
+        }
+        falls.push((t.seed, t.rows.len() - 1, steps));
+    }
+    let worst = falls
+        .iter()
+        .map(|&(_, g, s)| (s as f64 - g as f64).abs() / g as f64)
+        .fold(0.0, f64::max);
     println!(
-        "random policy: gym {mg:.2} (std {sg:.2}, se {:.2}) ours {mo:.2}; mean length gym {lg:.0} ours {lo:.0}; time-outs gym {tg} ours {to}",
-        sg / 10.0
+        "zero action, hull touch-down step (seed: Gymnasium, stride): {}; largest difference {:.1} %",
+        falls
+            .iter()
+            .map(|(s, g, o)| format!("{s}: {g}, {o}"))
+            .collect::<Vec<_>>()
+            .join("; "),
+        100.0 * worst
+    );
+    let _ = write!(
+        json,
+        ",\"zero_action_falls\":[{}],\"zero_action_fall_worst_relative_error\":{worst}",
+        falls
+            .iter()
+            .map(|(s, g, o)| format!("[{s},{g},{o}]"))
+            .collect::<Vec<_>>()
+            .join(",")
+    );
+
+    let gym = load_random_policy(&data_dir()).expect("recorded returns");
+    let ours = random_policy(config, gym.len() as u64);
+    let stats = |v: &[f64]| {
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        let sd = (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt();
+        (m, sd)
+    };
+    let (mg, sg) = stats(&gym.iter().map(|e| e.1).collect::<Vec<_>>());
+    let (mo, so) = stats(&ours.iter().map(|e| e.0).collect::<Vec<_>>());
+    let se = sg / (gym.len() as f64).sqrt();
+    let outs = |v: &[u32]| v.iter().filter(|&&l| l == 1600).count();
+    let (tg, to) = (
+        outs(&gym.iter().map(|e| e.2).collect::<Vec<_>>()),
+        outs(&ours.iter().map(|e| e.1).collect::<Vec<_>>()),
     );
     println!(
-        "ALL 1-25: angle {:.4} joints {:.4} y {:.4} contacts {:.3}",
-        all25.hull_angle,
-        all25.joint_angle,
-        all25.hull_y,
-        all25.contact_agreement()
+        "random policy, {} episodes: Gymnasium {mg:.2} ± {sg:.2} (standard error {se:.2}, {tg} time-outs), stride {mo:.2} ± {so:.2} ({to} time-outs): {:.1} standard errors apart",
+        gym.len(),
+        (mo - mg).abs() / se
     );
+    let _ = write!(
+        json,
+        ",\"random_policy\":{{\"gymnasium_mean\":{mg},\"gymnasium_std\":{sg},\"stride_mean\":{mo},\"stride_std\":{so},\"gymnasium_time_outs\":{tg},\"stride_time_outs\":{to}}}"
+    );
+
+    // Single-thread speed, random actions with auto-reset: the median of 3 runs.
+    let mut rates: Vec<f64> = (0..3)
+        .map(|run| {
+            let mut env = BipedalWalker::new(config);
+            let mut rng = stride_common::env::np_random::NpRandom::from_seed(run);
+            env.reset(run);
+            let steps = 50_000;
+            let start = Instant::now();
+            for _ in 0..steps {
+                let a: [f32; 4] = std::array::from_fn(|_| rng.uniform(-1.0, 1.0) as f32);
+                let s = env.step(&a).expect("valid action");
+                if s.terminated || s.truncated {
+                    env.reset(rng.integers(0, 1 << 40) as u64);
+                }
+            }
+            steps as f64 / start.elapsed().as_secs_f64()
+        })
+        .collect();
+    rates.sort_by(f64::total_cmp);
+    println!(
+        "speed: {:.0} steps/s on one thread (median of 3 runs of 50k random-action steps)",
+        rates[1]
+    );
+    let _ = write!(json, ",\"steps_per_second\":{:.0}}}", rates[1]);
+
+    if let Some(path) = value("--json") {
+        std::fs::write(&path, json + "\n").expect("write --json");
+    }
+    if let Some(path) = value("--overlay") {
+        std::fs::write(&path, overlay).expect("write --overlay");
+    }
 }

@@ -1,10 +1,14 @@
 //! Gymnasium's BipedalWalker-v3 and BipedalWalkerHardcore-v3 on rapier2d
-//! (`shared/env-spec.md` is the specification).
+//! (docs/env-fidelity.md describes what is reproduced, how, and how closely).
 //!
 //! Layout:
 //! - [`constants`]: every constant of the original, in metres.
+//! - [`np_random`]: NumPy's SeedSequence, PCG64 and Generator draws, so seeds are Gymnasium's.
 //! - [`terrain`]: terrain and cloud generation (pure, seeded).
+//! - [`start`]: the walker's state after Gymnasium's reset step, as a function of the push.
 //! - [`scene`]: the rapier world: bodies, joints, motors, contacts.
+//! - `projection`: Box2D's position projection of the joints, run after each rapier step.
+//! - [`reference`]: Gymnasium's recorded traces and their replay on stride's walker.
 //! - [`lidar`]: the ten terrain-only rays, cast against the terrain geometry.
 //! - [`walker`]: [`BipedalWalker`]: observation, reward, termination, time limit.
 //! - [`view`]: the renderer's snapshot of a walker (camera, colours).
