@@ -151,6 +151,14 @@ fn main() {
     let (mg, sg) = stats(&gym.iter().map(|e| e.1).collect::<Vec<_>>());
     let (mo, so) = stats(&ours.iter().map(|e| e.0).collect::<Vec<_>>());
     let se = sg / (gym.len() as f64).sqrt();
+    if args.iter().any(|a| a == "--episodes") {
+        for (g, o) in gym.iter().zip(&ours).take(20) {
+            println!(
+                "  seed {}: Gymnasium {:.1} in {} steps, stride {:.1} in {}",
+                g.0, g.1, g.2, o.0, o.1
+            );
+        }
+    }
     let outs = |v: &[u32]| v.iter().filter(|&&l| l == 1600).count();
     let (tg, to) = (
         outs(&gym.iter().map(|e| e.2).collect::<Vec<_>>()),

@@ -86,20 +86,22 @@ pub(crate) struct PointJoint {
     pub limit: LimitState,
 }
 
-/// A contact of a body's core polygon with the flat static ground at height `ground_y`, in
-/// one of the two forms Box2D's edge-polygon manifolds take.
+/// A contact of a body's core polygon with static ground, in one of the two forms Box2D's
+/// edge-polygon manifolds take.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) enum GroundContact {
     /// The ground's face is the reference (Box2D's `e_faceA`): a point fixed on the body
-    /// (a polygon vertex, or where the polygon's face crosses a terrain vertex) is kept above
-    /// the ground, along the ground's normal +y.
+    /// (a polygon vertex, or where the polygon's face crosses a terrain vertex) is kept on
+    /// the outer side of a plane fixed in the world.
     OnGround {
         /// The body.
         body: usize,
         /// The point, body frame.
         point: (f32, f32),
-        /// Height of the ground's core surface.
-        ground_y: f32,
+        /// A point of the ground's core surface, world frame.
+        plane_point: (f32, f32),
+        /// The ground's outward normal, world frame.
+        normal: (f32, f32),
     },
     /// The body's face is the reference (Box2D's `e_faceB`): a terrain vertex, fixed in the
     /// world, is kept outside the polygon's face, along the face's normal, which turns with
@@ -124,12 +126,16 @@ impl GroundContact {
             GroundContact::OnGround {
                 body,
                 point,
-                ground_y,
+                plane_point,
+                normal,
             } => {
                 let b = &bodies[body];
                 let arm = b.arm(point);
                 let p = (b.com.0 + arm.0, b.com.1 + arm.1);
-                (body, p, (0.0, 1.0), p.1 - ground_y - 2.0 * POLYGON_RADIUS)
+                let separation = (p.0 - plane_point.0) * normal.0
+                    + (p.1 - plane_point.1) * normal.1
+                    - 2.0 * POLYGON_RADIUS;
+                (body, p, normal, separation)
             }
             GroundContact::VertexOnFace {
                 body,
@@ -320,7 +326,8 @@ mod tests {
         let contacts = [(-0.1, -0.5), (0.1, -0.5)].map(|point| GroundContact::OnGround {
             body: 0,
             point,
-            ground_y: 0.0,
+            plane_point: (0.0, 0.0),
+            normal: (0.0, 1.0),
         });
         project(&mut bodies, &[], &contacts, 60);
         let separation = contacts[0].geometry(&bodies).3;

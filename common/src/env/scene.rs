@@ -141,6 +141,8 @@ pub struct Scene {
     reference: [f32; 4],
     hull_collider: ColliderHandle,
     feet: [ColliderHandle; 2],
+    /// The upper legs' colliders.
+    leg_colliders: [ColliderHandle; 2],
     /// The terrain's edge colliders, in surface order.
     edges: Vec<ColliderHandle>,
     /// Terrain colliders each foot touched after the previous step.
@@ -238,11 +240,12 @@ impl Scene {
         let mut joints = Vec::with_capacity(4);
         let mut reference = [0.0; 4];
         let mut feet = [hull_collider; 2];
+        let mut leg_colliders = [hull_collider; 2];
         for (side, &i) in LEG_SIDES.iter().enumerate() {
             let hip_reference = i * HIP_REFERENCE;
             let (upper_pose, lower_pose) = (pose.legs[2 * side], pose.legs[2 * side + 1]);
             let upper = world.insert_body(body(&upper_pose));
-            world.insert_collider(
+            leg_colliders[side] = world.insert_collider(
                 part(
                     ColliderBuilder::cuboid(LEG_W / 2.0, LEG_H / 2.0),
                     LEG_DENSITY,
@@ -289,6 +292,7 @@ impl Scene {
             reference,
             hull_collider,
             feet,
+            leg_colliders,
             edges,
             foot_touching: [Vec::new(), Vec::new()],
             touching_scratch: Vec::new(),
@@ -341,12 +345,19 @@ impl Scene {
         self.activate_limits();
         // The first step's projection also holds the feet on the start pad, as Box2D's does;
         // the contacts are those at the start of the step.
-        let contacts = if std::mem::take(&mut self.project_next_step) {
+        let start = std::mem::take(&mut self.project_next_step);
+        let start_contacts = if start {
             self.ground_contacts_on_start_pad()
         } else {
             Vec::new()
         };
         self.world.step();
+        // rapier's manifolds were computed at the start of this step, as Box2D's are.
+        let contacts = if start {
+            start_contacts
+        } else {
+            self.manifold_contacts()
+        };
         self.project_joints(&contacts);
         self.update_contacts();
     }
@@ -422,7 +433,8 @@ impl Scene {
                 let contact = OnGround {
                     body,
                     point,
-                    ground_y,
+                    plane_point: (0.0, ground_y),
+                    normal: (0.0, 1.0),
                 };
                 if contact.touching(&bodies) {
                     contacts.push(contact);
@@ -452,9 +464,60 @@ impl Scene {
                     contacts.push(OnGround {
                         body,
                         point: above,
-                        ground_y,
+                        plane_point: (0.0, ground_y),
+                        normal: (0.0, 1.0),
                     });
                     contacts.push(on_face);
+                }
+            }
+        }
+        contacts
+    }
+
+    /// The robot's contacts with the terrain from rapier's manifolds, in the ground-face form:
+    /// each point fixed on the robot body, against the terrain's normal and surface there.
+    fn manifold_contacts(&self) -> Vec<projection::GroundContact> {
+        let mut contacts = Vec::new();
+        let colliders = [
+            (0, self.hull_collider),
+            (1, self.leg_colliders[0]),
+            (2, self.feet[0]),
+            (3, self.leg_colliders[1]),
+            (4, self.feet[1]),
+        ];
+        for (body, collider) in colliders {
+            for pair in self.world.narrow_phase.contact_pairs_with(collider) {
+                let robot_first = pair.collider1 == collider;
+                let terrain = if robot_first {
+                    pair.collider2
+                } else {
+                    pair.collider1
+                };
+                let Some(terrain) = self.world.colliders.get(terrain) else {
+                    continue;
+                };
+                let pose = terrain.position();
+                for manifold in pair.manifolds() {
+                    let local_n = if robot_first {
+                        manifold.local_n2
+                    } else {
+                        manifold.local_n1
+                    };
+                    let n = pose.rotation.transform_vector(local_n);
+                    for point in &manifold.points {
+                        let (robot, ground) = if robot_first {
+                            (point.local_p1, point.local_p2)
+                        } else {
+                            (point.local_p2, point.local_p1)
+                        };
+                        let g = pose * ground;
+                        contacts.push(projection::GroundContact::OnGround {
+                            body,
+                            point: (robot.x, robot.y),
+                            plane_point: (g.x, g.y),
+                            normal: (n.x, n.y),
+                        });
+                    }
                 }
             }
         }
@@ -521,7 +584,7 @@ impl Scene {
             now.extend(
                 narrow
                     .contact_pairs_with(foot)
-                    .filter(|pair| pair.has_any_active_contact())
+                    .filter(|pair| box2d_touching(pair))
                     .map(|pair| {
                         if pair.collider1 == foot {
                             pair.collider2
@@ -541,7 +604,7 @@ impl Scene {
         }
         self.hull_contact = narrow
             .contact_pairs_with(self.hull_collider)
-            .any(|pair| pair.has_any_active_contact());
+            .any(box2d_touching);
     }
 
     /// The hull's state.
@@ -665,6 +728,19 @@ fn revolute(
     joint.local_frame1.rotation = Rotation::new(reference);
     joint
 }
+
+/// Box2D's touching test: a contact begins once the core shapes are within the two polygon
+/// skins (2 × `b2_polygonRadius` = 0.02 m), when its manifold gets a point. rapier's own
+/// "active" contacts start earlier (its prediction distance, and speculatively from the
+/// velocities), which would end episodes before the hull touches.
+fn box2d_touching(pair: &ContactPair) -> bool {
+    pair.manifolds()
+        .iter()
+        .any(|m| m.points.iter().any(|p| p.dist <= BOX2D_TOUCHING_DISTANCE))
+}
+
+/// Core distance at which Box2D shapes touch, m.
+const BOX2D_TOUCHING_DISTANCE: f32 = 0.02;
 
 /// `origin + R(angle) · local`.
 fn transform(origin: (f32, f32), angle: f32, local: (f32, f32)) -> (f32, f32) {

@@ -262,7 +262,7 @@ const RANDOM_ACTIONS_STREAM: u64 = 0x5EED_AC71_0000_0001;
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::constants::{LIDAR_RANGE, MAX_STEPS_HARDCORE};
+    use crate::env::constants::MAX_STEPS_HARDCORE;
     use rand::RngExt;
 
     fn run_episode(
