@@ -1,4 +1,4 @@
-//! The constants of Gymnasium's BipedalWalker (env-spec.md §1-§7), in metres, seconds and
+//! The constants of Gymnasium's BipedalWalker (docs/env-fidelity.md §1), in metres, seconds and
 //! radians. Lengths the original states in pixels are divided by [`SCALE`] here, once.
 
 /// Simulation steps per second; one physics step per env step.

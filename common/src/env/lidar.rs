@@ -1,4 +1,4 @@
-//! The lidar (env-spec.md §5): ten rays from the hull origin, fanned from straight down towards
+//! The lidar (docs/env-fidelity.md §1, "Lidar"): ten rays from the hull origin, fanned from straight down towards
 //! +x, that see only the terrain. Cast analytically against the terrain's own geometry (the
 //! surface edges near the ray and the obstacle boxes), which is exact for these shapes and
 //! skips a broad-phase traversal per ray.

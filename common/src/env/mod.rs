@@ -33,7 +33,7 @@ pub use vec_env::{EpisodeRecord, Outcome, SeedStream, VecEnv, VecStep};
 pub use walker::{BipedalWalker, WalkerConfig, play_random};
 
 /// One observation: 24 values (hull angle and speeds, joint angles and speeds, leg contacts,
-/// 10 lidar fractions), scaled as in env-spec.md §6.
+/// 10 lidar fractions), scaled as in docs/env-fidelity.md §1.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Observation(pub [f32; OBS_DIM]);
 

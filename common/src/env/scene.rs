@@ -323,8 +323,9 @@ impl Scene {
         self.project_next_step = true;
     }
 
-    /// Sets the motors from an action (env-spec.md §3.2): the sign picks the target speed
-    /// ±S_k, the magnitude the torque budget 80·min(|a|, 1); a = 0 leaves the joint passive.
+    /// Sets the motors from an action (docs/env-fidelity.md §1, "Actions"): the sign picks
+    /// the target speed ±S_k, the magnitude the torque budget 80·min(|a|, 1); a = 0 leaves
+    /// the joint passive.
     pub fn set_motors(&mut self, action: &[f32; ACT_DIM]) {
         for (k, &a) in action.iter().enumerate() {
             let speed = if k % 2 == 0 { SPEED_HIP } else { SPEED_KNEE };
@@ -570,7 +571,7 @@ impl Scene {
         }
     }
 
-    /// Applies Box2D's contact-listener semantics (env-spec.md §8): a foot's flag is set when it
+    /// Applies Box2D's contact-listener semantics (docs/env-fidelity.md §1, "Contact flags"): a foot's flag is set when it
     /// starts touching any terrain collider and cleared when it stops touching one, the last
     /// event winning; begin events are applied before end events, as Box2D reports a newly
     /// touched edge before the one just left. Any hull contact ends the episode.

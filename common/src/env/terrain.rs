@@ -1,4 +1,4 @@
-//! Terrain generation (env-spec.md §4): the grass random walk and, in hardcore mode, stumps,
+//! Terrain generation (docs/env-fidelity.md §1, "Terrain"): the grass random walk and, in hardcore mode, stumps,
 //! stairs and pits, plus the cosmetic clouds. Pure data and RNG draws; no physics.
 
 use super::constants::{
@@ -244,7 +244,7 @@ impl Terrain {
     }
 }
 
-/// Ten clouds along the course (env-spec.md §4.4); note the original's 3.14 for π.
+/// Ten clouds along the course (docs/env-fidelity.md §1, "Terrain"); note the original's 3.14 for π.
 #[allow(clippy::approx_constant)]
 fn generate_clouds(rng: &mut NpRandom) -> Vec<Cloud> {
     let ts = TS;
