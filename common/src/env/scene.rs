@@ -379,7 +379,7 @@ impl Scene {
             } else {
                 projection::LimitState::Inactive
             };
-            let active = angle <= lower || angle >= upper;
+            let active = self.limit_state[k] != projection::LimitState::Inactive;
             if let Some(joint) = self.world.impulse_joints.get_mut(handle, true) {
                 let axis = JointAxesMask::from(JointAxis::AngX);
                 if active {
