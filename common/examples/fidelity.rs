@@ -13,6 +13,7 @@ use std::time::Instant;
 
 use stride_common::env::reference::{
     Divergence, data_dir, divergence, load_random_policy, load_traces, random_policy, replay,
+    zero_action_episode,
 };
 use stride_common::env::{BipedalWalker, Env, WalkerConfig};
 
@@ -107,15 +108,7 @@ fn main() {
     let mut env = BipedalWalker::new(config);
     let mut falls = Vec::new();
     for t in traces.iter().filter(|t| t.script == "zero") {
-        env.reset(t.seed);
-        let mut steps = 0u32;
-        loop {
-            steps += 1;
-            let s = env.step(&[0.0; 4]).expect("valid action");
-            if s.terminated || s.truncated {
-                break;
-            }
-        }
+        let (steps, _) = zero_action_episode(&mut env, t.seed);
         falls.push((t.seed, t.rows.len() - 1, steps));
     }
     let worst = falls

@@ -4,9 +4,10 @@
 //! so, and the others hold today's agreement so that a change that worsens it fails.
 
 use stride_common::env::reference::{
-    Divergence, Trace, data_dir, divergence, load_random_policy, load_traces, random_policy, replay,
+    Divergence, Trace, data_dir, divergence, load_random_policy, load_traces, random_policy,
+    replay, zero_action_episode,
 };
-use stride_common::env::{BipedalWalker, Env, WalkerConfig};
+use stride_common::env::{BipedalWalker, WalkerConfig};
 
 fn traces() -> Vec<Trace> {
     load_traces(&data_dir()).expect("recorded traces")
@@ -74,16 +75,8 @@ fn zero_action_falls_within_five_percent_of_gymnasium_on_every_seed() {
     for t in traces().iter().filter(|t| t.script == "zero") {
         let theirs = t.rows.len() - 1;
         assert!(t.rows[theirs].terminated);
-        env.reset(t.seed);
-        let mut ours = 0;
-        loop {
-            ours += 1;
-            let step = env.step(&[0.0; 4]).expect("valid action");
-            if step.terminated || step.truncated {
-                assert!(step.terminated && step.reward == -100.0, "a fall");
-                break;
-            }
-        }
+        let (ours, last) = zero_action_episode(&mut env, t.seed);
+        assert!(last.terminated && last.reward == -100.0, "a fall");
         let error = (ours as f64 - theirs as f64).abs() / theirs as f64;
         assert!(
             error <= 0.05,

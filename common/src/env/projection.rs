@@ -41,6 +41,12 @@ impl Body {
         (self.com.0 - r.0, self.com.1 - r.1)
     }
 
+    /// `local` (body frame, relative to the origin) in the world frame.
+    pub fn world(&self, local: (f32, f32)) -> (f32, f32) {
+        let arm = self.arm(local);
+        (self.com.0 + arm.0, self.com.1 + arm.1)
+    }
+
     /// `local` (body frame, relative to the origin) relative to the centre of mass, in the
     /// world's orientation.
     fn arm(&self, local: (f32, f32)) -> (f32, f32) {
@@ -129,9 +135,7 @@ impl GroundContact {
                 plane_point,
                 normal,
             } => {
-                let b = &bodies[body];
-                let arm = b.arm(point);
-                let p = (b.com.0 + arm.0, b.com.1 + arm.1);
+                let p = bodies[body].world(point);
                 let separation = (p.0 - plane_point.0) * normal.0
                     + (p.1 - plane_point.1) * normal.1
                     - 2.0 * POLYGON_RADIUS;
@@ -144,8 +148,7 @@ impl GroundContact {
                 face_normal,
             } => {
                 let b = &bodies[body];
-                let arm = b.arm(face_point);
-                let plane = (b.com.0 + arm.0, b.com.1 + arm.1);
+                let plane = b.world(face_point);
                 let n = rotate(b.angle, face_normal);
                 let separation =
                     (vertex.0 - plane.0) * n.0 + (vertex.1 - plane.1) * n.1 - 2.0 * POLYGON_RADIUS;
@@ -289,14 +292,7 @@ mod tests {
         };
         project(&mut bodies, &[joint], &[], 60);
         let (a, b) = (bodies[0], bodies[1]);
-        let pa = (
-            a.com.0 + a.arm(joint.anchor_a).0,
-            a.com.1 + a.arm(joint.anchor_a).1,
-        );
-        let pb = (
-            b.com.0 + b.arm(joint.anchor_b).0,
-            b.com.1 + b.arm(joint.anchor_b).1,
-        );
+        let (pa, pb) = (a.world(joint.anchor_a), b.world(joint.anchor_b));
         assert!((pa.0 - pb.0).abs() < 1e-4 && (pa.1 - pb.1).abs() < 1e-4);
         assert!(b.com.1 - -1.3 > 5.0 * (0.0 - a.com.1), "{a:?} {b:?}");
     }

@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use super::walker::{BipedalWalker, WalkerConfig};
-use super::{ACT_DIM, Env, OBS_DIM};
+use super::{ACT_DIM, Env, OBS_DIM, Step};
 use crate::Error;
 
 /// The folder of the recorded data inside this repository.
@@ -182,6 +182,24 @@ pub fn replay(trace: &Trace, config: WalkerConfig) -> Vec<TraceRow> {
         }
     }
     rows
+}
+
+/// Resets `env` with `seed` and steps it with zero action until the episode ends; returns
+/// the number of steps and the last step (a zero-action walker collapses: the hull touches
+/// down and the episode ends with the fall reward).
+pub fn zero_action_episode(env: &mut BipedalWalker, seed: u64) -> (u32, Step) {
+    env.reset(seed);
+    let mut steps = 0;
+    loop {
+        steps += 1;
+        // A zero action is always valid, and the loop stops at the episode's end.
+        let Ok(step) = env.step(&[0.0; ACT_DIM]) else {
+            unreachable!("a zero action on a running episode is accepted")
+        };
+        if step.terminated || step.truncated {
+            return (steps, step);
+        }
+    }
 }
 
 /// Largest absolute errors over a range of steps, and the share of equal contact flags.

@@ -391,16 +391,20 @@ impl Scene {
         }
     }
 
-    /// The projection's view of the walker's five bodies, hull first.
-    fn projection_bodies(&self) -> [projection::Body; 5] {
-        let handles = [
+    /// The walker's five bodies, hull first, then the legs in Gymnasium's order.
+    fn body_handles(&self) -> [RigidBodyHandle; 5] {
+        [
             self.hull,
             self.legs[0],
             self.legs[1],
             self.legs[2],
             self.legs[3],
-        ];
-        handles.map(|h| {
+        ]
+    }
+
+    /// The projection's view of the walker's five bodies, in [`Scene::body_handles`] order.
+    fn projection_bodies(&self) -> [projection::Body; 5] {
+        self.body_handles().map(|h| {
             let Some(body) = self.world.bodies.get(h) else {
                 unreachable!("scene bodies are never removed")
             };
@@ -556,14 +560,7 @@ impl Scene {
             knee(1, 2, 1),
         ];
         projection::project(&mut bodies, &joints, contacts, PROJECTION_ITERATIONS);
-        let handles = [
-            self.hull,
-            self.legs[0],
-            self.legs[1],
-            self.legs[2],
-            self.legs[3],
-        ];
-        for (handle, b) in handles.into_iter().zip(bodies) {
+        for (handle, b) in self.body_handles().into_iter().zip(bodies) {
             if let Some(body) = self.world.bodies.get_mut(handle) {
                 let origin = b.origin();
                 body.set_position(Pose::new(Vector::new(origin.0, origin.1), b.angle), true);
@@ -571,10 +568,11 @@ impl Scene {
         }
     }
 
-    /// Applies Box2D's contact-listener semantics (docs/env-fidelity.md §1, "Contact flags"): a foot's flag is set when it
-    /// starts touching any terrain collider and cleared when it stops touching one, the last
-    /// event winning; begin events are applied before end events, as Box2D reports a newly
-    /// touched edge before the one just left. Any hull contact ends the episode.
+    /// Applies Box2D's contact-listener semantics (docs/env-fidelity.md §1, "Contact flags"):
+    /// a foot's flag is set when it starts touching any terrain collider and cleared when it
+    /// stops touching one, the last event winning; begin events are applied before end events,
+    /// as Box2D reports a newly touched edge before the one just left. Any hull contact ends
+    /// the episode.
     fn update_contacts(&mut self) {
         let narrow = &self.world.narrow_phase;
         for side in 0..2 {
