@@ -78,10 +78,7 @@ mod tests {
 
     #[test]
     fn the_fit_reproduces_every_recorded_start() {
-        let path = concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/data/gym-reference/start_states.json"
-        );
+        let path = crate::env::reference::data_dir().join("start_states.json");
         let text = std::fs::read_to_string(path).expect("recorded starts");
         let data: serde_json::Value = serde_json::from_str(&text).expect("json");
         let starts = data["starts"].as_array().expect("starts");

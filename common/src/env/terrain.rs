@@ -402,10 +402,7 @@ mod tests {
 
     /// Gymnasium's terrains, recorded by tools/gym-reference/record.py.
     fn recorded() -> Vec<serde_json::Value> {
-        let path = concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/data/gym-reference/terrains.json"
-        );
+        let path = crate::env::reference::data_dir().join("terrains.json");
         let text = std::fs::read_to_string(path).expect("recorded terrains");
         let data: serde_json::Value = serde_json::from_str(&text).expect("json");
         data["terrains"].as_array().expect("terrains").clone()
