@@ -407,19 +407,44 @@ mod tests {
     }
 
     #[test]
-    fn reward_is_the_shaping_difference_minus_the_torque_cost() {
+    fn reward_is_progress_minus_tilt_change_minus_torque_cost() {
+        // Gymnasium's reward, with its constants written out: 130/SCALE = 130/30 per metre of
+        // hull progress, 5 per radian of change in |hull angle|, 0.00035·80 = 0.028 per unit
+        // of |action| (clipped to 1) per joint, and exactly −100 on a fall.
+        let mut rng = Pcg64::seed_from_u64(8);
         let mut env = BipedalWalker::new(WalkerConfig::normal());
-        env.reset(4);
-        let action = [0.5, -2.0, 0.0, 0.25];
-        let before = env.shaping();
-        let step = env.step(&action).expect("valid");
-        let cost = TORQUE_COST * (0.5 + 1.0 + 0.0 + 0.25);
-        let expected = (env.shaping() - before - cost) as f32;
-        assert!(
-            (step.reward - expected).abs() < 1e-6,
-            "{} vs {expected}",
-            step.reward
-        );
+        let (mut checked, mut falls) = (0, 0);
+        for seed in 0..5 {
+            env.reset(seed);
+            loop {
+                let (x0, angle0) = (env.hull_position().0, env.observation()[0]);
+                let action: [f32; 4] = std::array::from_fn(|_| rng.random_range(-1.5..1.5));
+                let step = env.step(&action).expect("valid");
+                if step.terminated && env.hull_position().0 <= FINISH_X {
+                    assert_eq!(step.reward, -100.0);
+                    falls += 1;
+                    break;
+                }
+                let (x1, angle1) = (env.hull_position().0, step.obs[0]);
+                let progress = 130.0 / 30.0 * (f64::from(x1) - f64::from(x0));
+                let tilt = 5.0 * (f64::from(angle1.abs()) - f64::from(angle0.abs()));
+                let torque: f64 = action
+                    .iter()
+                    .map(|a| 0.028 * f64::from(a.abs().min(1.0)))
+                    .sum();
+                let expected = progress - tilt - torque;
+                assert!(
+                    (f64::from(step.reward) - expected).abs() < 1e-5,
+                    "seed {seed}: {} vs {expected}",
+                    step.reward
+                );
+                checked += 1;
+                if step.truncated {
+                    break;
+                }
+            }
+        }
+        assert!(checked > 100 && falls > 0, "{checked} steps, {falls} falls");
     }
 
     #[test]
