@@ -12,10 +12,12 @@
 //! - [`procfs`]: a process's resident memory and per-thread CPU time from `/proc`.
 //! - [`synthetic`]: synthetic actors (gRPC clients streaming random valid fragments) for
 //!   load tests.
+//! - [`tfrecord`]: an independent reader of TensorBoard event files.
 
 pub mod cluster;
 pub mod procfs;
 pub mod synthetic;
+pub mod tfrecord;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

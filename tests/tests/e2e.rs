@@ -526,3 +526,127 @@ fn a_corrupt_last_checkpoint_resumes_from_the_previous_good_one() {
     // Resumed at v4 (1024 steps), then two updates to 1536 steps.
     assert_eq!((after.version(), after.state.env_steps), (6, 1536));
 }
+
+/// The tags README.md documents for a run's TensorBoard file.
+const DOCUMENTED_TAGS: [&str; 8] = [
+    "charts/episodic_return",
+    "charts/SPS",
+    "losses/policy_loss",
+    "losses/value_loss",
+    "losses/entropy",
+    "losses/approx_kl",
+    "losses/clipfrac",
+    "system/actors",
+];
+
+/// A real `stride train` run writes one `events.out.tfevents.*` file into its run directory
+/// that an independent reader (TFRecord framing, CRCs, TensorFlow's Event and Summary
+/// messages) parses: the `brain.Event:2` version record, then one event per update at that
+/// update's env steps, each carrying the documented tags with finite values that match the
+/// update's row in updates.csv.
+#[test]
+fn a_training_run_writes_the_documented_tensorboard_scalars() {
+    use stride_e2e::tfrecord::{self, What};
+    let dir = Scratch::new("tensorboard");
+    let budget = stride_e2e::TINY_CONFIG
+        .replace("total_timesteps = 1_000_000_000", "total_timesteps = 1024");
+    let config = dir.write("tiny.toml", &budget);
+    let run = dir.path().join("run");
+    run_stride(
+        STRIDE,
+        &[
+            "train",
+            "--config",
+            &config,
+            "--actors",
+            "1",
+            "--eval-episodes",
+            "0",
+            "--run-dir",
+            run.to_str().expect("utf-8"),
+        ],
+    );
+    let files: Vec<_> = std::fs::read_dir(&run)
+        .expect("run directory")
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("events.out.tfevents."))
+        })
+        .collect();
+    assert_eq!(files.len(), 1, "one event file per session: {files:?}");
+    let events = tfrecord::parse(&std::fs::read(&files[0]).expect("read")).expect("parses");
+    assert_eq!(
+        events.first().and_then(|e| e.what.clone()),
+        Some(What::FileVersion("brain.Event:2".into())),
+        "{events:?}"
+    );
+    let scalars: Vec<_> = events[1..]
+        .iter()
+        .filter(|e| !e.scalars().is_empty())
+        .collect();
+    // 4 envs x 64 steps per update: 1024 steps are updates 1 to 4.
+    assert_eq!(
+        scalars.iter().map(|e| e.step).collect::<Vec<_>>(),
+        [256, 512, 768, 1024],
+        "one event per update at its env steps"
+    );
+    let updates = std::fs::read_to_string(run.join("updates.csv")).expect("updates.csv");
+    let header: Vec<&str> = updates.lines().next().expect("header").split(',').collect();
+    let rows: Vec<Vec<&str>> = updates
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    assert_eq!(rows.len(), scalars.len(), "{updates}");
+    for (event, row) in scalars.iter().zip(&rows) {
+        let values = event.scalars();
+        let value = |tag: &str| values.iter().find(|(t, _)| t == tag).map(|&(_, v)| v);
+        let csv = |name: &str| -> f32 {
+            let i = header.iter().position(|h| *h == name).expect(name);
+            row[i].parse().expect("a number")
+        };
+        // The return of the recent episodes is there once an episode has ended.
+        let returns = !row[header
+            .iter()
+            .position(|h| *h == "mean_return")
+            .expect("column")]
+        .is_empty();
+        for tag in DOCUMENTED_TAGS {
+            if tag == "charts/episodic_return" && !returns {
+                assert_eq!(value(tag), None, "step {}: no episode yet", event.step);
+                continue;
+            }
+            let v =
+                value(tag).unwrap_or_else(|| panic!("step {}: no {tag}: {values:?}", event.step));
+            assert!(v.is_finite(), "step {}: {tag} = {v}", event.step);
+        }
+        if returns {
+            // updates.csv keeps three decimals.
+            let v = value("charts/episodic_return").expect("checked above");
+            assert!((v - csv("mean_return")).abs() < 1e-3, "step {}", event.step);
+        }
+        for (tag, column) in [
+            ("losses/policy_loss", "policy_loss"),
+            ("losses/value_loss", "value_loss"),
+            ("losses/entropy", "entropy"),
+            ("losses/approx_kl", "approx_kl"),
+            ("losses/clipfrac", "clipfrac"),
+            ("system/policy_version", "version"),
+        ] {
+            assert_eq!(value(tag), Some(csv(column)), "step {}: {tag}", event.step);
+        }
+        assert_eq!(value("system/actors"), Some(1.0), "step {}", event.step);
+        assert!(value("charts/SPS").is_some_and(|v| v > 0.0), "{values:?}");
+    }
+    assert!(
+        scalars.last().is_some_and(|e| {
+            e.scalars()
+                .iter()
+                .any(|(t, _)| t == "charts/episodic_return")
+        }),
+        "episodes ended during the run, so the last update reports their return: {updates}"
+    );
+}
