@@ -31,9 +31,11 @@ use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 use tonic::codec::CompressionEncoding;
+use tonic::server::NamedService;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Identity, Server, ServerTlsConfig};
+use tonic_health::ServingStatus;
 use tracing::info;
 
 use crate::runs::{Recorder, RunDir};
@@ -70,8 +72,9 @@ pub async fn run(config: LearnerConfig, shutdown: CancellationToken) -> anyhow::
 
 /// Serves the learner on an already bound listener (`config.listen` is ignored) until
 /// `shutdown` is cancelled or the update thread fails. On the way out the health service
-/// reports NOT_SERVING, the server stops accepting and finishes open calls, the stream tasks
-/// end, and the update thread is joined; an update failure is returned as the error.
+/// reports NOT_SERVING (for the learner and for the server as a whole, and then ends open
+/// health Watch streams), the server stops accepting and finishes open calls, the stream
+/// tasks end, and the update thread is joined; an update failure is returned as the error.
 pub async fn serve(
     listener: TcpListener,
     config: LearnerConfig,
@@ -257,9 +260,18 @@ async fn serve_grpc(
     let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
     let signal = async move {
         stop.cancelled().await;
-        health
-            .set_not_serving::<LearnerServer<LearnerService>>()
-            .await;
+        let mut health = health;
+        let learner_name = <LearnerServer<LearnerService> as NamedService>::NAME;
+        // The learner and the server as a whole ("") stop serving. A health Watch stream
+        // ends only when its status is removed, and the graceful stop below waits for every
+        // open stream: removing the statuses (after watchers have been sent NOT_SERVING)
+        // ends those streams, so that a client watching health cannot hold the learner open.
+        for name in [learner_name, ""] {
+            health
+                .set_service_status(name, ServingStatus::NotServing)
+                .await;
+            health.clear_service_status(name).await;
+        }
     };
     info!(%addr, tls = config.tls.is_some(), "learner listening");
     builder
@@ -271,6 +283,8 @@ async fn serve_grpc(
         .with_context(|| format!("serving on {addr}"))
 }
 
+#[cfg(test)]
+mod health_tests;
 #[cfg(test)]
 mod hostile_tests;
 #[cfg(test)]
