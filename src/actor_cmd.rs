@@ -26,7 +26,9 @@ pub struct ActorArgs {
     pub name: Option<String>,
     #[command(flatten)]
     pub token: TokenArgs,
-    /// PEM CA certificate that signed the learner's TLS certificate.
+    /// PEM CA certificate that signed the learner's TLS certificate; use it with an https://
+    /// URL, whose host (a name such as localhost, or an IP address) the certificate must be
+    /// valid for.
     #[arg(long)]
     pub ca_cert: Option<PathBuf>,
     /// Give up after this many seconds without reaching the learner (default: retry forever).

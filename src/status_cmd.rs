@@ -30,7 +30,9 @@ pub struct StatusArgs {
     /// Milliseconds between updates with --watch.
     #[arg(long, default_value_t = 1000)]
     pub interval: u32,
-    /// PEM CA certificate that signed the learner's TLS certificate.
+    /// PEM CA certificate that signed the learner's TLS certificate; use it with an https://
+    /// URL, whose host (a name such as localhost, or an IP address) the certificate must be
+    /// valid for.
     #[arg(long)]
     pub ca_cert: Option<PathBuf>,
 }

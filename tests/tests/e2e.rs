@@ -650,3 +650,128 @@ fn a_training_run_writes_the_documented_tensorboard_scalars() {
         "episodes ended during the run, so the last update reports their return: {updates}"
     );
 }
+
+/// A test CA and a learner certificate it signed for `localhost` and 127.0.0.1, as PEM:
+/// (CA certificate, learner certificate, learner key).
+fn test_certificates() -> (String, String, String) {
+    use rcgen::{
+        BasicConstraints, CertificateParams, CertifiedIssuer, DnType, ExtendedKeyUsagePurpose,
+        IsCa, KeyPair, KeyUsagePurpose,
+    };
+    let mut ca = CertificateParams::new(Vec::<String>::new()).expect("CA params");
+    ca.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    ca.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
+    ca.distinguished_name
+        .push(DnType::CommonName, "stride e2e test CA");
+    let ca = CertifiedIssuer::self_signed(ca, KeyPair::generate().expect("CA key")).expect("CA");
+    let mut leaf = CertificateParams::new(vec!["localhost".to_owned(), "127.0.0.1".to_owned()])
+        .expect("learner params");
+    leaf.distinguished_name
+        .push(DnType::CommonName, "stride learner");
+    leaf.extended_key_usages = vec![ExtendedKeyUsagePurpose::ServerAuth];
+    let key = KeyPair::generate().expect("learner key");
+    let cert = leaf.signed_by(&key, &ca).expect("learner certificate");
+    (ca.pem(), cert.pem(), key.serialize_pem())
+}
+
+/// `stride status --json` with `extra` flags (e.g. `--ca-cert`), or its stderr on failure.
+fn status_with(url: &str, token: &str, extra: &[&str]) -> Result<serde_json::Value, String> {
+    let out = std::process::Command::new(STRIDE)
+        .args(["status", "--learner", url, "--json"])
+        .args(extra)
+        .env("STRIDE_TOKEN", token)
+        .output()
+        .expect("running stride status");
+    if out.status.success() {
+        serde_json::from_slice(&out.stdout).map_err(|e| e.to_string())
+    } else {
+        Err(String::from_utf8_lossy(&out.stderr).into_owned())
+    }
+}
+
+/// TLS from the command line alone: a learner started with `--tls-cert` and `--tls-key`,
+/// actors given `--ca-cert` and an https:// URL by IP address or by name (the certificate is
+/// checked against the URL's host), and `stride status --ca-cert`, all separate processes on
+/// loopback; two actors train the learner over TLS. Plain text, and a CA that did not sign
+/// the learner's certificate, are refused.
+#[test]
+fn learner_actors_and_status_train_over_tls_from_the_command_line() {
+    let dir = Scratch::new("tls");
+    let (ca, cert, key) = test_certificates();
+    let (other_ca, _, _) = test_certificates();
+    let (ca, cert, key, other_ca) = (
+        dir.write("ca.pem", &ca),
+        dir.write("learner.pem", &cert),
+        dir.write("learner.key", &key),
+        dir.write("other-ca.pem", &other_ca),
+    );
+    let config = dir.write("tiny.toml", stride_e2e::TINY_CONFIG);
+    let token = "tls-secret";
+    let env = [("STRIDE_TOKEN", token), ("RUST_LOG", "warn")];
+    let mut learner = Process::start(
+        STRIDE,
+        &[
+            "learner",
+            "--listen",
+            "127.0.0.1:0",
+            "--config",
+            &config,
+            "--fragment-steps",
+            "32",
+            "--tls-cert",
+            &cert,
+            "--tls-key",
+            &key,
+        ],
+        &env,
+    );
+    let addr = learner
+        .wait_for_line("learner listening on ")
+        .trim()
+        .to_owned();
+    let port = addr.rsplit(':').next().expect("a port").to_owned();
+    let by_ip = format!("https://127.0.0.1:{port}");
+    let by_name = format!("https://localhost:{port}");
+    let actor = |url: &str, name: &str| {
+        Process::start(
+            STRIDE,
+            &[
+                "actor",
+                "--learner",
+                url,
+                "--envs",
+                "2",
+                "--name",
+                name,
+                "--ca-cert",
+                &ca,
+            ],
+            &env,
+        )
+    };
+    let _a = actor(&by_ip, "by-ip");
+    let _b = actor(&by_name, "by-name");
+    let s = cluster::wait_for(
+        60,
+        "two actors training over TLS",
+        || status_with(&by_ip, token, &["--ca-cert", &ca]).ok(),
+        |s| cluster::field(s, "updates") >= 3 && connected_actors(s).len() == 2,
+    );
+    assert!(cluster::field(&s, "env_steps") >= 3 * 256, "{s}");
+    // The name in the certificate serves `stride status` too.
+    status_with(&by_name, token, &["--ca-cert", &ca]).expect("status by name over TLS");
+
+    let plain = status_with(&format!("http://127.0.0.1:{port}"), token, &[]);
+    assert!(plain.is_err(), "plain text answered: {plain:?}");
+    let stranger = status_with(&by_ip, token, &["--ca-cert", &other_ca]);
+    assert!(
+        stranger.is_err(),
+        "another CA's client trusted the learner: {stranger:?}"
+    );
+
+    learner.signal("TERM");
+    let st = learner
+        .wait_timeout(std::time::Duration::from_secs(15))
+        .expect("learner stops on SIGTERM");
+    assert!(st.success(), "learner exit status {st}");
+}
