@@ -104,7 +104,9 @@ fn main() -> anyhow::Result<()> {
         Command::Actor(args) => {
             service(|shutdown| async move { actor_cmd::run(&args, shutdown).await })
         }
-        Command::Status(args) => service(|_| async move { status_cmd::run(&args).await }),
+        Command::Status(args) => {
+            service(|shutdown| async move { status_cmd::run(&args, shutdown).await })
+        }
         Command::Render(args) => render_cmd::run(&args),
         Command::Export(args) => export_cmd::run(&args),
         Command::Plot(args) => plot_cmd::run(&args),

@@ -7,6 +7,7 @@ use anyhow::Context;
 use clap::Args;
 use stride_proto::pb;
 use stride_proto::pb::learner_client::LearnerClient;
+use tokio_util::sync::CancellationToken;
 use tonic::metadata::MetadataValue;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
 use tonic::{Request, Status};
@@ -24,12 +25,16 @@ pub struct StatusArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
-    /// Keep printing an update every --interval milliseconds until interrupted.
+    /// Keep printing an update every --interval milliseconds until interrupted (ctrl-c or
+    /// SIGTERM, exit status 0), the learner stops, or --count updates are printed.
     #[arg(long)]
     pub watch: bool,
     /// Milliseconds between updates with --watch.
     #[arg(long, default_value_t = 1000)]
     pub interval: u32,
+    /// With --watch, stop after printing this many updates.
+    #[arg(long, requires = "watch", value_parser = clap::value_parser!(u64).range(1..))]
+    pub count: Option<u64>,
     /// PEM CA certificate that signed the learner's TLS certificate; use it with an https://
     /// URL, whose host (a name such as localhost, or an IP address) the certificate must be
     /// valid for.
@@ -72,8 +77,9 @@ pub async fn connect(url: &str, token: &str, ca_cert: Option<&PathBuf>) -> anyho
     Ok(LearnerClient::with_interceptor(channel, attach))
 }
 
-/// Prints the status once, or keeps printing it with `--watch`.
-pub async fn run(args: &StatusArgs) -> anyhow::Result<()> {
+/// Prints the status once, or keeps printing it with `--watch` until `shutdown` is
+/// cancelled, the stream ends or `--count` updates are printed.
+pub async fn run(args: &StatusArgs, shutdown: CancellationToken) -> anyhow::Result<()> {
     let mut client = connect(&args.learner, &args.token.resolve()?, args.ca_cert.as_ref()).await?;
     if !args.watch {
         let status = client
@@ -91,15 +97,18 @@ pub async fn run(args: &StatusArgs) -> anyhow::Result<()> {
         .await
         .context("WatchStatus failed")?
         .into_inner();
-    loop {
+    let mut printed = 0u64;
+    while args.count.is_none_or(|count| printed < count) {
         tokio::select! {
-            _ = tokio::signal::ctrl_c() => return Ok(()),
+            _ = shutdown.cancelled() => return Ok(()),
             next = stream.message() => match next.context("status stream failed")? {
                 Some(status) => print(&status, args.json)?,
                 None => return Ok(()),
             },
         }
+        printed += 1;
     }
+    Ok(())
 }
 
 fn print(status: &pb::TrainingStatus, json: bool) -> anyhow::Result<()> {

@@ -775,3 +775,209 @@ fn learner_actors_and_status_train_over_tls_from_the_command_line() {
         .expect("learner stops on SIGTERM");
     assert!(st.success(), "learner exit status {st}");
 }
+
+/// The value column of the table's `key` line (keys are padded to 22 characters).
+fn table_value<'a>(table: &'a str, key: &str) -> &'a str {
+    table
+        .lines()
+        .find(|l| l.len() > 22 && l[..22].trim_end() == key)
+        .map(|l| l[22..].trim())
+        .unwrap_or_else(|| panic!("no {key:?} line in:\n{table}"))
+}
+
+/// `stride status` against a real learner with one actor prints the documented table: the
+/// run's figures (env, steps of the budget, version, updates, steps/s, episodes, the last
+/// update's losses, rejections, the lag histogram), then a header row and one row per actor
+/// with its id, name, peer, envs, steps, rate, last seen, lag, accepted and dropped fragments
+/// and whether it is connected, agreeing with `--json`. `--watch --count 3` prints three
+/// frames with growing steps and exits 0; `--watch` alone prints frames until SIGTERM, and
+/// then exits 0 at once.
+#[test]
+fn status_prints_the_table_and_watch_prints_frames_until_stopped() {
+    use std::io::BufRead;
+    let dir = Scratch::new("status-table");
+    let config = dir.write("tiny.toml", stride_e2e::TINY_CONFIG);
+    let token = "table-secret";
+    let env = [("STRIDE_TOKEN", token), ("RUST_LOG", "warn")];
+    let mut learner = Process::start(
+        STRIDE,
+        &[
+            "learner",
+            "--listen",
+            "127.0.0.1:0",
+            "--config",
+            &config,
+            "--fragment-steps",
+            "32",
+        ],
+        &env,
+    );
+    let url = format!(
+        "http://{}",
+        learner.wait_for_line("learner listening on ").trim()
+    );
+    let _actor = Process::start(
+        STRIDE,
+        &[
+            "actor",
+            "--learner",
+            &url,
+            "--envs",
+            "2",
+            "--name",
+            "tabled",
+        ],
+        &env,
+    );
+    let before = wait_until(&url, token, 60, "two updates", |s| {
+        cluster::field(s, "updates") >= 2 && connected_actors(s).len() == 1
+    });
+    let stride = |args: &[&str]| {
+        let out = std::process::Command::new(STRIDE)
+            .args(["status", "--learner", &url])
+            .args(args)
+            .env("STRIDE_TOKEN", token)
+            .output()
+            .expect("running stride status");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).expect("UTF-8")
+    };
+
+    let table = stride(&[]);
+    let after = status(&url, token);
+    assert_eq!(table_value(&table, "env"), "BipedalWalker-v3", "{table}");
+    let steps: Vec<&str> = table_value(&table, "env steps").split(" / ").collect();
+    let steps_now: u64 = steps[0].parse().expect("steps");
+    assert_eq!(steps[1], "1000000000", "{table}");
+    let (lo, hi) = (
+        cluster::field(&before, "env_steps"),
+        cluster::field(&after, "env_steps"),
+    );
+    assert!(
+        lo <= steps_now && steps_now <= hi,
+        "{lo} <= {steps_now} <= {hi}: {table}"
+    );
+    let version: u64 = table_value(&table, "policy version")
+        .parse()
+        .expect("version");
+    let updates: u64 = table_value(&table, "updates").parse().expect("updates");
+    assert!(version >= 2 && updates >= 2, "{table}");
+    table_value(&table, "steps/s")
+        .parse::<f64>()
+        .expect("steps/s");
+    assert!(table_value(&table, "uptime").ends_with(" s"), "{table}");
+    assert!(
+        table_value(&table, "episodes (last 100)").contains("return mean"),
+        "{table}"
+    );
+    assert!(
+        table_value(&table, "last update").starts_with("policy "),
+        "{table}"
+    );
+    assert!(
+        table_value(&table, "rejected").starts_with("shape 0 "),
+        "{table}"
+    );
+    assert!(
+        table_value(&table, "policy lag").contains("dropped"),
+        "{table}"
+    );
+
+    let lines: Vec<&str> = table.lines().collect();
+    let header_at = lines
+        .iter()
+        .position(|l| l.split_whitespace().next() == Some("id"))
+        .unwrap_or_else(|| panic!("no actor header:\n{table}"));
+    assert_eq!(
+        lines[header_at].split_whitespace().collect::<Vec<_>>(),
+        [
+            "id",
+            "name",
+            "peer",
+            "envs",
+            "steps",
+            "steps/s",
+            "seen",
+            "lag",
+            "accepted",
+            "dropped",
+            "connected"
+        ],
+        "{table}"
+    );
+    let rows: Vec<Vec<&str>> = lines[header_at + 1..]
+        .iter()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| l.split_whitespace().collect())
+        .collect();
+    assert_eq!(rows.len(), 1, "one actor row:\n{table}");
+    let row = &rows[0];
+    let json = &after["actors"][0];
+    assert_eq!(row.len(), 11, "{table}");
+    assert_eq!(row[0], json["actor_id"].to_string(), "{table}");
+    assert_eq!(row[1], "tabled");
+    assert!(row[2].starts_with("127.0.0.1:"), "the peer: {table}");
+    assert_eq!(row[3], "2");
+    let actor_steps: u64 = row[4].parse().expect("steps");
+    assert_eq!(
+        actor_steps % 64,
+        0,
+        "whole fragments of 2 envs x 32 steps: {table}"
+    );
+    assert!(actor_steps <= cluster::field(json, "env_steps"), "{table}");
+    assert!(row[6].ends_with('s'), "seconds since seen: {table}");
+    assert_eq!(row[10], "yes", "{table}");
+
+    // Three frames, then a clean exit.
+    let frames = stride(&["--watch", "--interval", "100", "--count", "3"]);
+    let steps: Vec<u64> = frames
+        .lines()
+        .filter(|l| l.starts_with("env steps "))
+        .map(|l| {
+            table_value(l, "env steps")
+                .split(' ')
+                .next()
+                .expect("n")
+                .parse()
+                .expect("n")
+        })
+        .collect();
+    assert_eq!(steps.len(), 3, "three frames:\n{frames}");
+    assert!(steps.windows(2).all(|w| w[0] <= w[1]), "{steps:?}");
+    assert_eq!(frames.matches("connected\n").count(), 3, "{frames}");
+
+    // Until stopped: SIGTERM after two frames ends it promptly with status 0.
+    let mut watch = Process::start(
+        STRIDE,
+        &["status", "--learner", &url, "--watch", "--interval", "100"],
+        &env,
+    );
+    let out = watch.child.stdout.take().expect("piped");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+            if line.starts_with("env steps ") && tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    for frame in 0..2 {
+        rx.recv_timeout(std::time::Duration::from_secs(10))
+            .unwrap_or_else(|e| panic!("frame {frame} of --watch: {e}"));
+    }
+    watch.signal("TERM");
+    let st = watch
+        .wait_timeout(std::time::Duration::from_secs(5))
+        .expect("--watch stops on SIGTERM");
+    assert!(st.success(), "--watch exit status {st}");
+    learner.signal("TERM");
+    assert!(
+        learner
+            .wait_timeout(std::time::Duration::from_secs(15))
+            .is_some_and(|s| s.success())
+    );
+}
