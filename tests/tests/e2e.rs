@@ -981,3 +981,55 @@ fn status_prints_the_table_and_watch_prints_frames_until_stopped() {
             .is_some_and(|s| s.success())
     );
 }
+
+/// `stride train` whose actors all fail (here each asks for more env copies than a learner
+/// accepts, so the learner refuses its registration and the actor exits with an error)
+/// stops with a non-zero status and says so, instead of waiting forever for steps.
+#[test]
+fn stride_train_fails_when_every_actor_exits() {
+    let dir = Scratch::new("actors-fail");
+    let config = dir.write("tiny.toml", stride_e2e::TINY_CONFIG);
+    let run = dir.path().join("run");
+    let log = |name: &str| std::fs::File::create(dir.path().join(name)).expect("log file");
+    let started = std::time::Instant::now();
+    let mut child = std::process::Command::new(STRIDE)
+        .args([
+            "train",
+            "--config",
+            &config,
+            "--actors",
+            "2",
+            "--envs-per-actor",
+            "5000",
+            "--eval-episodes",
+            "0",
+            "--run-dir",
+            run.to_str().expect("utf-8"),
+        ])
+        .stdout(log("stdout"))
+        .stderr(log("stderr"))
+        .spawn()
+        .expect("starting stride train");
+    let deadline = std::time::Duration::from_secs(60);
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("waiting") {
+            break status;
+        }
+        if started.elapsed() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("stride train still running after {deadline:?} with every actor gone");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    let stderr = std::fs::read_to_string(dir.path().join("stderr")).expect("stderr");
+    assert!(!status.success(), "exit status {status}: {stderr}");
+    assert!(
+        stderr.contains("every actor process exited") && stderr.contains("see their errors above"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("num_envs"),
+        "the actors' own errors are shown: {stderr}"
+    );
+}
