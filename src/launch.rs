@@ -61,6 +61,17 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
     let envs = args
         .envs_per_actor
         .unwrap_or_else(|| train.num_envs.div_ceil(actors).max(1));
+    if let Some(steps) = args.run.fragment_steps
+        && !args.asynchronous
+        && steps as usize != train.num_steps
+    {
+        bail!(
+            "--fragment-steps {steps} applies only with --asynchronous: synchronous rounds step \
+             whole rollouts of the config's num_steps ({}) per env and policy version; drop \
+             --fragment-steps, change num_steps in the config, or add --asynchronous",
+            train.num_steps
+        );
+    }
     let mut run = args.run.clone();
     let out = match run.run_dir()? {
         Some(dir) => dir,
@@ -91,9 +102,9 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
     let token = random_token()?;
     let listen = "127.0.0.1:0".parse().context("loopback address")?;
     if !args.asynchronous {
-        // Synchronous rounds: one fragment of a whole rollout per env and version.
+        // Synchronous rounds: one fragment of a whole rollout per env and version (the
+        // fragment length reproducible mode defaults to).
         run.reproducible = true;
-        run.fragment_steps = u32::try_from(train.num_steps).context("num_steps is too large")?;
     }
     let config = run.learner_config(listen, token.clone())?;
     let listener = tokio::net::TcpListener::bind(listen)

@@ -7,7 +7,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use stride_common::config::TrainConfig;
 use stride_learner::runs::RunDir;
-use stride_learner::service::{LearnerConfig, TlsPaths};
+use stride_learner::service::{DEFAULT_FRAGMENT_STEPS, LearnerConfig, TlsPaths};
 use tokio_util::sync::CancellationToken;
 
 use crate::service_cli::TokenArgs;
@@ -52,9 +52,12 @@ pub struct RunArgs {
     /// after 5M steps).
     #[arg(long, default_value_t = 0)]
     pub max_policy_lag: u64,
-    /// Steps per env in one rollout fragment.
-    #[arg(long, default_value_t = 256, value_parser = clap::value_parser!(u32).range(1..))]
-    pub fragment_steps: u32,
+    /// Steps per env in one rollout fragment [default: 256, or the config's num_steps with
+    /// --reproducible]. `stride train` uses it only with --asynchronous: its synchronous
+    /// rounds step whole num_steps rollouts, and it refuses another value without
+    /// --asynchronous.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    pub fragment_steps: Option<u32>,
     /// Run directory for the config, metrics (updates.csv, episodes.csv, TensorBoard events)
     /// and checkpoints. If it already holds a checkpoint of this config, the run resumes
     /// from it (so a restarted learner never loses a run).
@@ -70,7 +73,7 @@ pub struct RunArgs {
     /// Synchronous, reproducible rounds: the learner hands each actor env slots (the config's
     /// num_envs in all), waits for every slot's fragment and trains on them in slot order,
     /// so the same config and seed give bit-identical weights however many actors run it.
-    /// Needs --fragment-steps equal to the config's num_steps.
+    /// Needs --fragment-steps equal to the config's num_steps (its default here).
     #[arg(long)]
     pub reproducible: bool,
 }
@@ -116,9 +119,18 @@ impl RunArgs {
         listen: SocketAddr,
         token: String,
     ) -> anyhow::Result<LearnerConfig> {
-        let mut config = LearnerConfig::new(listen, self.train_config()?, token);
+        let train = self.train_config()?;
+        let fragment_steps = match self.fragment_steps {
+            Some(steps) => steps,
+            // A reproducible round is one PPO batch: whole num_steps rollouts.
+            None if self.reproducible => {
+                u32::try_from(train.num_steps).context("num_steps is too large")?
+            }
+            None => DEFAULT_FRAGMENT_STEPS,
+        };
+        let mut config = LearnerConfig::new(listen, train, token);
         config.max_policy_lag = self.max_policy_lag;
-        config.fragment_steps = self.fragment_steps;
+        config.fragment_steps = fragment_steps;
         config.run_dir = self.run_dir()?;
         config.checkpoint_every = self.checkpoint_every;
         config.reproducible = self.reproducible;
@@ -162,4 +174,41 @@ pub async fn run(args: &LearnerArgs, shutdown: CancellationToken) -> anyhow::Res
     let addr = listener.local_addr().context("reading the bound address")?;
     println!("learner listening on {addr}");
     stride_learner::service::serve(listener, config, shutdown).await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    /// The learner's options alone, as `stride learner` parses them.
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        learner: LearnerArgs,
+    }
+
+    fn learner_config(args: &[&str]) -> LearnerConfig {
+        let cli = Cli::try_parse_from(std::iter::once("learner").chain(args.iter().copied()))
+            .expect("arguments parse");
+        cli.learner
+            .run
+            .learner_config(cli.learner.listen, "t".into())
+            .expect("a valid config")
+    }
+
+    #[test]
+    fn fragment_steps_default_to_256_or_to_num_steps_when_reproducible() {
+        assert_eq!(learner_config(&[]).fragment_steps, DEFAULT_FRAGMENT_STEPS);
+        assert_eq!(DEFAULT_FRAGMENT_STEPS, 256);
+        let reproducible = learner_config(&["--reproducible"]);
+        assert_eq!(
+            reproducible.fragment_steps as usize, reproducible.train.num_steps,
+            "a reproducible round is one batch of whole rollouts"
+        );
+        assert_eq!(
+            learner_config(&["--fragment-steps", "32"]).fragment_steps,
+            32
+        );
+    }
 }

@@ -303,8 +303,6 @@ fn stride_train_runs_a_small_job_to_completion() {
             &config,
             "--actors",
             "2",
-            "--fragment-steps",
-            "32",
             "--eval-episodes",
             "2",
             "--run-dir",

@@ -19,6 +19,9 @@ pub const MAX_ENVS_PER_ACTOR: u32 = 4096;
 /// Size of each actor's seed range: `2^32` episode seeds.
 pub const SEED_RANGE: u64 = 1 << 32;
 
+/// Steps per env in one rollout fragment unless configured otherwise.
+pub const DEFAULT_FRAGMENT_STEPS: u32 = 256;
+
 /// Paths of the PEM certificate chain and private key the learner serves TLS with.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct TlsPaths {
@@ -95,7 +98,7 @@ impl LearnerConfig {
             token: token.into(),
             tls: None,
             max_policy_lag: 1,
-            fragment_steps: 256,
+            fragment_steps: DEFAULT_FRAGMENT_STEPS,
             max_message_bytes: 64 << 20,
             status_window: Duration::from_secs(10),
             weights_chunk_bytes: 1 << 20,

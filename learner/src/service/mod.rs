@@ -51,7 +51,7 @@ mod rpc;
 mod state;
 mod worker;
 
-pub use config::{EnvSpec, LearnerConfig, TlsPaths};
+pub use config::{DEFAULT_FRAGMENT_STEPS, EnvSpec, LearnerConfig, TlsPaths};
 pub use reject::Rejection;
 
 use auth::TokenCheck;
