@@ -125,6 +125,18 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
         train.total_timesteps,
         out.display()
     );
+    // The learner's figures before any actor runs: this session's work is what the status
+    // adds to them (a resumed run's status counts the whole run).
+    let (mut client, at_start) = match first_status(&url, &token, &mut learner).await {
+        Ok(first) => first,
+        Err(e) => {
+            learner_stop.cancel();
+            if !learner.is_finished() {
+                let _ = learner.await;
+            }
+            return Err(e);
+        }
+    };
 
     let exe = std::env::current_exe().context("locating the stride binary")?;
     let mut children = Vec::with_capacity(actors);
@@ -147,7 +159,7 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
     }
 
     let started = Instant::now();
-    let outcome = follow(&url, &token, &mut learner, &mut children, &shutdown).await;
+    let outcome = follow(&mut client, &mut learner, &mut children, &shutdown).await;
     let last_status = match status_cmd::connect(&url, &token, None).await {
         Ok(mut client) => client
             .get_status(pb::StatusRequest {})
@@ -167,7 +179,10 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
     }
     outcome?;
     if let Some(status) = &last_status {
-        println!("{}", time_split(status, &summaries, wall, actors));
+        println!(
+            "{}",
+            time_split(&at_start, status, &summaries, wall, actors)
+        );
     }
 
     println!("run directory: {}", out.display());
@@ -201,28 +216,42 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
     Ok(())
 }
 
+/// Connects to the learner this process started and returns the client and the learner's
+/// status. A learner that failed at start-up (a bad run directory, say) closes its port: its
+/// own error is the one reported then.
+async fn first_status(
+    url: &str,
+    token: &str,
+    learner: &mut tokio::task::JoinHandle<anyhow::Result<()>>,
+) -> anyhow::Result<(status_cmd::Client, pb::TrainingStatus)> {
+    let first = async {
+        let mut client = status_cmd::connect(url, token, None).await?;
+        let status = client
+            .get_status(pb::StatusRequest {})
+            .await
+            .context("GetStatus failed")?
+            .into_inner();
+        anyhow::Ok((client, status))
+    }
+    .await;
+    let Err(e) = first else {
+        return first;
+    };
+    match tokio::time::timeout(Duration::from_secs(2), &mut *learner).await {
+        Ok(Ok(Err(learner_error))) => Err(learner_error.context("the learner failed")),
+        Ok(Err(panic)) => bail!("the learner task panicked: {panic}"),
+        Ok(Ok(Ok(()))) | Err(_) => Err(e),
+    }
+}
+
 /// Prints a progress line every two seconds until the run finishes, the learner stops, or
 /// `shutdown` is cancelled.
 async fn follow(
-    url: &str,
-    token: &str,
+    client: &mut status_cmd::Client,
     learner: &mut tokio::task::JoinHandle<anyhow::Result<()>>,
     children: &mut [Child],
     shutdown: &CancellationToken,
 ) -> anyhow::Result<()> {
-    let mut client = match status_cmd::connect(url, token, None).await {
-        Ok(client) => client,
-        // The learner failing at start-up (a bad run directory, say) closes its port: its
-        // own error is the one to report.
-        Err(e) if learner.is_finished() => {
-            return match learner.await {
-                Ok(Ok(())) => Err(e),
-                Ok(Err(learner_error)) => Err(learner_error.context("the learner failed")),
-                Err(panic) => bail!("the learner task panicked: {panic}"),
-            };
-        }
-        Err(e) => return Err(e),
-    };
     let started = Instant::now();
     let mut ticker = tokio::time::interval(Duration::from_secs(2));
     loop {
@@ -343,11 +372,15 @@ impl ActorSummary {
     }
 }
 
-/// Where the time went: end-to-end throughput, and the actors' env and inference time and the
-/// learner's update time as shares of the wall time (actor figures are summed over actors,
-/// so with N actors they can add up to N × 100 %).
+/// Where this session's time went: the env steps it trained (what the learner's count grew
+/// by since `start`, its status before the actors started; a resumed run's status counts the
+/// whole run) per second of this session's wall time, and the actors' env and inference time
+/// and the learner's update time in this session as shares of that wall time (actor figures
+/// are summed over actors, so with N actors they can add up to N × 100 %). A resumed run's
+/// totals follow on a line of their own.
 fn time_split(
-    status: &pb::TrainingStatus,
+    start: &pb::TrainingStatus,
+    end: &pb::TrainingStatus,
     actors: &[ActorSummary],
     wall: Duration,
     n: usize,
@@ -356,19 +389,26 @@ fn time_split(
     let env: f64 = actors.iter().map(|a| a.env_seconds).sum();
     let inference: f64 = actors.iter().map(|a| a.inference_seconds).sum();
     let stepped: u64 = actors.iter().map(|a| a.env_steps).sum();
+    let trained = end.env_steps.saturating_sub(start.env_steps);
+    let updates = (end.update_seconds_total - start.update_seconds_total).max(0.0);
     let pct = |x: f64| 100.0 * x / wall_s;
-    format!(
-        "time split: {} env steps trained in {wall_s:.1} s = {:.0} steps/s with {n} actors ({} of {n} reported); \
+    let mut split = format!(
+        "time split: {trained} env steps trained in {wall_s:.1} s = {:.0} steps/s with {n} actors ({} of {n} reported); \
          actors stepped {stepped} (incl. discarded); env {env:.1} s ({:.0}%), inference {inference:.1} s ({:.0}%), \
-         learner updates {:.1} s ({:.0}%); the rest is transport, batching and waiting",
-        status.env_steps,
-        status.env_steps as f64 / wall_s,
+         learner updates {updates:.1} s ({:.0}%); the rest is transport, batching and waiting",
+        trained as f64 / wall_s,
         actors.len(),
         pct(env),
         pct(inference),
-        status.update_seconds_total,
-        pct(status.update_seconds_total)
-    )
+        pct(updates)
+    );
+    if start.env_steps > 0 || start.updates > 0 {
+        split.push_str(&format!(
+            "\nrun totals: {} env steps in {} updates, learner updates {:.1} s (this session resumed at {} env steps)",
+            end.env_steps, end.updates, end.update_seconds_total, start.env_steps
+        ));
+    }
+    split
 }
 
 /// 32 random hex digits from the operating system, for the run's private token.
@@ -400,5 +440,52 @@ mod tests {
             None
         );
         assert_eq!(ActorSummary::parse("actor summary: env_steps=x"), None);
+    }
+
+    #[test]
+    fn the_time_split_counts_this_sessions_work_and_the_run_totals_apart() {
+        let status = |env_steps, updates, update_seconds_total| pb::TrainingStatus {
+            env_steps,
+            updates,
+            update_seconds_total,
+            ..pb::TrainingStatus::default()
+        };
+        let actor = ActorSummary {
+            env_steps: 600,
+            env_seconds: 4.0,
+            inference_seconds: 1.0,
+        };
+        let wall = Duration::from_secs(10);
+        // A resumed run: 1000 steps and 50 s of updates before this session.
+        let resumed = time_split(
+            &status(1000, 10, 50.0),
+            &status(1500, 12, 52.5),
+            &[actor],
+            wall,
+            1,
+        );
+        let lines: Vec<&str> = resumed.lines().collect();
+        assert_eq!(lines.len(), 2, "{resumed}");
+        assert!(
+            lines[0].starts_with(
+                "time split: 500 env steps trained in 10.0 s = 50 steps/s with 1 actors (1 of 1 reported); \
+                 actors stepped 600 (incl. discarded); env 4.0 s (40%), inference 1.0 s (10%), \
+                 learner updates 2.5 s (25%);"
+            ),
+            "{resumed}"
+        );
+        assert_eq!(
+            lines[1],
+            "run totals: 1500 env steps in 12 updates, learner updates 52.5 s \
+             (this session resumed at 1000 env steps)"
+        );
+        // A fresh run: the session is the run, and no totals line.
+        let fresh = time_split(&status(0, 0, 0.0), &status(500, 2, 2.5), &[actor], wall, 1);
+        assert!(
+            fresh.starts_with("time split: 500 env steps trained in 10.0 s = 50 steps/s"),
+            "{fresh}"
+        );
+        assert!(fresh.contains("learner updates 2.5 s (25%)"), "{fresh}");
+        assert_eq!(fresh.lines().count(), 1, "{fresh}");
     }
 }

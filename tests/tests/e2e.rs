@@ -1031,3 +1031,94 @@ fn stride_train_fails_when_every_actor_exits() {
         "the actors' own errors are shown: {stderr}"
     );
 }
+
+/// The figures of `stride train`'s time-split line: this session's env steps, wall seconds,
+/// steps per second and learner update seconds, and the run-totals line's env steps, if any.
+#[derive(Debug)]
+struct TimeSplit {
+    steps: u64,
+    seconds: f64,
+    rate: f64,
+    updates_seconds: f64,
+    run_total_steps: Option<u64>,
+}
+
+fn time_split(stdout: &str) -> TimeSplit {
+    let line = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("time split: "))
+        .unwrap_or_else(|| panic!("no time split: {stdout}"));
+    let word_after = |text: &str, marker: &str| -> String {
+        let at = text
+            .find(marker)
+            .unwrap_or_else(|| panic!("{marker:?} in {text}"));
+        let rest = &text[at + marker.len()..];
+        rest.split_whitespace().next().unwrap_or("").to_owned()
+    };
+    let number = |text: &str, marker: &str| -> f64 {
+        word_after(text, marker)
+            .parse()
+            .unwrap_or_else(|e| panic!("{marker:?} in {text}: {e}"))
+    };
+    let steps: u64 = line
+        .split(' ')
+        .next()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("steps in {line}"));
+    assert!(line.contains(" env steps trained in "), "{line}");
+    TimeSplit {
+        steps,
+        seconds: number(line, " trained in "),
+        rate: number(line, " s = "),
+        updates_seconds: number(line, "learner updates "),
+        run_total_steps: stdout
+            .lines()
+            .find_map(|l| l.strip_prefix("run totals: "))
+            .map(|l| {
+                l.split(' ')
+                    .next()
+                    .and_then(|n| n.parse().ok())
+                    .expect("total steps")
+            }),
+    }
+}
+
+/// After `stride train --resume`, the time-split line reports this session alone: the env
+/// steps trained since the resume, per second of this session's wall time, and the update
+/// seconds of this session (which fit in its wall time); the run's totals come on their own
+/// line. A fresh run prints no totals line.
+#[test]
+fn the_time_split_after_a_resume_counts_this_session() {
+    let dir = Scratch::new("time-split");
+    let config = dir.write("split.toml", stride_e2e::TINY_CONFIG);
+    let run = dir.path().join("run");
+    let path = run.to_str().expect("utf-8");
+    let train = |steps: &str, how: &[&str]| {
+        let mut args = vec!["train", "--actors", "1", "--eval-episodes", "0"];
+        args.extend(["--total-steps", steps]);
+        args.extend_from_slice(how);
+        let out = run_stride(STRIDE, &args);
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    // 4 envs x 64 steps per update: 512 steps, then 1024 more.
+    let first = time_split(&train("512", &["--config", &config, "--run-dir", path]));
+    assert_eq!(
+        (first.steps, first.run_total_steps),
+        (512, None),
+        "{first:?}"
+    );
+    let second = time_split(&train("1536", &["--resume", path]));
+    assert_eq!(second.steps, 1024, "this session's steps: {second:?}");
+    assert_eq!(second.run_total_steps, Some(1536), "{second:?}");
+    // The line rounds the seconds to 0.1 and the rate to 1.
+    let (fast, slow) = (second.seconds - 0.05, second.seconds + 0.05);
+    let steps = second.steps as f64;
+    assert!(
+        steps / slow - 1.0 <= second.rate && second.rate <= steps / fast.max(1e-3) + 1.0,
+        "steps/s is this session's steps over its wall time: {second:?}"
+    );
+    assert!(
+        second.updates_seconds <= second.seconds + 0.1,
+        "this session's update seconds fit in its wall time: {second:?}"
+    );
+}
