@@ -1,5 +1,6 @@
 //! Whole-system tests: the real `stride` binary, in separate processes.
 
+use stride_common::policy::PolicyBundle;
 use stride_e2e::cluster::{self, TwoHosts, connected_actors};
 use stride_e2e::{Process, Scratch, run_stride};
 use stride_learner::runs::{Checkpoint, RunDir, load_policy};
@@ -367,14 +368,18 @@ fn stride_train_runs_a_small_job_to_completion() {
     assert!(started.elapsed() < std::time::Duration::from_secs(60));
 }
 
+/// The 6-slot config of [`reproducible_run`]: 6 envs x 32 steps per round, 4 rounds.
+fn six_slot_config() -> String {
+    stride_e2e::TINY_CONFIG
+        .replace("total_timesteps = 1_000_000_000", "total_timesteps = 768")
+        .replace("num_envs = 4", "num_envs = 6")
+        .replace("num_steps = 64", "num_steps = 32")
+}
+
 /// `stride train --reproducible` on 6 env slots for 4 rounds of 32 steps, with `actors`
 /// actor processes of `6 / actors` slots each; returns the final policy bundle's bytes.
 fn reproducible_run(dir: &Scratch, seed: u64, actors: usize) -> Vec<u8> {
-    let six = stride_e2e::TINY_CONFIG
-        .replace("total_timesteps = 1_000_000_000", "total_timesteps = 768")
-        .replace("num_envs = 4", "num_envs = 6")
-        .replace("num_steps = 64", "num_steps = 32");
-    let config = dir.write(&format!("six-{seed}-{actors}.toml"), &six);
+    let config = dir.write(&format!("six-{seed}-{actors}.toml"), &six_slot_config());
     let out = dir.path().join(format!("run-{seed}-{actors}"));
     let envs = (6 / actors).to_string();
     let (actors, seed) = (actors.to_string(), seed.to_string());
@@ -404,6 +409,23 @@ fn reproducible_run(dir: &Scratch, seed: u64, actors: usize) -> Vec<u8> {
     load_policy(&out).expect("a checkpoint written").to_bytes()
 }
 
+/// The weights the learner starts the [`six_slot_config`] run of `seed` from (version 0).
+fn initial_weights(seed: u64) -> Vec<f32> {
+    use stride_common::env::{ACT_DIM, OBS_DIM};
+    let mut cfg =
+        stride_common::config::TrainConfig::from_toml_str(&six_slot_config()).expect("config");
+    cfg.seed = seed;
+    let start = stride_learner::service::batcher::BatchAssembler::new(&cfg, OBS_DIM, ACT_DIM, 0)
+        .expect("assembler");
+    start.bundle().policy.params().to_vec()
+}
+
+/// The element-wise difference `after - before`.
+fn delta(after: &[f32], before: &[f32]) -> Vec<f32> {
+    assert_eq!(after.len(), before.len());
+    after.iter().zip(before).map(|(a, b)| a - b).collect()
+}
+
 #[test]
 fn reproducible_runs_give_identical_weights_with_one_two_or_three_actors() {
     let dir = Scratch::new("reproducible");
@@ -421,8 +443,44 @@ fn reproducible_runs_give_identical_weights_with_one_two_or_three_actors() {
     assert!(!one.is_empty());
     assert!(one == two, "1 and 2 actors trained different weights");
     assert!(one == three, "1 and 3 actors trained different weights");
-    assert!(one != other, "another seed must give other weights");
     assert!(started.elapsed() < std::time::Duration::from_secs(60));
+
+    // The identical results come from training: each run moved most weights from where
+    // the learner started it (version 0 of that seed).
+    let bundle = |bytes: &[u8]| PolicyBundle::from_bytes(bytes).expect("bundle");
+    let (seven, eight) = (bundle(&one), bundle(&other));
+    assert_eq!((seven.version, eight.version), (4, 4), "four rounds each");
+    let (init7, init8) = (initial_weights(7), initial_weights(8));
+    assert_ne!(init7, init8, "another seed starts from other weights");
+    let (moved7, moved8) = (
+        delta(seven.policy.params(), &init7),
+        delta(eight.policy.params(), &init8),
+    );
+    for (seed, moved) in [(7, &moved7), (8, &moved8)] {
+        let changed = moved.iter().filter(|d| **d != 0.0).count();
+        assert!(
+            changed > moved.len() / 2,
+            "seed {seed}: training changed only {changed} of {} weights",
+            moved.len()
+        );
+    }
+    // After training the seeds still differ: in the weights, in what the updates did to
+    // them, and in the observation statistics gathered from their episodes.
+    assert_ne!(seven.policy.params(), eight.policy.params());
+    assert_ne!(moved7, moved8, "the seeds' updates differ");
+    let obs_mean = |b: &PolicyBundle| {
+        b.obs_norm
+            .as_ref()
+            .expect("obs normalisation")
+            .stats()
+            .mean()
+            .to_vec()
+    };
+    assert_ne!(
+        obs_mean(&seven),
+        obs_mean(&eight),
+        "the seeds saw other episodes"
+    );
 }
 
 /// `stride train` for `steps` env steps on the tiny config in `run`, resuming it if asked.
