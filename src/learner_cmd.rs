@@ -7,7 +7,9 @@ use anyhow::{Context, bail};
 use clap::Args;
 use stride_common::config::TrainConfig;
 use stride_learner::runs::RunDir;
-use stride_learner::service::{DEFAULT_FRAGMENT_STEPS, LearnerConfig, TlsPaths};
+use stride_learner::service::{
+    DEFAULT_FRAGMENT_STEPS, DEFAULT_MAX_POLICY_LAG, LearnerConfig, TlsPaths,
+};
 use tokio_util::sync::CancellationToken;
 
 use crate::service_cli::TokenArgs;
@@ -50,7 +52,7 @@ pub struct RunArgs {
     /// on-policy (work the actors do during an update is discarded); 1 keeps that work but
     /// learned much more slowly in our BipedalWalker runs (final return 128 instead of 290
     /// after 5M steps).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = DEFAULT_MAX_POLICY_LAG)]
     pub max_policy_lag: u64,
     /// Steps per env in one rollout fragment [default: 256, or the config's num_steps with
     /// --reproducible]. `stride train` uses it only with --asynchronous: its synchronous
@@ -210,5 +212,14 @@ mod tests {
             learner_config(&["--fragment-steps", "32"]).fragment_steps,
             32
         );
+    }
+
+    #[test]
+    fn the_command_line_and_the_library_default_to_the_same_policy_lag() {
+        let cli = learner_config(&[]);
+        let library = LearnerConfig::new(cli.listen, cli.train.clone(), "t");
+        assert_eq!(cli.max_policy_lag, library.max_policy_lag);
+        assert_eq!(cli.max_policy_lag, 0, "on-policy by default");
+        assert_eq!(learner_config(&["--max-policy-lag", "2"]).max_policy_lag, 2);
     }
 }

@@ -22,6 +22,11 @@ pub const SEED_RANGE: u64 = 1 << 32;
 /// Steps per env in one rollout fragment unless configured otherwise.
 pub const DEFAULT_FRAGMENT_STEPS: u32 = 256;
 
+/// The policy lag limit unless configured otherwise: 0 keeps PPO on-policy (a fragment acted
+/// by any older version is dropped). A lag of 1 keeps the work actors do during an update,
+/// but learned much more slowly in BipedalWalker runs.
+pub const DEFAULT_MAX_POLICY_LAG: u64 = 0;
+
 /// Paths of the PEM certificate chain and private key the learner serves TLS with.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct TlsPaths {
@@ -84,7 +89,7 @@ pub struct LearnerConfig {
 }
 
 impl LearnerConfig {
-    /// A configuration with the defaults: policy lag 1, 256-step fragments, 64 MiB messages,
+    /// A configuration with the defaults: policy lag 0, 256-step fragments, 64 MiB messages,
     /// a 10 s status window, 1 MiB weight chunks, keepalive every 10 s with a 20 s timeout,
     /// and a per-actor limit of 1M env steps per second with bursts of 64 fragments. An
     /// actor steps its envs on one thread, about 40k steps per second on a core of the
@@ -97,7 +102,7 @@ impl LearnerConfig {
             train,
             token: token.into(),
             tls: None,
-            max_policy_lag: 1,
+            max_policy_lag: DEFAULT_MAX_POLICY_LAG,
             fragment_steps: DEFAULT_FRAGMENT_STEPS,
             max_message_bytes: 64 << 20,
             status_window: Duration::from_secs(10),

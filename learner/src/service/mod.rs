@@ -51,7 +51,9 @@ mod rpc;
 mod state;
 mod worker;
 
-pub use config::{DEFAULT_FRAGMENT_STEPS, EnvSpec, LearnerConfig, TlsPaths};
+pub use config::{
+    DEFAULT_FRAGMENT_STEPS, DEFAULT_MAX_POLICY_LAG, EnvSpec, LearnerConfig, TlsPaths,
+};
 pub use reject::Rejection;
 
 use auth::TokenCheck;
