@@ -1,5 +1,6 @@
 //! Whole-system tests: the real `stride` binary, in separate processes.
 
+use stride_common::policy::PolicyBundle;
 use stride_e2e::cluster::{self, TwoHosts, connected_actors};
 use stride_e2e::{Process, Scratch, run_stride};
 use stride_learner::runs::{Checkpoint, RunDir, load_policy};
@@ -303,8 +304,6 @@ fn stride_train_runs_a_small_job_to_completion() {
             &config,
             "--actors",
             "2",
-            "--fragment-steps",
-            "32",
             "--eval-episodes",
             "2",
             "--run-dir",
@@ -369,14 +368,18 @@ fn stride_train_runs_a_small_job_to_completion() {
     assert!(started.elapsed() < std::time::Duration::from_secs(60));
 }
 
+/// The 6-slot config of [`reproducible_run`]: 6 envs x 32 steps per round, 4 rounds.
+fn six_slot_config() -> String {
+    stride_e2e::TINY_CONFIG
+        .replace("total_timesteps = 1_000_000_000", "total_timesteps = 768")
+        .replace("num_envs = 4", "num_envs = 6")
+        .replace("num_steps = 64", "num_steps = 32")
+}
+
 /// `stride train --reproducible` on 6 env slots for 4 rounds of 32 steps, with `actors`
 /// actor processes of `6 / actors` slots each; returns the final policy bundle's bytes.
 fn reproducible_run(dir: &Scratch, seed: u64, actors: usize) -> Vec<u8> {
-    let six = stride_e2e::TINY_CONFIG
-        .replace("total_timesteps = 1_000_000_000", "total_timesteps = 768")
-        .replace("num_envs = 4", "num_envs = 6")
-        .replace("num_steps = 64", "num_steps = 32");
-    let config = dir.write(&format!("six-{seed}-{actors}.toml"), &six);
+    let config = dir.write(&format!("six-{seed}-{actors}.toml"), &six_slot_config());
     let out = dir.path().join(format!("run-{seed}-{actors}"));
     let envs = (6 / actors).to_string();
     let (actors, seed) = (actors.to_string(), seed.to_string());
@@ -406,6 +409,23 @@ fn reproducible_run(dir: &Scratch, seed: u64, actors: usize) -> Vec<u8> {
     load_policy(&out).expect("a checkpoint written").to_bytes()
 }
 
+/// The weights the learner starts the [`six_slot_config`] run of `seed` from (version 0).
+fn initial_weights(seed: u64) -> Vec<f32> {
+    use stride_common::env::{ACT_DIM, OBS_DIM};
+    let mut cfg =
+        stride_common::config::TrainConfig::from_toml_str(&six_slot_config()).expect("config");
+    cfg.seed = seed;
+    let start = stride_learner::service::batcher::BatchAssembler::new(&cfg, OBS_DIM, ACT_DIM, 0)
+        .expect("assembler");
+    start.bundle().policy.params().to_vec()
+}
+
+/// The element-wise difference `after - before`.
+fn delta(after: &[f32], before: &[f32]) -> Vec<f32> {
+    assert_eq!(after.len(), before.len());
+    after.iter().zip(before).map(|(a, b)| a - b).collect()
+}
+
 #[test]
 fn reproducible_runs_give_identical_weights_with_one_two_or_three_actors() {
     let dir = Scratch::new("reproducible");
@@ -423,8 +443,44 @@ fn reproducible_runs_give_identical_weights_with_one_two_or_three_actors() {
     assert!(!one.is_empty());
     assert!(one == two, "1 and 2 actors trained different weights");
     assert!(one == three, "1 and 3 actors trained different weights");
-    assert!(one != other, "another seed must give other weights");
     assert!(started.elapsed() < std::time::Duration::from_secs(60));
+
+    // The identical results come from training: each run moved most weights from where
+    // the learner started it (version 0 of that seed).
+    let bundle = |bytes: &[u8]| PolicyBundle::from_bytes(bytes).expect("bundle");
+    let (seven, eight) = (bundle(&one), bundle(&other));
+    assert_eq!((seven.version, eight.version), (4, 4), "four rounds each");
+    let (init7, init8) = (initial_weights(7), initial_weights(8));
+    assert_ne!(init7, init8, "another seed starts from other weights");
+    let (moved7, moved8) = (
+        delta(seven.policy.params(), &init7),
+        delta(eight.policy.params(), &init8),
+    );
+    for (seed, moved) in [(7, &moved7), (8, &moved8)] {
+        let changed = moved.iter().filter(|d| **d != 0.0).count();
+        assert!(
+            changed > moved.len() / 2,
+            "seed {seed}: training changed only {changed} of {} weights",
+            moved.len()
+        );
+    }
+    // After training the seeds still differ: in the weights, in what the updates did to
+    // them, and in the observation statistics gathered from their episodes.
+    assert_ne!(seven.policy.params(), eight.policy.params());
+    assert_ne!(moved7, moved8, "the seeds' updates differ");
+    let obs_mean = |b: &PolicyBundle| {
+        b.obs_norm
+            .as_ref()
+            .expect("obs normalisation")
+            .stats()
+            .mean()
+            .to_vec()
+    };
+    assert_ne!(
+        obs_mean(&seven),
+        obs_mean(&eight),
+        "the seeds saw other episodes"
+    );
 }
 
 /// `stride train` for `steps` env steps on the tiny config in `run`, resuming it if asked.
@@ -525,4 +581,602 @@ fn a_corrupt_last_checkpoint_resumes_from_the_previous_good_one() {
     let after = Checkpoint::read(&last).expect("a good last again");
     // Resumed at v4 (1024 steps), then two updates to 1536 steps.
     assert_eq!((after.version(), after.state.env_steps), (6, 1536));
+}
+
+/// The tags README.md documents for a run's TensorBoard file.
+const DOCUMENTED_TAGS: [&str; 8] = [
+    "charts/episodic_return",
+    "charts/SPS",
+    "losses/policy_loss",
+    "losses/value_loss",
+    "losses/entropy",
+    "losses/approx_kl",
+    "losses/clipfrac",
+    "system/actors",
+];
+
+/// A real `stride train` run writes one `events.out.tfevents.*` file into its run directory
+/// that an independent reader (TFRecord framing, CRCs, TensorFlow's Event and Summary
+/// messages) parses: the `brain.Event:2` version record, then one event per update at that
+/// update's env steps, each carrying the documented tags with finite values that match the
+/// update's row in updates.csv.
+#[test]
+fn a_training_run_writes_the_documented_tensorboard_scalars() {
+    use stride_e2e::tfrecord::{self, What};
+    let dir = Scratch::new("tensorboard");
+    let budget = stride_e2e::TINY_CONFIG
+        .replace("total_timesteps = 1_000_000_000", "total_timesteps = 1024");
+    let config = dir.write("tiny.toml", &budget);
+    let run = dir.path().join("run");
+    run_stride(
+        STRIDE,
+        &[
+            "train",
+            "--config",
+            &config,
+            "--actors",
+            "1",
+            "--eval-episodes",
+            "0",
+            "--run-dir",
+            run.to_str().expect("utf-8"),
+        ],
+    );
+    let files: Vec<_> = std::fs::read_dir(&run)
+        .expect("run directory")
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("events.out.tfevents."))
+        })
+        .collect();
+    assert_eq!(files.len(), 1, "one event file per session: {files:?}");
+    let events = tfrecord::parse(&std::fs::read(&files[0]).expect("read")).expect("parses");
+    assert_eq!(
+        events.first().and_then(|e| e.what.clone()),
+        Some(What::FileVersion("brain.Event:2".into())),
+        "{events:?}"
+    );
+    let scalars: Vec<_> = events[1..]
+        .iter()
+        .filter(|e| !e.scalars().is_empty())
+        .collect();
+    // 4 envs x 64 steps per update: 1024 steps are updates 1 to 4.
+    assert_eq!(
+        scalars.iter().map(|e| e.step).collect::<Vec<_>>(),
+        [256, 512, 768, 1024],
+        "one event per update at its env steps"
+    );
+    let updates = std::fs::read_to_string(run.join("updates.csv")).expect("updates.csv");
+    let header: Vec<&str> = updates.lines().next().expect("header").split(',').collect();
+    let rows: Vec<Vec<&str>> = updates
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    assert_eq!(rows.len(), scalars.len(), "{updates}");
+    for (event, row) in scalars.iter().zip(&rows) {
+        let values = event.scalars();
+        let value = |tag: &str| values.iter().find(|(t, _)| t == tag).map(|&(_, v)| v);
+        let csv = |name: &str| -> f32 {
+            let i = header.iter().position(|h| *h == name).expect(name);
+            row[i].parse().expect("a number")
+        };
+        // The return of the recent episodes is there once an episode has ended.
+        let returns = !row[header
+            .iter()
+            .position(|h| *h == "mean_return")
+            .expect("column")]
+        .is_empty();
+        for tag in DOCUMENTED_TAGS {
+            if tag == "charts/episodic_return" && !returns {
+                assert_eq!(value(tag), None, "step {}: no episode yet", event.step);
+                continue;
+            }
+            let v =
+                value(tag).unwrap_or_else(|| panic!("step {}: no {tag}: {values:?}", event.step));
+            assert!(v.is_finite(), "step {}: {tag} = {v}", event.step);
+        }
+        if returns {
+            // updates.csv keeps three decimals.
+            let v = value("charts/episodic_return").expect("checked above");
+            assert!((v - csv("mean_return")).abs() < 1e-3, "step {}", event.step);
+        }
+        for (tag, column) in [
+            ("losses/policy_loss", "policy_loss"),
+            ("losses/value_loss", "value_loss"),
+            ("losses/entropy", "entropy"),
+            ("losses/approx_kl", "approx_kl"),
+            ("losses/clipfrac", "clipfrac"),
+            ("system/policy_version", "version"),
+        ] {
+            assert_eq!(value(tag), Some(csv(column)), "step {}: {tag}", event.step);
+        }
+        assert_eq!(value("system/actors"), Some(1.0), "step {}", event.step);
+        assert!(value("charts/SPS").is_some_and(|v| v > 0.0), "{values:?}");
+    }
+    assert!(
+        scalars.last().is_some_and(|e| {
+            e.scalars()
+                .iter()
+                .any(|(t, _)| t == "charts/episodic_return")
+        }),
+        "episodes ended during the run, so the last update reports their return: {updates}"
+    );
+}
+
+/// A test CA and a learner certificate it signed for `localhost` and 127.0.0.1, as PEM:
+/// (CA certificate, learner certificate, learner key).
+fn test_certificates() -> (String, String, String) {
+    use rcgen::{
+        BasicConstraints, CertificateParams, CertifiedIssuer, DnType, ExtendedKeyUsagePurpose,
+        IsCa, KeyPair, KeyUsagePurpose,
+    };
+    let mut ca = CertificateParams::new(Vec::<String>::new()).expect("CA params");
+    ca.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    ca.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
+    ca.distinguished_name
+        .push(DnType::CommonName, "stride e2e test CA");
+    let ca = CertifiedIssuer::self_signed(ca, KeyPair::generate().expect("CA key")).expect("CA");
+    let mut leaf = CertificateParams::new(vec!["localhost".to_owned(), "127.0.0.1".to_owned()])
+        .expect("learner params");
+    leaf.distinguished_name
+        .push(DnType::CommonName, "stride learner");
+    leaf.extended_key_usages = vec![ExtendedKeyUsagePurpose::ServerAuth];
+    let key = KeyPair::generate().expect("learner key");
+    let cert = leaf.signed_by(&key, &ca).expect("learner certificate");
+    (ca.pem(), cert.pem(), key.serialize_pem())
+}
+
+/// `stride status --json` with `extra` flags (e.g. `--ca-cert`), or its stderr on failure.
+fn status_with(url: &str, token: &str, extra: &[&str]) -> Result<serde_json::Value, String> {
+    let out = std::process::Command::new(STRIDE)
+        .args(["status", "--learner", url, "--json"])
+        .args(extra)
+        .env("STRIDE_TOKEN", token)
+        .output()
+        .expect("running stride status");
+    if out.status.success() {
+        serde_json::from_slice(&out.stdout).map_err(|e| e.to_string())
+    } else {
+        Err(String::from_utf8_lossy(&out.stderr).into_owned())
+    }
+}
+
+/// TLS from the command line alone: a learner started with `--tls-cert` and `--tls-key`,
+/// actors given `--ca-cert` and an https:// URL by IP address or by name (the certificate is
+/// checked against the URL's host), and `stride status --ca-cert`, all separate processes on
+/// loopback; two actors train the learner over TLS. Plain text, and a CA that did not sign
+/// the learner's certificate, are refused.
+#[test]
+fn learner_actors_and_status_train_over_tls_from_the_command_line() {
+    let dir = Scratch::new("tls");
+    let (ca, cert, key) = test_certificates();
+    let (other_ca, _, _) = test_certificates();
+    let (ca, cert, key, other_ca) = (
+        dir.write("ca.pem", &ca),
+        dir.write("learner.pem", &cert),
+        dir.write("learner.key", &key),
+        dir.write("other-ca.pem", &other_ca),
+    );
+    let config = dir.write("tiny.toml", stride_e2e::TINY_CONFIG);
+    let token = "tls-secret";
+    let env = [("STRIDE_TOKEN", token), ("RUST_LOG", "warn")];
+    let mut learner = Process::start(
+        STRIDE,
+        &[
+            "learner",
+            "--listen",
+            "127.0.0.1:0",
+            "--config",
+            &config,
+            "--fragment-steps",
+            "32",
+            "--tls-cert",
+            &cert,
+            "--tls-key",
+            &key,
+        ],
+        &env,
+    );
+    let addr = learner
+        .wait_for_line("learner listening on ")
+        .trim()
+        .to_owned();
+    let port = addr.rsplit(':').next().expect("a port").to_owned();
+    let by_ip = format!("https://127.0.0.1:{port}");
+    let by_name = format!("https://localhost:{port}");
+    let actor = |url: &str, name: &str| {
+        Process::start(
+            STRIDE,
+            &[
+                "actor",
+                "--learner",
+                url,
+                "--envs",
+                "2",
+                "--name",
+                name,
+                "--ca-cert",
+                &ca,
+            ],
+            &env,
+        )
+    };
+    let _a = actor(&by_ip, "by-ip");
+    let _b = actor(&by_name, "by-name");
+    let s = cluster::wait_for(
+        60,
+        "two actors training over TLS",
+        || status_with(&by_ip, token, &["--ca-cert", &ca]).ok(),
+        |s| cluster::field(s, "updates") >= 3 && connected_actors(s).len() == 2,
+    );
+    assert!(cluster::field(&s, "env_steps") >= 3 * 256, "{s}");
+    // The name in the certificate serves `stride status` too.
+    status_with(&by_name, token, &["--ca-cert", &ca]).expect("status by name over TLS");
+
+    let plain = status_with(&format!("http://127.0.0.1:{port}"), token, &[]);
+    assert!(plain.is_err(), "plain text answered: {plain:?}");
+    let stranger = status_with(&by_ip, token, &["--ca-cert", &other_ca]);
+    assert!(
+        stranger.is_err(),
+        "another CA's client trusted the learner: {stranger:?}"
+    );
+
+    learner.signal("TERM");
+    let st = learner
+        .wait_timeout(std::time::Duration::from_secs(15))
+        .expect("learner stops on SIGTERM");
+    assert!(st.success(), "learner exit status {st}");
+}
+
+/// The value column of the table's `key` line (keys are padded to 22 characters).
+fn table_value<'a>(table: &'a str, key: &str) -> &'a str {
+    table
+        .lines()
+        .find(|l| l.len() > 22 && l[..22].trim_end() == key)
+        .map(|l| l[22..].trim())
+        .unwrap_or_else(|| panic!("no {key:?} line in:\n{table}"))
+}
+
+/// `stride status` against a real learner with one actor prints the documented table: the
+/// run's figures (env, steps of the budget, version, updates, steps/s, episodes, the last
+/// update's losses, rejections, the lag histogram), then a header row and one row per actor
+/// with its id, name, peer, envs, steps, rate, last seen, lag, accepted and dropped fragments
+/// and whether it is connected, agreeing with `--json`. `--watch --count 3` prints three
+/// frames with growing steps and exits 0; `--watch` alone prints frames until SIGTERM, and
+/// then exits 0 at once.
+#[test]
+fn status_prints_the_table_and_watch_prints_frames_until_stopped() {
+    use std::io::BufRead;
+    let dir = Scratch::new("status-table");
+    let config = dir.write("tiny.toml", stride_e2e::TINY_CONFIG);
+    let token = "table-secret";
+    let env = [("STRIDE_TOKEN", token), ("RUST_LOG", "warn")];
+    let mut learner = Process::start(
+        STRIDE,
+        &[
+            "learner",
+            "--listen",
+            "127.0.0.1:0",
+            "--config",
+            &config,
+            "--fragment-steps",
+            "32",
+        ],
+        &env,
+    );
+    let url = format!(
+        "http://{}",
+        learner.wait_for_line("learner listening on ").trim()
+    );
+    let _actor = Process::start(
+        STRIDE,
+        &[
+            "actor",
+            "--learner",
+            &url,
+            "--envs",
+            "2",
+            "--name",
+            "tabled",
+        ],
+        &env,
+    );
+    let before = wait_until(&url, token, 60, "two updates", |s| {
+        cluster::field(s, "updates") >= 2 && connected_actors(s).len() == 1
+    });
+    let stride = |args: &[&str]| {
+        let out = std::process::Command::new(STRIDE)
+            .args(["status", "--learner", &url])
+            .args(args)
+            .env("STRIDE_TOKEN", token)
+            .output()
+            .expect("running stride status");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).expect("UTF-8")
+    };
+
+    let table = stride(&[]);
+    let after = status(&url, token);
+    assert_eq!(table_value(&table, "env"), "BipedalWalker-v3", "{table}");
+    let steps: Vec<&str> = table_value(&table, "env steps").split(" / ").collect();
+    let steps_now: u64 = steps[0].parse().expect("steps");
+    assert_eq!(steps[1], "1000000000", "{table}");
+    let (lo, hi) = (
+        cluster::field(&before, "env_steps"),
+        cluster::field(&after, "env_steps"),
+    );
+    assert!(
+        lo <= steps_now && steps_now <= hi,
+        "{lo} <= {steps_now} <= {hi}: {table}"
+    );
+    let version: u64 = table_value(&table, "policy version")
+        .parse()
+        .expect("version");
+    let updates: u64 = table_value(&table, "updates").parse().expect("updates");
+    assert!(version >= 2 && updates >= 2, "{table}");
+    table_value(&table, "steps/s")
+        .parse::<f64>()
+        .expect("steps/s");
+    assert!(table_value(&table, "uptime").ends_with(" s"), "{table}");
+    assert!(
+        table_value(&table, "episodes (last 100)").contains("return mean"),
+        "{table}"
+    );
+    assert!(
+        table_value(&table, "last update").starts_with("policy "),
+        "{table}"
+    );
+    assert!(
+        table_value(&table, "rejected").starts_with("shape 0 "),
+        "{table}"
+    );
+    assert!(
+        table_value(&table, "policy lag").contains("dropped"),
+        "{table}"
+    );
+
+    let lines: Vec<&str> = table.lines().collect();
+    let header_at = lines
+        .iter()
+        .position(|l| l.split_whitespace().next() == Some("id"))
+        .unwrap_or_else(|| panic!("no actor header:\n{table}"));
+    assert_eq!(
+        lines[header_at].split_whitespace().collect::<Vec<_>>(),
+        [
+            "id",
+            "name",
+            "peer",
+            "envs",
+            "steps",
+            "steps/s",
+            "seen",
+            "lag",
+            "accepted",
+            "dropped",
+            "connected"
+        ],
+        "{table}"
+    );
+    let rows: Vec<Vec<&str>> = lines[header_at + 1..]
+        .iter()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| l.split_whitespace().collect())
+        .collect();
+    assert_eq!(rows.len(), 1, "one actor row:\n{table}");
+    let row = &rows[0];
+    let json = &after["actors"][0];
+    assert_eq!(row.len(), 11, "{table}");
+    assert_eq!(row[0], json["actor_id"].to_string(), "{table}");
+    assert_eq!(row[1], "tabled");
+    assert!(row[2].starts_with("127.0.0.1:"), "the peer: {table}");
+    assert_eq!(row[3], "2");
+    let actor_steps: u64 = row[4].parse().expect("steps");
+    assert_eq!(
+        actor_steps % 64,
+        0,
+        "whole fragments of 2 envs x 32 steps: {table}"
+    );
+    assert!(actor_steps <= cluster::field(json, "env_steps"), "{table}");
+    assert!(row[6].ends_with('s'), "seconds since seen: {table}");
+    assert_eq!(row[10], "yes", "{table}");
+
+    // Three frames, then a clean exit.
+    let frames = stride(&["--watch", "--interval", "100", "--count", "3"]);
+    let steps: Vec<u64> = frames
+        .lines()
+        .filter(|l| l.starts_with("env steps "))
+        .map(|l| {
+            table_value(l, "env steps")
+                .split(' ')
+                .next()
+                .expect("n")
+                .parse()
+                .expect("n")
+        })
+        .collect();
+    assert_eq!(steps.len(), 3, "three frames:\n{frames}");
+    assert!(steps.windows(2).all(|w| w[0] <= w[1]), "{steps:?}");
+    assert_eq!(frames.matches("connected\n").count(), 3, "{frames}");
+
+    // Until stopped: SIGTERM after two frames ends it promptly with status 0.
+    let mut watch = Process::start(
+        STRIDE,
+        &["status", "--learner", &url, "--watch", "--interval", "100"],
+        &env,
+    );
+    let out = watch.child.stdout.take().expect("piped");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+            if line.starts_with("env steps ") && tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    for frame in 0..2 {
+        rx.recv_timeout(std::time::Duration::from_secs(10))
+            .unwrap_or_else(|e| panic!("frame {frame} of --watch: {e}"));
+    }
+    watch.signal("TERM");
+    let st = watch
+        .wait_timeout(std::time::Duration::from_secs(5))
+        .expect("--watch stops on SIGTERM");
+    assert!(st.success(), "--watch exit status {st}");
+    learner.signal("TERM");
+    assert!(
+        learner
+            .wait_timeout(std::time::Duration::from_secs(15))
+            .is_some_and(|s| s.success())
+    );
+}
+
+/// `stride train` whose actors all fail (here each asks for more env copies than a learner
+/// accepts, so the learner refuses its registration and the actor exits with an error)
+/// stops with a non-zero status and says so, instead of waiting forever for steps.
+#[test]
+fn stride_train_fails_when_every_actor_exits() {
+    let dir = Scratch::new("actors-fail");
+    let config = dir.write("tiny.toml", stride_e2e::TINY_CONFIG);
+    let run = dir.path().join("run");
+    let log = |name: &str| std::fs::File::create(dir.path().join(name)).expect("log file");
+    let started = std::time::Instant::now();
+    let mut child = std::process::Command::new(STRIDE)
+        .args([
+            "train",
+            "--config",
+            &config,
+            "--actors",
+            "2",
+            "--envs-per-actor",
+            "5000",
+            "--eval-episodes",
+            "0",
+            "--run-dir",
+            run.to_str().expect("utf-8"),
+        ])
+        .stdout(log("stdout"))
+        .stderr(log("stderr"))
+        .spawn()
+        .expect("starting stride train");
+    let deadline = std::time::Duration::from_secs(60);
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("waiting") {
+            break status;
+        }
+        if started.elapsed() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("stride train still running after {deadline:?} with every actor gone");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    let stderr = std::fs::read_to_string(dir.path().join("stderr")).expect("stderr");
+    assert!(!status.success(), "exit status {status}: {stderr}");
+    assert!(
+        stderr.contains("every actor process exited") && stderr.contains("see their errors above"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("num_envs"),
+        "the actors' own errors are shown: {stderr}"
+    );
+}
+
+/// The figures of `stride train`'s time-split line: this session's env steps, wall seconds,
+/// steps per second and learner update seconds, and the run-totals line's env steps, if any.
+#[derive(Debug)]
+struct TimeSplit {
+    steps: u64,
+    seconds: f64,
+    rate: f64,
+    updates_seconds: f64,
+    run_total_steps: Option<u64>,
+}
+
+fn time_split(stdout: &str) -> TimeSplit {
+    let line = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("time split: "))
+        .unwrap_or_else(|| panic!("no time split: {stdout}"));
+    let word_after = |text: &str, marker: &str| -> String {
+        let at = text
+            .find(marker)
+            .unwrap_or_else(|| panic!("{marker:?} in {text}"));
+        let rest = &text[at + marker.len()..];
+        rest.split_whitespace().next().unwrap_or("").to_owned()
+    };
+    let number = |text: &str, marker: &str| -> f64 {
+        word_after(text, marker)
+            .parse()
+            .unwrap_or_else(|e| panic!("{marker:?} in {text}: {e}"))
+    };
+    let steps: u64 = line
+        .split(' ')
+        .next()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("steps in {line}"));
+    assert!(line.contains(" env steps trained in "), "{line}");
+    TimeSplit {
+        steps,
+        seconds: number(line, " trained in "),
+        rate: number(line, " s = "),
+        updates_seconds: number(line, "learner updates "),
+        run_total_steps: stdout
+            .lines()
+            .find_map(|l| l.strip_prefix("run totals: "))
+            .map(|l| {
+                l.split(' ')
+                    .next()
+                    .and_then(|n| n.parse().ok())
+                    .expect("total steps")
+            }),
+    }
+}
+
+/// After `stride train --resume`, the time-split line reports this session alone: the env
+/// steps trained since the resume, per second of this session's wall time, and the update
+/// seconds of this session (which fit in its wall time); the run's totals come on their own
+/// line. A fresh run prints no totals line.
+#[test]
+fn the_time_split_after_a_resume_counts_this_session() {
+    let dir = Scratch::new("time-split");
+    let config = dir.write("split.toml", stride_e2e::TINY_CONFIG);
+    let run = dir.path().join("run");
+    let path = run.to_str().expect("utf-8");
+    let train = |steps: &str, how: &[&str]| {
+        let mut args = vec!["train", "--actors", "1", "--eval-episodes", "0"];
+        args.extend(["--total-steps", steps]);
+        args.extend_from_slice(how);
+        let out = run_stride(STRIDE, &args);
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    // 4 envs x 64 steps per update: 512 steps, then 1024 more.
+    let first = time_split(&train("512", &["--config", &config, "--run-dir", path]));
+    assert_eq!(
+        (first.steps, first.run_total_steps),
+        (512, None),
+        "{first:?}"
+    );
+    let second = time_split(&train("1536", &["--resume", path]));
+    assert_eq!(second.steps, 1024, "this session's steps: {second:?}");
+    assert_eq!(second.run_total_steps, Some(1536), "{second:?}");
+    // The line rounds the seconds to 0.1 and the rate to 1.
+    let (fast, slow) = (second.seconds - 0.05, second.seconds + 0.05);
+    let steps = second.steps as f64;
+    assert!(
+        steps / slow - 1.0 <= second.rate && second.rate <= steps / fast.max(1e-3) + 1.0,
+        "steps/s is this session's steps over its wall time: {second:?}"
+    );
+    assert!(
+        second.updates_seconds <= second.seconds + 0.1,
+        "this session's update seconds fit in its wall time: {second:?}"
+    );
 }
