@@ -7,6 +7,8 @@
 
 use proptest::prelude::*;
 use prost::Message;
+use stride_common::env::Outcome;
+use stride_common::rollout::{EpisodeSummary, FinalObservation, Fragment};
 use stride_proto::convert::{fragment_from_pb, fragment_to_pb};
 use stride_proto::pb;
 
@@ -76,6 +78,99 @@ fn valid_encoding() -> Vec<u8> {
     let bytes = m.encode_to_vec();
     assert_eq!(learner_path(&bytes), Some(m), "the base message is valid");
     bytes
+}
+
+/// Finite floats, the extremes of the type included.
+fn finite() -> impl Strategy<Value = f32> {
+    prop_oneof![
+        8 => -10.0f32..10.0,
+        1 => Just(-0.0f32),
+        1 => Just(f32::MAX),
+        1 => Just(f32::MIN_POSITIVE),
+    ]
+}
+
+fn finite_floats(len: usize) -> impl Strategy<Value = Vec<f32>> {
+    prop::collection::vec(finite(), len)
+}
+
+/// Valid fragments of the learner's env dimensions: 1 to 3 envs by 1 to 4 steps, every array
+/// of its declared length, truncations (each truncated-only step with its final observation,
+/// in any order) and terminations, episode summaries and optional slots.
+fn valid_fragment() -> impl Strategy<Value = Fragment> {
+    (1usize..4, 1usize..5)
+        .prop_flat_map(|(envs, steps)| {
+            let n = envs * steps;
+            let arrays = (
+                finite_floats(n * OBS_DIM),
+                finite_floats(n * ACT_DIM),
+                finite_floats(n),
+                finite_floats(n),
+                finite_floats(envs * OBS_DIM),
+            );
+            let ends =
+                prop::collection::vec((prop::bool::weighted(0.2), prop::bool::weighted(0.3)), n);
+            let finals = prop::collection::vec(finite_floats(OBS_DIM), n);
+            let episode = (
+                0..envs,
+                any::<u64>(),
+                -1e6f64..1e6,
+                any::<u32>(),
+                0usize..3,
+                finite(),
+            )
+                .prop_map(
+                    |(env, seed, episode_return, length, outcome, final_x)| EpisodeSummary {
+                        env,
+                        seed,
+                        episode_return,
+                        length,
+                        outcome: [Outcome::Fell, Outcome::Finished, Outcome::TimeLimit][outcome],
+                        final_x,
+                    },
+                );
+            let extras = (
+                prop::collection::vec(episode, 0..3),
+                prop_oneof![Just(Vec::new()), prop::collection::vec(any::<u32>(), envs)],
+                any::<(u64, u64, u64)>(),
+            );
+            (Just((envs, steps)), arrays, ends, finals, extras)
+        })
+        .prop_flat_map(|((envs, steps), a, ends, candidates, extras)| {
+            let (episodes, slots, (actor_id, sequence, policy_version)) = extras;
+            let (terminated, truncated): (Vec<bool>, Vec<bool>) = ends.into_iter().unzip();
+            let finals: Vec<FinalObservation> = candidates
+                .into_iter()
+                .enumerate()
+                .filter(|&(k, _)| truncated[k] && !terminated[k])
+                .map(|(k, observation)| FinalObservation {
+                    step: k / envs,
+                    env: k % envs,
+                    observation,
+                })
+                .collect();
+            let f = Fragment {
+                actor_id,
+                sequence,
+                policy_version,
+                num_envs: envs,
+                num_steps: steps,
+                observations: a.0,
+                actions: a.1,
+                log_probs: a.2,
+                rewards: a.3,
+                terminated,
+                truncated,
+                final_observations: Vec::new(),
+                bootstrap_observations: a.4,
+                episodes,
+                slots,
+            };
+            (Just(f), Just(finals).prop_shuffle()).prop_map(|(mut f, finals)| {
+                f.final_observations = finals;
+                f
+            })
+        })
 }
 
 /// One way of damaging an encoding.
@@ -158,6 +253,17 @@ fn protobuf_like() -> impl Strategy<Value = Vec<u8>> {
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(256))]
 
+    /// Every valid fragment, encoded as an actor sends it, passes the whole learner path
+    /// (decode, conversion, validation) and comes out as the fragment that was sent.
+    #[test]
+    fn valid_fragments_are_accepted_unchanged(f in valid_fragment()) {
+        let m = fragment_to_pb(&f);
+        let bytes = m.encode_to_vec();
+        prop_assert_eq!(learner_path(&bytes), Some(m.clone()), "refused {:?}", f);
+        let decoded = pb::RolloutFragment::decode(bytes.as_slice()).expect("decodes");
+        prop_assert_eq!(fragment_from_pb(decoded).expect("converts"), f);
+    }
+
     /// Arbitrary bytes decoded as any message a client sends never panic.
     #[test]
     fn arbitrary_bytes_never_panic(bytes in prop::collection::vec(any::<u8>(), 0..2048)) {
@@ -185,6 +291,15 @@ proptest! {
         learner_path(&bytes);
         other_requests(&bytes);
     }
+}
+
+/// The hand-built valid fragment (a truncation with its final observation, a termination
+/// with its episode summary) passes the learner path unchanged.
+#[test]
+fn the_valid_encoding_is_accepted() {
+    let bytes = valid_encoding();
+    let m = pb::RolloutFragment::decode(bytes.as_slice()).expect("decodes");
+    assert_eq!(learner_path(&bytes), Some(m), "accepted as sent");
 }
 
 /// A length prefix far beyond the bytes that follow is a decode error, not an allocation of
