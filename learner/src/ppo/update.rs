@@ -355,7 +355,7 @@ mod tests {
             second.policy_loss,
             first.policy_loss
         );
-        assert!(first.approx_kl >= 0.0 && first.grad_norm > 0.0 && first.clipfrac >= 0.0);
+        assert!(first.grad_norm > 0.0);
         // Advantages reward a large first action component relative to the mean, so the
         // policy's probability of the rollout's well-rewarded actions rises.
         let mut cache = PolicyCache::default();
@@ -369,6 +369,124 @@ mod tests {
             .map(|((n, o), a)| (n - o) * a)
             .sum();
         assert!(gain > 0.0, "advantage-weighted log-prob change {gain}");
+    }
+
+    /// Log-density of one action row under `N(mean, diag(exp(log_std)²))`, written out in
+    /// f64 independently of the policy code.
+    fn ref_log_prob(mean: &[f32], log_std: &[f32], action: &[f32]) -> f64 {
+        let half_ln_tau = 0.5 * (2.0 * std::f64::consts::PI).ln();
+        mean.iter()
+            .zip(log_std)
+            .zip(action)
+            .map(|((&m, &ls), &a)| {
+                let (m, ls, a) = (f64::from(m), f64::from(ls), f64::from(a));
+                let z = (a - m) / ls.exp();
+                -0.5 * z * z - ls - half_ln_tau
+            })
+            .sum()
+    }
+
+    /// What `policy` (before its gradient step) makes of the rollout `b`, recomputed in f64:
+    /// the documented estimator `mean((r − 1) − ln r)` with `r = π(a|s) / π_old(a|s)`, the
+    /// share of samples with `|r − 1| > clip`, and how many samples lie so close to the clip
+    /// boundary (within 1e-4) that f32 rounding may put them on either side.
+    fn ref_kl_and_clipfrac(policy: &ActorCritic, b: &Batch, clip: f64) -> (f64, f64, usize) {
+        let ad = b.act_dim;
+        let mut cache = PolicyCache::default();
+        policy.forward(&b.obs, &mut cache).expect("shapes");
+        let (mut kl, mut clipped, mut borderline) = (0.0, 0usize, 0usize);
+        for i in 0..b.len() {
+            let rows = i * ad..(i + 1) * ad;
+            let logp = ref_log_prob(
+                &cache.means()[rows.clone()],
+                policy.log_std(),
+                &b.actions[rows],
+            );
+            let r = (logp - f64::from(b.log_probs[i])).exp();
+            kl += (r - 1.0) - r.ln();
+            let off = (r - 1.0).abs() - clip;
+            clipped += usize::from(off > 0.0);
+            borderline += usize::from(off.abs() < 1e-4);
+        }
+        let n = b.len() as f64;
+        (kl / n, clipped as f64 / n, borderline)
+    }
+
+    /// The reported `approx_kl` and `clipfrac` are the documented estimator and the clip
+    /// share of the policy being updated against the rollout's log-probs, recomputed here in
+    /// f64: zero for the rollout policy itself, the recomputed values for a policy several
+    /// epochs of updates away from it, and their batch means when the update spans several
+    /// epochs of minibatches (with a learning rate too small to move the policy).
+    #[test]
+    fn approx_kl_and_clipfrac_match_an_independent_computation() {
+        let net = ActorCritic::new(PolicySpec::new(6, 2, vec![16, 16]), 3).expect("spec");
+        let b = batch(&net, 256, 11);
+        let clip = 0.2;
+        let check = |s: &UpdateStats, policy: &ActorCritic| {
+            let (kl, clipfrac, borderline) = ref_kl_and_clipfrac(policy, &b, clip);
+            assert!(
+                (f64::from(s.approx_kl) - kl).abs() <= 1e-3 * kl + 1e-6,
+                "approx_kl {} against {kl}",
+                s.approx_kl
+            );
+            let n = b.len() as f64;
+            assert!(
+                (f64::from(s.clipfrac) - clipfrac).abs() * n <= borderline as f64 + 1e-3,
+                "clipfrac {} against {clipfrac} ({borderline} borderline)",
+                s.clipfrac
+            );
+            (kl, clipfrac)
+        };
+        let one_step = PpoConfig {
+            n_epochs: 1,
+            minibatch_size: 256,
+            clip_range: clip as f32,
+            ..cfg()
+        };
+        // The rollout policy itself: every ratio is 1 (up to f32 rounding of the log-probs).
+        let mut l = PpoLearner::new(net.clone(), one_step.clone(), 1).expect("config");
+        let s = l.update(&b, 1.0).expect("update");
+        let (kl, clipfrac) = check(&s, &net);
+        assert!(
+            kl < 1e-10 && clipfrac == 0.0,
+            "kl {kl}, clipfrac {clipfrac}"
+        );
+        // A policy moved away from the rollout's by four epochs of large steps.
+        let mut trained = PpoLearner::new(
+            net.clone(),
+            PpoConfig {
+                learning_rate: 3e-3,
+                n_epochs: 4,
+                ..cfg()
+            },
+            2,
+        )
+        .expect("config");
+        trained.update(&b, 1.0).expect("update");
+        let moved = trained.policy().clone();
+        let mut l = PpoLearner::new(moved.clone(), one_step, 1).expect("config");
+        let s = l.update(&b, 1.0).expect("update");
+        let (kl, clipfrac) = check(&s, &moved);
+        assert!(
+            kl > 1e-3 && clipfrac > 0.05 && clipfrac < 0.95,
+            "kl {kl}, clipfrac {clipfrac}"
+        );
+        // Eight minibatches over two epochs average to the batch's values.
+        let mut l = PpoLearner::new(
+            moved.clone(),
+            PpoConfig {
+                learning_rate: 1e-12,
+                n_epochs: 2,
+                minibatch_size: 64,
+                clip_range: clip as f32,
+                ..cfg()
+            },
+            1,
+        )
+        .expect("config");
+        let s = l.update(&b, 1.0).expect("update");
+        assert_eq!(s.gradient_steps, 8);
+        check(&s, &moved);
     }
 
     #[test]
