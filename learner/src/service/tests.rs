@@ -737,6 +737,27 @@ async fn tls_serves_with_the_configured_certificate() {
         key: testdata("server.key"),
     });
     let server = start(config).await;
+    // A plain-text client with the right token gets nowhere: only the missing TLS stops it.
+    let plain = async {
+        let ch = Endpoint::from_shared(format!("http://{}", server.addr))
+            .expect("uri")
+            .connect_timeout(DEADLINE)
+            .connect()
+            .await?;
+        let bearer = format!("Bearer {TOKEN}").parse().expect("ascii");
+        let mut c = LearnerClient::with_interceptor(ch, Bearer(Some(bearer)));
+        c.get_info(pb::InfoRequest {}).await?;
+        Ok::<_, Box<dyn std::error::Error>>(())
+    };
+    let refused = timeout(DEADLINE, plain).await.expect("fails in time");
+    match refused {
+        Ok(()) => panic!("a plain-text client with the right token was served"),
+        Err(e) => assert!(
+            e.downcast_ref::<Status>()
+                .is_none_or(|s| s.code() != Code::Unauthenticated),
+            "refused for its credentials, not for the missing TLS: {e}"
+        ),
+    }
     let ca = std::fs::read(testdata("ca.pem")).expect("test CA");
     let tls = ClientTlsConfig::new()
         .ca_certificate(Certificate::from_pem(ca))
@@ -753,22 +774,6 @@ async fn tls_serves_with_the_configured_certificate() {
     let mut c = LearnerClient::with_interceptor(ch, Bearer(Some(bearer)));
     let info = c.get_info(pb::InfoRequest {}).await.expect("info over TLS");
     assert_eq!(info.into_inner().protocol_version, 1);
-    // A plain-text client gets nowhere.
-    let plain = async {
-        let ch = Endpoint::from_shared(format!("http://{}", server.addr))
-            .expect("uri")
-            .connect()
-            .await?;
-        let mut c = LearnerClient::new(ch);
-        c.get_info(pb::InfoRequest {}).await?;
-        Ok::<_, Box<dyn std::error::Error>>(())
-    };
-    assert!(
-        timeout(DEADLINE, plain)
-            .await
-            .expect("fails in time")
-            .is_err()
-    );
     server.stop().await;
 }
 
