@@ -4,6 +4,7 @@
 //! crashing learner process would.
 
 use std::net::SocketAddr;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -538,15 +539,35 @@ async fn unanswered_calls_hit_their_deadline_and_are_retried() {
     server.stop().await;
 }
 
+/// A listener that accepts every connection and drops it at once, counting them: a learner
+/// that is there but never answers.
+async fn dropping_listener() -> (SocketAddr, Arc<AtomicUsize>) {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        .await
+        .expect("bind");
+    let addr = listener.local_addr().expect("addr");
+    let accepted = Arc::new(AtomicUsize::new(0));
+    let count = Arc::clone(&accepted);
+    tokio::spawn(async move {
+        while let Ok((socket, _)) = listener.accept().await {
+            count.fetch_add(1, Ordering::SeqCst);
+            drop(socket);
+        }
+    });
+    (addr, accepted)
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_unreachable_learner_is_retried_until_shutdown_or_the_limit() {
-    // A port with nobody listening.
-    let addr = std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("free port");
+    // A learner that drops every connection: the actor connects again and again (each
+    // attempt is one new connection) until it is shut down.
+    let (addr, attempts) = dropping_listener().await;
     let shutdown = CancellationToken::new();
     let actor = tokio::spawn(run(config(addr), shutdown.clone()));
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    wait_until("three connection attempts", PATIENCE, || {
+        attempts.load(Ordering::SeqCst) >= 3
+    })
+    .await;
     shutdown.cancel();
     let exit = tokio::time::timeout(Duration::from_secs(5), actor)
         .await
@@ -555,6 +576,10 @@ async fn an_unreachable_learner_is_retried_until_shutdown_or_the_limit() {
         .expect("clean exit");
     assert_eq!(exit, Default::default());
 
+    // A port with nobody listening, and a limit on the time without progress.
+    let addr = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("free port");
     let config = ActorConfig {
         give_up_after: Some(Duration::from_millis(300)),
         ..config(addr)
