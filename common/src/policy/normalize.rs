@@ -25,16 +25,30 @@ impl RunningMeanStd {
         }
     }
 
-    /// Statistics with the given count, means and population variances.
+    /// Statistics with the given count, means and population variances. The sums of squared
+    /// deviations come back as `var · count`, which may differ from the original sums in the
+    /// last bit; [`from_sums`](Self::from_sums) restores them exactly.
     pub fn from_parts(count: f64, mean: Vec<f64>, var: Vec<f64>) -> Result<Self, Error> {
         check_len("running variance", mean.len(), var.len())?;
+        let m2 = var.iter().map(|v| v * count).collect();
+        Self::from_sums(count, mean, m2)
+    }
+
+    /// Statistics with the given count, means and sums of squared deviations from the mean
+    /// (as [`m2`](Self::m2) reports them): the exact state, bit for bit.
+    pub fn from_sums(count: f64, mean: Vec<f64>, m2: Vec<f64>) -> Result<Self, Error> {
+        check_len("running sums of squares", mean.len(), m2.len())?;
         if !(count >= 0.0 && count.is_finite()) {
             return Err(Error::BadBundle(format!(
                 "running statistics count {count} is not a finite non-negative number"
             )));
         }
-        let m2 = var.iter().map(|v| v * count).collect();
         Ok(Self { count, mean, m2 })
+    }
+
+    /// Per-dimension sums of squared deviations from the mean (`var · count`).
+    pub fn m2(&self) -> &[f64] {
+        &self.m2
     }
 
     /// Vector width.

@@ -10,7 +10,8 @@
 //! crc32c    u32      CRC-32C of the body
 //! body:
 //!   meta    u32 length, then JSON: optimiser counters, generator, env steps, reward-scaling
-//!           streams, the status books and the run's progress
+//!           streams, the exact normalisation statistics, the status books and the run's
+//!           progress
 //!   bundle  u64 length, then the policy bundle (stride_common::policy::bundle's format)
 //!   adam m  n_params × f32
 //!   adam v  n_params × f32
@@ -25,7 +26,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
-use stride_common::policy::{PolicyBundle, PolicyRng};
+use stride_common::policy::{ObsNormalizer, PolicyBundle, PolicyRng, RunningMeanStd};
 
 use crate::error::Error;
 use crate::ppo::OptimizerState;
@@ -68,8 +69,53 @@ struct Meta {
     updates: u64,
     env_steps: u64,
     return_streams: BTreeMap<u64, Vec<f64>>,
+    /// The bundle holds the normalisation statistics as variances, from which the sums of
+    /// squares come back only to within rounding; these make a resumed run continue bit for
+    /// bit. Checkpoints written without them resume from the bundle's.
+    #[serde(default)]
+    exact_stats: ExactStats,
     books: Books,
     progress: Progress,
+}
+
+/// The exact running statistics of observation normalisation and reward scaling.
+#[derive(Default, Serialize, Deserialize)]
+struct ExactStats {
+    obs: Option<Sums>,
+    returns: Option<Sums>,
+}
+
+/// A [`RunningMeanStd`]'s exact state.
+#[derive(Serialize, Deserialize)]
+struct Sums {
+    count: f64,
+    mean: Vec<f64>,
+    m2: Vec<f64>,
+}
+
+impl Sums {
+    fn of(s: &RunningMeanStd) -> Self {
+        Self {
+            count: s.count(),
+            mean: s.mean().to_vec(),
+            m2: s.m2().to_vec(),
+        }
+    }
+
+    /// The exact statistics, provided they are the ones `approx` (read from the bundle)
+    /// approximates: the same count and means, bit for bit.
+    fn restore(self, approx: &RunningMeanStd) -> Result<RunningMeanStd, String> {
+        let same_mean = self.mean.len() == approx.mean().len()
+            && self
+                .mean
+                .iter()
+                .zip(approx.mean())
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+        if self.count.to_bits() != approx.count().to_bits() || !same_mean {
+            return Err("the exact statistics are not those of the policy bundle".into());
+        }
+        RunningMeanStd::from_sums(self.count, self.mean, self.m2).map_err(|e| e.to_string())
+    }
 }
 
 impl Checkpoint {
@@ -87,6 +133,15 @@ impl Checkpoint {
             updates: opt.updates,
             env_steps: self.state.env_steps,
             return_streams: self.state.return_streams.clone(),
+            exact_stats: ExactStats {
+                obs: self
+                    .state
+                    .bundle
+                    .obs_norm
+                    .as_ref()
+                    .map(|n| Sums::of(n.stats())),
+                returns: self.state.bundle.return_stats.as_ref().map(Sums::of),
+            },
             books: self.books.clone(),
             progress: self.progress.clone(),
         };
@@ -157,8 +212,32 @@ impl Checkpoint {
             .map_err(|e| bad(format!("unreadable counters: {e}")))?;
         let bundle_len = u64::from_le_bytes(array(take(8, "bundle length")?));
         let bundle_len = usize::try_from(bundle_len).map_err(|_| bad("bundle too long".into()))?;
-        let bundle = PolicyBundle::from_bytes(take(bundle_len, "bundle")?)
+        let mut bundle = PolicyBundle::from_bytes(take(bundle_len, "bundle")?)
             .map_err(|e| bad(format!("policy bundle: {e}")))?;
+        let ExactStats { obs, returns } = meta.exact_stats;
+        match (bundle.obs_norm.as_mut(), obs) {
+            (Some(n), Some(exact)) => {
+                let rms = exact
+                    .restore(n.stats())
+                    .map_err(|e| bad(format!("observations: {e}")))?;
+                *n = ObsNormalizer::from_stats(rms, n.clip(), n.epsilon());
+            }
+            (None, Some(_)) => {
+                return Err(bad(
+                    "observation statistics without an observation normaliser".into(),
+                ));
+            }
+            (_, None) => {}
+        }
+        match (bundle.return_stats.as_mut(), returns) {
+            (Some(r), Some(exact)) => {
+                *r = exact.restore(r).map_err(|e| bad(format!("returns: {e}")))?;
+            }
+            (None, Some(_)) => {
+                return Err(bad("return statistics without reward scaling".into()));
+            }
+            (_, None) => {}
+        }
         let n = bundle.policy.num_params();
         let mut floats = |what: &str| -> Result<Vec<f32>, Error> {
             Ok(take(n * 4, what)?
