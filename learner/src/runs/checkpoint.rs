@@ -342,30 +342,81 @@ fn array<const N: usize>(s: &[u8]) -> [u8; N] {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use stride_common::config::TrainConfig;
+    use crate::service::batcher::BatchAssembler;
+    use crate::service::batcher::tests::{AD, OD, config, fragment};
 
-    /// A checkpoint of a fresh learner for the tiny test config, with some counters set.
+    /// The fragments' seeds start here: chosen so that after two updates both the
+    /// observation and the return statistics are among those the variance form of a policy
+    /// bundle does not hold exactly ([`lossy_as_variances`]; about one in ten values is).
+    const SEED_BASE: u64 = 106;
+
+    /// Feeds `asm` the fragments of the update to `version + 1` and runs it: one fragment of
+    /// 2 envs x 3 steps from each of three actors (18 samples, counts that are no powers of
+    /// two), whose episodes run on across fragments, so that the reward-scaling streams carry
+    /// state from one to the next. Returns the update's statistics.
+    pub(crate) fn feed(asm: &mut BatchAssembler, version: u64) -> crate::ppo::UpdateStats {
+        for actor in [1, 2, 3] {
+            let f = fragment(actor, version, 2, 3, SEED_BASE + 10 * version + actor);
+            let verdict = asm.add(&f).expect("valid");
+            assert!(
+                matches!(verdict, crate::service::batcher::Verdict::Accepted { .. }),
+                "{verdict:?}"
+            );
+        }
+        assert!(asm.ready());
+        asm.update().expect("update")
+    }
+
+    /// Whether `s` is lost in the variance form a policy bundle stores: `var · count` does not
+    /// give back its sums of squares exactly in some dimension.
+    pub(crate) fn lossy_as_variances(s: &RunningMeanStd) -> bool {
+        s.var().iter().zip(s.m2()).any(|(v, m)| v * s.count() != *m)
+    }
+
+    /// A checkpoint of a learner two updates into a tiny run with observation and reward
+    /// normalisation on (see [`feed`]): observation statistics, reward-scaling statistics
+    /// and the actors' return streams, Adam's moments and step count, and the generator are
+    /// all past their initial values.
     pub(crate) fn sample() -> Checkpoint {
-        let cfg = TrainConfig::from_toml_str(
-            "env_id = \"BipedalWalker-v3\"\nnum_envs = 2\nnum_steps = 8\ntotal_timesteps = 64\n\
-             [policy]\nhidden_sizes = [8]\n[ppo]\nminibatch_size = 8\nn_epochs = 1\n",
-        )
-        .expect("config");
-        let asm = crate::service::batcher::BatchAssembler::new(&cfg, 24, 4, 0).expect("asm");
-        let mut state = asm.state();
-        state.env_steps = 1234;
-        state.return_streams.insert(3, vec![0.5, -1.25]);
-        state.optimizer.adam_m[0] = 0.125;
+        let mut asm = BatchAssembler::new(&config(), OD, AD, 0).expect("asm");
+        for version in 0..2 {
+            feed(&mut asm, version);
+        }
+        let state = asm.state();
+        let fresh = BatchAssembler::new(&config(), OD, AD, 0)
+            .expect("asm")
+            .state();
+        let obs = state
+            .bundle
+            .obs_norm
+            .as_ref()
+            .expect("observation statistics");
+        assert_eq!(obs.stats().count(), 36.0);
+        assert!(obs.stats().mean().iter().all(|&m| m != 0.0));
+        let returns = state
+            .bundle
+            .return_stats
+            .as_ref()
+            .expect("return statistics");
+        assert!(returns.count() == 36.0 && returns.var()[0] > 0.0);
+        assert_eq!(
+            state.return_streams.keys().collect::<Vec<_>>(),
+            [&1, &2, &3]
+        );
+        assert!(state.return_streams[&1].iter().any(|&r| r != 0.0));
+        assert_eq!(state.optimizer.adam_steps, 6);
+        assert!(state.optimizer.adam_v.iter().any(|&v| v > 0.0));
+        assert_ne!(state.optimizer.rng, fresh.optimizer.rng);
         Checkpoint {
-            state,
             books: Books {
-                env_steps: 1234,
+                env_steps: state.env_steps,
                 updates: 2,
                 episodes_total: 7,
                 recent_episodes: vec![(-100.5, 60), (12.0, 1600)],
                 update_seconds_total: 1.5,
                 next_actor_id: 4,
             },
+            state,
             progress: Progress {
                 generation: 1,
                 wall_seconds: 12.5,
@@ -374,12 +425,34 @@ pub(crate) mod tests {
         }
     }
 
+    /// A checkpoint of real training state (normalisation statistics, reward-scaling streams,
+    /// Adam's moments, an advanced generator) decodes to exactly that state, and encodes
+    /// again to the same bytes; the running statistics too, although the policy bundle
+    /// holds them as variances that do not give back their sums of squares exactly.
     #[test]
     fn a_checkpoint_round_trips_exactly() {
         let c = sample();
+        let obs = c
+            .state
+            .bundle
+            .obs_norm
+            .as_ref()
+            .expect("normaliser")
+            .stats();
+        let returns = c
+            .state
+            .bundle
+            .return_stats
+            .as_ref()
+            .expect("reward scaling");
+        assert!(lossy_as_variances(obs) && lossy_as_variances(returns));
         let bytes = c.to_bytes().expect("encode");
         let back = Checkpoint::from_bytes(&bytes, Path::new("x")).expect("decode");
         assert_eq!(back, c);
+        assert!(
+            back.to_bytes().expect("encode") == bytes,
+            "re-encodes bit for bit"
+        );
         // Including the generator: both continue with the same draws.
         let (mut a, mut b) = (c.state.optimizer.rng, back.state.optimizer.rng);
         assert_eq!(rand::Rng::next_u64(&mut a), rand::Rng::next_u64(&mut b));
@@ -411,9 +484,12 @@ pub(crate) mod tests {
             load_policy(&dir.join("a.ckpt")).expect("ckpt"),
             c.state.bundle
         );
+        // A bare bundle holds the statistics as variances: it loads as what it encodes.
         assert_eq!(
-            load_policy(&dir.join("b.bundle")).expect("bundle"),
-            c.state.bundle
+            load_policy(&dir.join("b.bundle"))
+                .expect("bundle")
+                .to_bytes(),
+            c.state.bundle.to_bytes()
         );
         assert!(!dir.join("a.ckpt.tmp").exists());
         std::fs::write(dir.join("c.bin"), b"junk").expect("write");

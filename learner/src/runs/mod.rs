@@ -340,7 +340,10 @@ impl Recorder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use checkpoint::tests::sample;
+    use crate::service::batcher::BatchAssembler;
+    use crate::service::batcher::tests::{AD, OD, config as normalising_config};
+    use checkpoint::tests::{feed, lossy_as_variances, sample};
+    use stride_common::policy::{ObsNormalizer, RunningMeanStd};
 
     fn temp_run(name: &str) -> RunDir {
         let dir = std::env::temp_dir().join(format!("stride-run-{name}-{}", std::process::id()));
@@ -354,6 +357,110 @@ mod tests {
              [policy]\nhidden_sizes = [8]\n[ppo]\nminibatch_size = 8\nn_epochs = 1\n",
         )
         .expect("config")
+    }
+
+    /// Each part of a learner's state that a resumed run must continue from, as bits.
+    fn parts(s: &AssemblerState) -> Vec<(&'static str, Vec<u64>)> {
+        let f32s = |v: &[f32]| {
+            v.iter()
+                .map(|x| u64::from(x.to_bits()))
+                .collect::<Vec<u64>>()
+        };
+        let f64s = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<u64>>();
+        let rms = |r: Option<&RunningMeanStd>| {
+            r.map_or_else(Vec::new, |r| {
+                let mut bits = vec![r.count().to_bits()];
+                bits.extend(r.mean().iter().chain(r.m2()).map(|x| x.to_bits()));
+                bits
+            })
+        };
+        let mut rng = s.optimizer.rng.clone();
+        let opt = &s.optimizer;
+        vec![
+            ("version", vec![s.bundle.version]),
+            ("weights", f32s(s.bundle.policy.params())),
+            ("Adam first moments", f32s(&opt.adam_m)),
+            ("Adam second moments", f32s(&opt.adam_v)),
+            ("Adam steps and updates", vec![opt.adam_steps, opt.updates]),
+            (
+                "minibatch generator (its next draws)",
+                (0..4).map(|_| rand::Rng::next_u64(&mut rng)).collect(),
+            ),
+            (
+                "observation statistics",
+                rms(s.bundle.obs_norm.as_ref().map(ObsNormalizer::stats)),
+            ),
+            (
+                "reward-scaling statistics",
+                rms(s.bundle.return_stats.as_ref()),
+            ),
+            (
+                "reward-scaling streams",
+                s.return_streams
+                    .iter()
+                    .flat_map(|(&actor, r)| std::iter::once(actor).chain(f64s(r)))
+                    .collect(),
+            ),
+            ("env steps", vec![s.env_steps]),
+        ]
+    }
+
+    /// A run that stops after its second update and resumes from the checkpoint file the
+    /// recorder wrote (through [`RunDir::prepare`], as the learner does) continues bit for
+    /// bit like the run that never stopped, fed the same fragments: the same update
+    /// statistics, weights, Adam moments, observation statistics, reward scaling (statistics
+    /// and each actor's return streams) and minibatch generator after every further update.
+    /// The saved statistics are ones the policy bundle's variance form does not hold exactly.
+    #[test]
+    fn a_run_resumed_from_its_checkpoint_file_continues_bit_identically() {
+        let run = temp_run("continue");
+        let cfg = normalising_config();
+        let mut uninterrupted = BatchAssembler::new(&cfg, OD, AD, 0).expect("config");
+        assert!(run.prepare(&cfg).expect("fresh").is_none());
+        let mut recorder = Recorder::open(run.clone(), None, 1).expect("open");
+        for version in 0..2 {
+            let stats = feed(&mut uninterrupted, version);
+            let record = UpdateRecord {
+                state: uninterrupted.state(),
+                books: Books::default(),
+                stats,
+                sps: 0.0,
+                recent: None,
+                actors: 2,
+            };
+            recorder.update(record).expect("checkpoint written");
+        }
+        drop(recorder);
+        let saved = uninterrupted.state();
+        let obs = saved.bundle.obs_norm.as_ref().expect("normaliser").stats();
+        let returns = saved.bundle.return_stats.as_ref().expect("reward scaling");
+        assert!(lossy_as_variances(obs) && lossy_as_variances(returns));
+
+        let checkpoint = run.prepare(&cfg).expect("resume").expect("a checkpoint");
+        assert_eq!(checkpoint.version(), 2);
+        let mut resumed =
+            BatchAssembler::resume(&cfg, OD, AD, 0, checkpoint.state).expect("restore");
+        let same = |a: &BatchAssembler, b: &BatchAssembler, when: &str| {
+            for ((name, x), (_, y)) in parts(&a.state()).into_iter().zip(parts(&b.state())) {
+                assert!(x == y, "{name} differ {when}");
+            }
+        };
+        same(&uninterrupted, &resumed, "on resuming");
+        for version in 2..5 {
+            let (a, b) = (
+                feed(&mut uninterrupted, version),
+                feed(&mut resumed, version),
+            );
+            assert_eq!(a, b, "update {version}'s statistics");
+            same(
+                &uninterrupted,
+                &resumed,
+                &format!("after update {}", version + 1),
+            );
+        }
+        assert_eq!(uninterrupted.bundle(), resumed.bundle());
+        assert_eq!(uninterrupted.state(), resumed.state());
+        std::fs::remove_dir_all(run.root()).expect("cleanup");
     }
 
     #[test]
@@ -399,7 +506,10 @@ mod tests {
         let mut longer = cfg.clone();
         longer.total_timesteps *= 2;
         let resumed = run.prepare(&longer).expect("extend the run");
-        assert_eq!(resumed.map(|c| c.state.env_steps), Some(1234));
+        assert_eq!(
+            resumed.map(|c| c.state.env_steps),
+            Some(sample().state.env_steps)
+        );
         let mut other = cfg;
         other.seed += 1;
         let err = run.prepare(&other).expect_err("another config");

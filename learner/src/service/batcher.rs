@@ -404,17 +404,19 @@ impl BatchAssembler {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use stride_common::config::{NormalizeConfig, PolicyConfig, PpoConfig};
     use stride_common::policy::RewardScaler;
     use stride_common::policy::rng::{fill_standard_normal, rng_from_seed};
     use stride_common::rollout::FinalObservation;
 
-    const OD: usize = 3;
-    const AD: usize = 2;
+    pub(crate) const OD: usize = 3;
+    pub(crate) const AD: usize = 2;
 
-    fn config() -> TrainConfig {
+    /// A tiny config (2 envs x 8 steps per batch, one epoch) with observation and reward
+    /// normalisation on.
+    pub(crate) fn config() -> TrainConfig {
         TrainConfig {
             env_id: "BipedalWalker-v3".into(),
             seed: 5,
@@ -440,7 +442,13 @@ mod tests {
 
     /// A fragment of `envs × steps` random values; env 0 falls at step 1, env 1 hits the time
     /// limit at the last step.
-    fn fragment(actor: u64, version: u64, envs: usize, steps: usize, seed: u64) -> Fragment {
+    pub(crate) fn fragment(
+        actor: u64,
+        version: u64,
+        envs: usize,
+        steps: usize,
+        seed: u64,
+    ) -> Fragment {
         let n = envs * steps;
         let mut rng = rng_from_seed(seed, 1);
         let mut draw = |len: usize, offset: f32| {
