@@ -1,4 +1,4 @@
-//! Load and soak test of the learner service (issue 6): a real `stride learner` process on
+//! Load and soak test of the learner service: a real `stride learner` process on
 //! loopback, 32 synthetic actors streaming valid fragments at it for 60 s.
 
 use std::sync::atomic::Ordering;
@@ -20,31 +20,47 @@ const SOAK: Duration = Duration::from_secs(60);
 
 /// Time between GetStatus calls.
 const POLL_EVERY: Duration = Duration::from_millis(100);
-/// A GetStatus call that takes longer than this counts as a failed call: 2 s is four times
-/// the p99 bound and more than ten times the p90 bound below, so only a hung runtime, a lock
-/// held across long work, or a lost request reaches it.
+/// A GetStatus call that takes longer than this counts as a failed call: 2 s is ten times
+/// the p99 bound and forty times the p90 bound below, so only a hung runtime, a lock held
+/// across long work, or a lost request reaches it.
 const STATUS_DEADLINE: Duration = Duration::from_secs(2);
-/// Bound on the 90th percentile of GetStatus latency. Healthy runs on the shared 2-core
-/// development machine (load average 3-6 from other builds) measured p90 of 5-40 ms. PPO
-/// updates keep the update thread busy about half of the soak (0.15-0.3 s each), so a status
-/// path that waited on an update, or on the upload queue, would delay far more than a tenth
-/// of the calls by more than 150 ms and fail this.
-const STATUS_P90_BOUND: Duration = Duration::from_millis(150);
+/// Bound on the 90th percentile of GetStatus latency. Healthy runs of the dev build on the
+/// shared 2-core development machine (load average 4-6 from other work, one or two more
+/// cores' worth of busy loops in some) measured p90 of 3.8-9.0 ms, earlier ones up to 40 ms.
+/// PPO updates keep the update thread busy about half of the soak (0.1-0.3 s each), so a
+/// status path that waited on an update, or on the upload queue, would delay far more than
+/// a tenth of the calls by more than 50 ms and fail this, as would a tenfold slowdown of the
+/// usual 5-9 ms.
+const STATUS_P90_BOUND: Duration = Duration::from_millis(50);
 /// Bound on the 99th percentile of GetStatus latency. The learner competes with the 32
 /// synthetic actors, the poller and other processes for the same cores, so the slowest calls
-/// wait behind whatever holds them: healthy runs measured p99 of 35-92 ms (max 90-180 ms).
-/// 500 ms leaves five times that for a noisier CI machine and still fails a learner whose
-/// status stalls for a good part of a second every few seconds.
-const STATUS_P99_BOUND: Duration = Duration::from_millis(500);
+/// wait behind whatever holds them: the same runs measured p99 of 18-47 ms (max 36-118 ms),
+/// earlier ones up to 92 ms. 200 ms leaves twice the worst of those for a noisier CI machine
+/// and fails a learner whose status is ten times slower than that range, or stalls for a
+/// fifth of a second in one call of a hundred.
+const STATUS_P99_BOUND: Duration = Duration::from_millis(200);
 /// Bound on the learner's resident memory growth from the 20 s mark to the 60 s mark. By
 /// 20 s the learner has filled and trained on its PPO batch dozens of times and every
 /// buffer (the batch, the 64-fragment work queue, 32 connections' HTTP/2 windows and decode
-/// buffers) has reached its working size; healthy runs then grew 4-9 MiB (allocator
-/// arenas settling, in steps, then flat) from about 95-110 MiB. 32 MiB is over three
-/// times that, and is what keeping one fragment in 20 (or an unbounded buffer of them)
-/// adds within the 40 s at the measured rates (200-300 fragments of 62 KB per second).
+/// buffers) has reached its working size; healthy runs then grew 1-10 MiB (allocator
+/// arenas settling, in steps, then flat) from about 91-106 MiB. 24 MiB is over twice the
+/// most seen, and less than what keeping one fragment in 30 (or an unbounded buffer of
+/// them) adds within the 40 s at the measured rates (360-730 fragments of 62 KB per second).
 /// Leaks of a few bytes of bookkeeping per fragment are below what this can see.
-const RSS_GROWTH_BOUND_KIB: u64 = 32 * 1024;
+const RSS_GROWTH_BOUND_KIB: u64 = 24 * 1024;
+/// Fewest PPO updates (65,536 samples each) by the 60 s mark: the same runs did 163-337
+/// (177k-372k transitions per second), and the slowest figures quoted for this machine
+/// (107k transitions per second) come to about 98. A tenfold drop in throughput from any of
+/// them falls below 40.
+const MIN_UPDATES: u64 = 40;
+/// Fewest GetStatus calls answered in the 60 s, of the 600 the poll interval allows: the
+/// same runs made 593-599. A slow call delays the next, so status slowed many times over
+/// for a sixth of the soak, or a poller that stalls, falls below this.
+const MIN_STATUS_CALLS: usize = 500;
+/// Longest a SIGTERM may take to stop the learner with every connection open: measured
+/// 0.05 s (0.3 s quoted), so 2 s fails a shutdown ten times slower than the slowest of those,
+/// while leaving room for a PPO update in flight (0.1-0.3 s) on a loaded machine.
+const SHUTDOWN_BOUND: Duration = Duration::from_secs(2);
 
 /// The learner's training config: a tiny network, one epoch, and a 65,536-sample batch (128
 /// fragments), so an update is cheap (0.2-0.3 s in the dev profile) and comes about every
@@ -188,9 +204,11 @@ fn figures_at(polls: &[Poll], t: Duration) -> (u64, u64) {
 ///   streams end cleanly, no valid fragment is rejected, and every fragment sent is booked
 ///   as accepted or dropped as stale, none lost;
 /// - status stays responsive: no GetStatus call (one every 100 ms) fails or misses its 2 s
-///   deadline, the p90 latency is under 150 ms and the p99 under 500 ms;
-/// - resident memory stays flat: it grows by less than 32 MiB from the 20 s to the 60 s mark;
-/// - the learner is alive at the end and exits 0 within 10 s of SIGTERM while the 32
+///   deadline, at least 500 of the 600 calls are made, the p90 latency is under 50 ms and
+///   the p99 under 200 ms;
+/// - it keeps its throughput: at least 40 PPO updates (2.6M transitions) by the 60 s mark;
+/// - resident memory stays flat: it grows by less than 24 MiB from the 20 s to the 60 s mark;
+/// - the learner is alive at the end and exits 0 within 2 s of SIGTERM while the 32
 ///   connections and weights streams are still open.
 ///
 /// It prints the figures (`cargo test --test soak -- --nocapture`): transitions/s accepted,
@@ -458,7 +476,10 @@ fn the_learner_serves_32_actors_for_a_minute_with_responsive_status_and_flat_mem
             10 * k + 10
         );
     }
-    assert!(updates_60 >= 3, "only {updates_60} PPO updates in 60 s");
+    assert!(
+        updates_60 >= MIN_UPDATES,
+        "only {updates_60} PPO updates in 60 s (at least {MIN_UPDATES} expected)"
+    );
     assert!(
         versions.iter().all(|&v| v >= 1),
         "every actor follows the weights stream: newest versions seen {versions:?}"
@@ -486,7 +507,7 @@ fn the_learner_serves_32_actors_for_a_minute_with_responsive_status_and_flat_mem
         "GetStatus calls failed or missed their {STATUS_DEADLINE:?} deadline"
     );
     assert!(
-        polls.len() >= 300,
+        polls.len() >= MIN_STATUS_CALLS,
         "only {} GetStatus calls in {} s",
         polls.len(),
         SOAK.as_secs()
@@ -511,8 +532,13 @@ fn the_learner_serves_32_actors_for_a_minute_with_responsive_status_and_flat_mem
     let exit = learner
         .wait_timeout(Duration::from_secs(10))
         .expect("the learner stops within 10 s of SIGTERM");
-    println!("shutdown: {exit} after {:.2} s", secs(t.elapsed()));
+    let stopping = t.elapsed();
+    println!("shutdown: {exit} after {:.2} s", secs(stopping));
     assert!(exit.success(), "learner exit status {exit}");
+    assert!(
+        stopping < SHUTDOWN_BOUND,
+        "the learner took {stopping:?} to stop, over {SHUTDOWN_BOUND:?}"
+    );
     rt.block_on(async {
         for r in reports {
             tokio::time::timeout(Duration::from_secs(5), r.follower)

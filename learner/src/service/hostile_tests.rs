@@ -849,11 +849,26 @@ fn oversized(actor: u64, random: bool, seed: u64) -> pb::RolloutFragment {
     f
 }
 
+/// GetStatus p99 during the flood. Runs of the dev build on the shared 2-core development
+/// machine (load average 2-5 from other work) measured 3.7-9.1 ms alone, 11.5-19.9 ms with
+/// the rest of the learner's tests running beside it, and up to 35 ms with two more cores'
+/// worth of busy loops on top; the figures quoted for this test are 6-15 ms. 60 ms is over
+/// half again the worst of those, and a status path ten times slower than quoted reaches it.
+const FLOOD_STATUS_P99_MS: f64 = 60.0;
+/// The honest actor's push (of two fragments) p99 during the flood: the same runs measured
+/// 7.1-8.6 ms alone, 12.9-22.9 ms beside the other tests and up to 41 ms with the busy loops;
+/// quoted 7-17 ms. 100 ms is over twice the worst, and an honest actor slowed ten times from
+/// the quoted figures crosses it (or comes close, from the fastest).
+const FLOOD_PUSH_P99_MS: f64 = 100.0;
+/// Fewest oversized messages refused in the flood's 1.5 s: the same runs refused 352-2,126
+/// (600-1,500 quoted); below 100 the refusal path is several times slower than the slowest.
+const FLOOD_MIN_REFUSED: u64 = 100;
+
 /// (a) A flood of oversized messages from two clients on their own connections, each
 /// message refused with RESOURCE_EXHAUSTED and counted as oversized, while an honest actor
 /// on another connection goes on streaming fragments that are all accepted and trained on,
 /// and GetStatus on a third connection keeps answering (latency measured before and during
-/// the flood; the bound is loose because the suite shares two cores).
+/// the flood; the bounds above leave room for the suite sharing two cores).
 #[tokio::test]
 async fn an_oversized_flood_is_refused_while_an_honest_actor_trains() {
     let server = start(learner_config()).await;
@@ -941,8 +956,18 @@ async fn an_oversized_flood_is_refused_while_an_honest_actor_trains() {
         quiet.len(),
         during.len()
     );
-    assert!(flood_calls >= 20, "the flood ran ({flood_calls} messages)");
-    assert!(d99 < 1000.0, "GetStatus p99 {d99:.1} ms during the flood");
+    assert!(
+        flood_calls >= FLOOD_MIN_REFUSED,
+        "the flood ran ({flood_calls} messages, at least {FLOOD_MIN_REFUSED} expected)"
+    );
+    assert!(
+        d99 < FLOOD_STATUS_P99_MS,
+        "GetStatus p99 {d99:.1} ms during the flood, over {FLOOD_STATUS_P99_MS} ms"
+    );
+    assert!(
+        h99 < FLOOD_PUSH_P99_MS,
+        "the honest actor's push p99 {h99:.1} ms during the flood, over {FLOOD_PUSH_P99_MS} ms"
+    );
     server.stop().await;
 }
 
