@@ -61,6 +61,7 @@ pub(super) fn learner_config(total_timesteps: u64) -> LearnerConfig {
         TOKEN,
     );
     c.fragment_steps = STEPS;
+    c.max_policy_lag = 1;
     c.max_message_bytes = 64 << 10;
     c.weights_chunk_bytes = 1 << 10;
     c
@@ -379,7 +380,7 @@ async fn valid_fragments_train_and_the_new_version_is_streamed() {
     assert_eq!(v1.obs_norm.as_ref().map(|n| n.stats().count()), Some(64.0));
     assert!(v1.return_stats.is_some());
 
-    // One version behind is within the default lag limit of 1.
+    // One version behind is within the lag limit of 1 set in learner_config.
     let reply = push(&mut c, vec![fragment(id, 2, 0, 3)])
         .await
         .expect("lag 1");
