@@ -1,7 +1,7 @@
 //! The docs' checkable claims hold for the repository they describe: the toolchain the README
 //! asks for is the one Cargo.toml requires, and every repository path the README and docs/
-//! cite (in backticks or as a link) exists, so that a figure's raw output, a contract or a
-//! tool named there can be found.
+//! cite (in backticks or as a link) exists and lies inside the repository, so that a figure's
+//! raw output, a contract or a tool named there can be found by whoever clones it.
 
 use std::path::Path;
 
@@ -84,7 +84,12 @@ fn every_path_the_docs_cite_exists() {
     }
     let mut checked = 0;
     for doc in &docs {
-        for cited in cited_paths(&read(doc)) {
+        let text = read(doc);
+        assert!(
+            !text.contains("../shared"),
+            "{doc} cites a folder outside the repository"
+        );
+        for cited in cited_paths(&text) {
             // A path may be cited with a `:line` or `#anchor` suffix.
             let path = cited.split(['#']).next().unwrap_or(&cited);
             let path = path.split(':').next().unwrap_or(path);
