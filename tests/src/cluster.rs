@@ -2,33 +2,39 @@
 //! polling for a condition, and a two-host network (namespaces joined by a veth pair) whose
 //! link can be cut and restored.
 
-use std::process::Command;
+use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
 use crate::Process;
 
-/// `stride status --json` against `url` with `token`, parsed.
-pub fn status(stride: &str, url: &str, token: &str) -> serde_json::Value {
-    let out = Command::new(stride)
-        .args(["status", "--learner", url, "--json"])
+/// `stride status --learner url ARGS` with `token` in the environment, as it ran.
+fn run_status(stride: &str, url: &str, token: &str, args: &[&str]) -> std::io::Result<Output> {
+    Command::new(stride)
+        .args(["status", "--learner", url])
+        .args(args)
         .env("STRIDE_TOKEN", token)
         .output()
-        .expect("running stride status");
+}
+
+/// What `stride status --learner url ARGS` prints with `token`; panics if it fails.
+pub fn status_text(stride: &str, url: &str, token: &str, args: &[&str]) -> String {
+    let out = run_status(stride, url, token, args).expect("running stride status");
     assert!(
         out.status.success(),
         "status failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&out.stdout).expect("status prints JSON")
+    String::from_utf8(out.stdout).expect("status prints UTF-8")
+}
+
+/// `stride status --json` against `url` with `token`, parsed.
+pub fn status(stride: &str, url: &str, token: &str) -> serde_json::Value {
+    serde_json::from_str(&status_text(stride, url, token, &["--json"])).expect("status prints JSON")
 }
 
 /// Like [`status`], but `None` while the learner cannot be reached (it is restarting).
 pub fn try_status(stride: &str, url: &str, token: &str) -> Option<serde_json::Value> {
-    let out = Command::new(stride)
-        .args(["status", "--learner", url, "--json"])
-        .env("STRIDE_TOKEN", token)
-        .output()
-        .ok()?;
+    let out = run_status(stride, url, token, &["--json"]).ok()?;
     if !out.status.success() {
         return None;
     }
@@ -159,13 +165,7 @@ impl TwoHosts {
     }
 
     /// Runs `binary args` inside `ns` to completion.
-    pub fn output(
-        &self,
-        ns: &str,
-        binary: &str,
-        args: &[&str],
-        envs: &[(&str, &str)],
-    ) -> std::process::Output {
+    pub fn output(&self, ns: &str, binary: &str, args: &[&str], envs: &[(&str, &str)]) -> Output {
         let mut command = Command::new("ip");
         command.args(["netns", "exec", ns, binary]).args(args);
         for (k, v) in envs {

@@ -147,6 +147,18 @@ impl Process {
         found
     }
 
+    /// Waits for a learner's "learner listening on ADDR" line and returns ADDR (host:port).
+    pub fn learner_address(&mut self) -> String {
+        self.wait_for_line("learner listening on ")
+            .trim()
+            .to_owned()
+    }
+
+    /// [`Process::learner_address`] as a plain-text URL, `http://ADDR`.
+    pub fn learner_url(&mut self) -> String {
+        format!("http://{}", self.learner_address())
+    }
+
     /// Sends `signal` (e.g. "TERM", "KILL") with kill(1).
     pub fn signal(&self, signal: &str) {
         let status = Command::new("kill")

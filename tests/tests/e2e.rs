@@ -92,10 +92,7 @@ fn a_learner_and_two_actor_processes_train_and_survive_a_killed_actor() {
         ],
         &env,
     );
-    let url = format!(
-        "http://{}",
-        learner.wait_for_line("learner listening on ").trim()
-    );
+    let url = learner.learner_url();
     let actor = |name: &str, compression: &str| {
         Process::start(
             STRIDE,
@@ -173,10 +170,7 @@ fn status_needs_the_token() {
         &["learner", "--listen", "127.0.0.1:0", "--config", &config],
         &[("STRIDE_TOKEN", "right"), ("RUST_LOG", "warn")],
     );
-    let url = format!(
-        "http://{}",
-        learner.wait_for_line("learner listening on ").trim()
-    );
+    let url = learner.learner_url();
     let out = std::process::Command::new(STRIDE)
         .args(["status", "--learner", &url])
         .env("STRIDE_TOKEN", "wrong")
@@ -781,10 +775,7 @@ fn learner_actors_and_status_train_over_tls_from_the_command_line() {
         ],
         &env,
     );
-    let addr = learner
-        .wait_for_line("learner listening on ")
-        .trim()
-        .to_owned();
+    let addr = learner.learner_address();
     let port = addr.rsplit(':').next().expect("a port").to_owned();
     let by_ip = format!("https://127.0.0.1:{port}");
     let by_name = format!("https://localhost:{port}");
@@ -868,10 +859,7 @@ fn status_prints_the_table_and_watch_prints_frames_until_stopped() {
         ],
         &env,
     );
-    let url = format!(
-        "http://{}",
-        learner.wait_for_line("learner listening on ").trim()
-    );
+    let url = learner.learner_url();
     let _actor = Process::start(
         STRIDE,
         &[
@@ -888,20 +876,7 @@ fn status_prints_the_table_and_watch_prints_frames_until_stopped() {
     let before = wait_until(&url, token, 60, "two updates", |s| {
         cluster::field(s, "updates") >= 2 && connected_actors(s).len() == 1
     });
-    let stride = |args: &[&str]| {
-        let out = std::process::Command::new(STRIDE)
-            .args(["status", "--learner", &url])
-            .args(args)
-            .env("STRIDE_TOKEN", token)
-            .output()
-            .expect("running stride status");
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        String::from_utf8(out.stdout).expect("UTF-8")
-    };
+    let stride = |args: &[&str]| cluster::status_text(STRIDE, &url, token, args);
 
     let table = stride(&[]);
     let after = status(&url, token);

@@ -29,8 +29,8 @@ fn learner(config: &str, listen: &str, extra: &[&str]) -> (Process, String) {
     args.extend(["--fragment-steps", "32"]);
     args.extend_from_slice(extra);
     let mut p = Process::start(STRIDE, &args, &ENV);
-    let addr = p.wait_for_line("learner listening on ").trim().to_owned();
-    (p, format!("http://{addr}"))
+    let url = p.learner_url();
+    (p, url)
 }
 
 fn actor(url: &str, name: &str, extra: &[&str]) -> Process {

@@ -244,10 +244,7 @@ fn the_learner_serves_32_actors_for_a_minute_with_responsive_status_and_flat_mem
         ],
         &[("RUST_LOG", "warn")],
     );
-    let url = format!(
-        "http://{}",
-        learner.wait_for_line("learner listening on ").trim()
-    );
+    let url = learner.learner_url();
     let pid = learner.child.id();
 
     let rt = tokio::runtime::Builder::new_multi_thread()
