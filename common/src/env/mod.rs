@@ -17,6 +17,7 @@
 pub mod constants;
 pub mod lidar;
 pub mod np_random;
+mod physics;
 mod projection;
 pub mod reference;
 pub mod scene;
