@@ -25,9 +25,11 @@ pub struct EnvBenchArgs {
 pub fn env(args: &EnvBenchArgs) {
     let settings = PhysicsSettings::default();
     println!(
-        "env steps/s, one thread, random actions, auto-reset; rapier2d 0.36.1, dt 0.02 s, \
-         {} substeps x {} PGS iterations, motor factor {:e}",
-        settings.substeps, settings.pgs_iterations, settings.motor_factor
+        "env steps/s, one thread, random actions, auto-reset; Box2D-method solver, dt 0.02 s, \
+         {} velocity x {} position iterations, continuous collision {}",
+        settings.velocity_iterations,
+        settings.position_iterations,
+        if settings.continuous { "on" } else { "off" }
     );
     for (name, config) in [
         ("BipedalWalker-v3", WalkerConfig::normal()),

@@ -1,8 +1,8 @@
 //! How far stride's walker is from Gymnasium's recorded traces, and how fast it steps: the
 //! report behind docs/env-fidelity.md.
 //!
-//! `cargo run --release -p stride-common --example fidelity -- [--substeps N] [--pgs N]
-//! [--json FILE] [--overlay FILE]` replays every recorded run (20 seeds × 6 scripts) with the
+//! `cargo run --release -p stride-common --example fidelity -- [--velocity N] [--position N]
+//! [--discrete] [--json FILE] [--overlay FILE]` replays every recorded run (20 seeds × 6 scripts) with the
 //! given solver settings (default: the env's), prints the largest errors over steps 1-25 and
 //! 1-100 per script, the zero-action fall steps, the random-policy returns and the env's
 //! single-thread speed; `--json` writes the figures, `--overlay` a CSV of both trajectories
@@ -28,20 +28,26 @@ fn main() {
             .cloned()
     };
     let mut config = WalkerConfig::normal();
-    if let Some(v) = value("--substeps") {
-        config.physics.substeps = v.parse().expect("--substeps N");
+    if let Some(v) = value("--velocity") {
+        config.physics.velocity_iterations = v.parse().expect("--velocity N");
     }
-    if let Some(v) = value("--pgs") {
-        config.physics.pgs_iterations = v.parse().expect("--pgs N");
+    if let Some(v) = value("--position") {
+        config.physics.position_iterations = v.parse().expect("--position N");
+    }
+    if args.iter().any(|a| a == "--discrete") {
+        config.physics.continuous = false;
     }
     let traces = load_traces(&data_dir()).expect("recorded traces");
+    let p = config.physics;
     let mut json = format!(
-        "{{\"substeps\":{},\"pgs_iterations\":{},\"scripts\":{{",
-        config.physics.substeps, config.physics.pgs_iterations
+        "{{\"velocity_iterations\":{},\"position_iterations\":{},\"continuous\":{},\"scripts\":{{",
+        p.velocity_iterations, p.position_iterations, p.continuous
     );
     println!(
-        "settings: {} substeps x {} PGS iterations",
-        config.physics.substeps, config.physics.pgs_iterations
+        "settings: {} velocity x {} position iterations, continuous collision {}",
+        p.velocity_iterations,
+        p.position_iterations,
+        if p.continuous { "on" } else { "off" }
     );
     println!(
         "{:<9} | steps 1-25: hull angle, joints (rad), hull y (m), contacts equal | steps 1-100",

@@ -1,13 +1,16 @@
 //! stride's walker against Gymnasium's recorded traces (common/data/gym-reference/, recorded
 //! by tools/gym-reference/record.py): the same seeds and actions, compared step by step.
-//! docs/env-fidelity.md explains the windows; where a window is the issue's target it says
-//! so, and the others hold today's agreement so that a change that worsens it fails.
+//! docs/env-fidelity.md explains the windows; where a window is not one of the issue's targets
+//! the test says so, and holds today's agreement so that a change that worsens it fails.
 
 use stride_common::env::reference::{
     Divergence, Trace, data_dir, divergence, load_random_policy, load_traces, random_policy,
     replay, zero_action_episode,
 };
 use stride_common::env::{BipedalWalker, WalkerConfig};
+
+/// The recorded action scripts: open-loop, and two closed-loop controllers replayed open-loop.
+const SCRIPTS: [&str; 6] = ["zero", "constant", "sine", "random", "stand", "gait"];
 
 fn traces() -> Vec<Trace> {
     load_traces(&data_dir()).expect("recorded traces")
@@ -29,6 +32,7 @@ fn divergence_over(script: &str, last: usize) -> Divergence {
 
 #[test]
 fn every_reset_state_is_gymnasiums() {
+    // The reset step is simulated from Gymnasium's creation of the walker.
     for t in traces() {
         let ours = replay(
             &Trace {
@@ -38,7 +42,7 @@ fn every_reset_state_is_gymnasiums() {
             WalkerConfig::normal(),
         );
         for (i, (&g, &s)) in t.rows[0].obs.iter().zip(&ours[0].obs).enumerate() {
-            assert!((g - s).abs() < 2e-3, "seed {} obs[{i}]: {s} vs {g}", t.seed);
+            assert!((g - s).abs() < 1e-5, "seed {} obs[{i}]: {s} vs {g}", t.seed);
         }
         assert_eq!((ours[0].obs[8], ours[0].obs[13]), (1.0, 1.0));
     }
@@ -52,76 +56,67 @@ fn the_first_step_resolves_the_start_as_box2d_does() {
         let ours = replay(t, WalkerConfig::normal());
         for (b, (g, s)) in t.rows[1].bodies.iter().zip(&ours[1].bodies).enumerate() {
             let position = (g[0] - s[0]).hypot(g[1] - s[1]);
-            assert!(position < 0.01, "seed {} body {b}: {position} m", t.seed);
-            assert!((g[2] - s[2]).abs() < 0.02, "seed {} body {b} angle", t.seed);
+            assert!(position < 1e-4, "seed {} body {b}: {position} m", t.seed);
+            assert!((g[2] - s[2]).abs() < 1e-4, "seed {} body {b} angle", t.seed);
         }
     }
 }
 
 #[test]
-fn zero_action_steps_1_to_25_meet_the_trajectory_windows() {
-    // The issue's windows for hull angle, joint angles and hull height; contact flags agree
-    // on 92 % of (step, leg) pairs against a target of 95 %.
-    let d = divergence_over("zero", 25);
-    assert!(d.hull_angle <= 0.05, "{d:?}");
-    assert!(d.joint_angle <= 0.1, "{d:?}");
-    assert!(d.hull_y <= 0.02, "{d:?}");
-    assert!(d.contact_agreement() >= 0.9, "{d:?}");
+fn every_script_meets_the_trajectory_windows_over_steps_1_to_25() {
+    // The issue's windows: hull angle 0.05 rad, joint angles 0.1 rad, hull height 0.02 m,
+    // contact flags equal on 95 % of (step, leg) pairs, over 20 seeds per script.
+    for script in SCRIPTS {
+        let d = divergence_over(script, 25);
+        assert!(d.hull_angle <= 0.05, "{script}: {d:?}");
+        assert!(d.joint_angle <= 0.1, "{script}: {d:?}");
+        assert!(d.hull_y <= 0.02, "{script}: {d:?}");
+        assert!(d.contact_agreement() >= 0.95, "{script}: {d:?}");
+    }
 }
 
 #[test]
-fn zero_action_falls_within_five_percent_of_gymnasium_on_every_seed() {
+fn every_script_stays_close_over_steps_1_to_100() {
+    // No target of the issue: today's largest errors over steps 1-100 (0.12 rad hull angle,
+    // 0.16 rad joints, 0.023 m hull height, 99.7 % flags, all from a few chaotic runs) with
+    // about half again as margin, so that a change that worsens the match fails.
+    for script in SCRIPTS {
+        let d = divergence_over(script, 100);
+        assert!(d.hull_angle <= 0.2, "{script}: {d:?}");
+        assert!(d.joint_angle <= 0.25, "{script}: {d:?}");
+        assert!(d.hull_y <= 0.04, "{script}: {d:?}");
+        assert!(d.contact_agreement() >= 0.99, "{script}: {d:?}");
+    }
+}
+
+#[test]
+fn zero_action_falls_when_gymnasium_s_walker_falls() {
+    // The issue's window is 5 %; the walker falls on the same step on every seed.
     let mut env = BipedalWalker::new(WalkerConfig::normal());
     for t in traces().iter().filter(|t| t.script == "zero") {
         let theirs = t.rows.len() - 1;
         assert!(t.rows[theirs].terminated);
         let (ours, last) = zero_action_episode(&mut env, t.seed);
         assert!(last.terminated && last.reward == -100.0, "a fall");
-        let error = (ours as f64 - theirs as f64).abs() / theirs as f64;
-        assert!(
-            error <= 0.05,
-            "seed {}: fell after {ours}, Gymnasium {theirs}",
-            t.seed
-        );
+        assert_eq!(ours as usize, theirs, "seed {}", t.seed);
     }
 }
 
 #[test]
-fn driven_scripts_stay_within_todays_agreement() {
-    // Not yet the issue's windows (0.05 rad, 0.1 rad, 0.02 m, 95 %): with the motors driven,
-    // the traces part within a few steps (docs/env-fidelity.md). These bounds are today's
-    // errors with a quarter of margin, so that a change that worsens them fails.
-    for (script, angle, joints, y, contacts) in [
-        ("constant", 0.78, 0.75, 0.16, 0.76),
-        ("sine", 0.06, 0.61, 0.09, 0.75),
-        ("random", 0.33, 2.1, 0.71, 0.73),
-        ("stand", 0.21, 0.66, 0.27, 0.65),
-        ("gait", 0.06, 0.31, 0.17, 0.55),
-    ] {
-        let d = divergence_over(script, 25);
-        assert!(d.hull_angle <= angle, "{script}: {d:?}");
-        assert!(d.joint_angle <= joints, "{script}: {d:?}");
-        assert!(d.hull_y <= y, "{script}: {d:?}");
-        assert!(d.contact_agreement() >= contacts, "{script}: {d:?}");
-    }
-}
-
-#[test]
-fn random_policy_returns_stay_within_todays_gap_to_gymnasium() {
-    // The same NumPy action stream in both simulators. Target: within 3 standard errors of
-    // Gymnasium's mean (about 4.3 points); today stride's mean is about 31 points lower
-    // (stride's walker drifts backwards while it sits out the time limit, see
-    // docs/env-fidelity.md), so this holds the gap to at most 38.
+fn random_policy_returns_match_gymnasium_s_within_three_standard_errors() {
+    // The same NumPy action stream in both simulators, 100 episodes.
     let gym = load_random_policy(&data_dir()).expect("recorded returns");
     let ours = random_policy(WalkerConfig::normal(), gym.len() as u64);
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let theirs: Vec<f64> = gym.iter().map(|e| e.1).collect();
     let ours: Vec<f64> = ours.iter().map(|e| e.0).collect();
-    let gap = mean(&ours) - mean(&theirs);
+    let m = mean(&theirs);
+    let variance = theirs.iter().map(|r| (r - m).powi(2)).sum::<f64>() / (theirs.len() - 1) as f64;
+    let standard_error = (variance / theirs.len() as f64).sqrt();
+    let gap = mean(&ours) - m;
     assert!(
-        gap.abs() <= 38.0,
-        "stride {} vs Gymnasium {}",
-        mean(&ours),
-        mean(&theirs)
+        gap.abs() <= 3.0 * standard_error,
+        "stride {} vs Gymnasium {m} (standard error {standard_error})",
+        mean(&ours)
     );
 }

@@ -86,7 +86,6 @@ mod tests {
     use super::*;
     use crate::env::constants::TERRAIN_HEIGHT;
     use crate::env::np_random::NpRandom;
-    use crate::env::scene::{PhysicsSettings, Scene, StartPose};
     use rand::{RngExt, SeedableRng};
     use rand_pcg::Pcg64;
 
@@ -115,14 +114,48 @@ mod tests {
         }
     }
 
+    /// The terrain as rapier colliders (one segment per edge, one box per obstacle): an
+    /// independent ray caster to check the analytic one against.
+    struct RapierTerrain(rapier2d::prelude::PhysicsWorld);
+
+    impl RapierTerrain {
+        fn new(terrain: &Terrain) -> RapierTerrain {
+            use rapier2d::prelude::*;
+            let mut world = PhysicsWorld::default();
+            let ground = world.insert_body(RigidBodyBuilder::fixed());
+            for edge in terrain.points.windows(2) {
+                let (a, b) = (edge[0], edge[1]);
+                let segment =
+                    ColliderBuilder::segment(Vector::new(a.0, a.1), Vector::new(b.0, b.1));
+                world.insert_collider(segment, Some(ground));
+            }
+            for o in &terrain.obstacles {
+                let half = ((o.max.0 - o.min.0) / 2.0, (o.max.1 - o.min.1) / 2.0);
+                let centre = Vector::new(o.min.0 + half.0, o.min.1 + half.1);
+                let cuboid = ColliderBuilder::cuboid(half.0, half.1).translation(centre);
+                world.insert_collider(cuboid, Some(ground));
+            }
+            world.step(); // fills the broad phase, which ray casts search
+            RapierTerrain(world)
+        }
+
+        /// The hit fraction along `dir` from `origin` (1.0 without a hit).
+        fn cast(&self, origin: (f32, f32), dir: (f32, f32)) -> f32 {
+            use rapier2d::prelude::*;
+            let pipeline = self.0.query_pipeline_with_filter(QueryFilter::only_fixed());
+            let ray = Ray::new(Vector::new(origin.0, origin.1), Vector::new(dir.0, dir.1));
+            pipeline
+                .cast_ray(&ray, 1.0, true)
+                .map_or(1.0, |(_, toi)| toi)
+        }
+    }
+
     #[test]
     fn analytic_rays_agree_with_rapier_on_hardcore_terrain() {
         let mut rng = Pcg64::seed_from_u64(1);
         for seed in 0..20 {
             let terrain = Terrain::generate(&mut NpRandom::from_seed(seed), true);
-            let pose = StartPose::assembled((4.7, 200.0), 0.0, [0.0; 4]);
-            let mut scene = Scene::build(&terrain, &pose, &PhysicsSettings::default());
-            scene.step(); // fills rapier's broad phase, which its ray casts search
+            let rapier = RapierTerrain::new(&terrain);
             let mut hits = 0;
             for _ in 0..50 {
                 let x = rng.random_range(1.0..85.0f32);
@@ -142,7 +175,7 @@ mod tests {
                     } else {
                         continue;
                     };
-                    let reference = scene.cast_terrain_ray(origin, dir);
+                    let reference = rapier.cast(origin, dir);
                     assert!(
                         (fraction - reference).abs() < 1e-4,
                         "seed {seed} {origin:?}: {fraction} vs {reference}"

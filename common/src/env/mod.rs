@@ -1,13 +1,13 @@
-//! Gymnasium's BipedalWalker-v3 and BipedalWalkerHardcore-v3 on rapier2d
+//! Gymnasium's BipedalWalker-v3 and BipedalWalkerHardcore-v3, stepped as Box2D 2.3 steps them
 //! (docs/env-fidelity.md describes what is reproduced, how, and how closely).
 //!
 //! Layout:
 //! - [`constants`]: every constant of the original, in metres.
 //! - [`np_random`]: NumPy's SeedSequence, PCG64 and Generator draws, so seeds are Gymnasium's.
 //! - [`terrain`]: terrain and cloud generation (pure, seeded).
-//! - [`start`]: the walker's state after Gymnasium's reset step, as a function of the push.
-//! - [`scene`]: the rapier world: bodies, joints, motors, contacts.
-//! - `projection`: Box2D's position projection of the joints, run after each rapier step.
+//! - `physics`: a rigid-body solver following Box2D 2.3's method (contacts, joints, time of
+//!   impact).
+//! - [`scene`]: the walker's world: terrain shapes, bodies, joints, motors, contact flags.
 //! - [`reference`]: Gymnasium's recorded traces and their replay on stride's walker.
 //! - [`lidar`]: the ten terrain-only rays, cast against the terrain geometry.
 //! - [`walker`]: [`BipedalWalker`]: observation, reward, termination, time limit.
@@ -18,10 +18,8 @@ pub mod constants;
 pub mod lidar;
 pub mod np_random;
 mod physics;
-mod projection;
 pub mod reference;
 pub mod scene;
-pub mod start;
 pub mod terrain;
 pub mod vec_env;
 pub mod view;

@@ -10,8 +10,7 @@ use super::constants::{
 };
 use super::lidar::{self, LidarRay};
 use super::np_random::NpRandom;
-use super::scene::{PhysicsSettings, Scene, wrap_angle};
-use super::start::post_reset_pose;
+use super::scene::{PhysicsSettings, Scene};
 use super::terrain::Terrain;
 use super::{Env, EnvError, Observation, Step, validate_action};
 
@@ -68,10 +67,6 @@ pub struct BipedalWalker {
     scene: Scene,
     steps: u32,
     prev_shaping: f64,
-    /// Hull angle accumulated across ±π, as Box2D reports it.
-    hull_angle: f32,
-    /// rapier's wrapped hull angle at the last observation, to unwrap the next one.
-    raw_hull_angle: f32,
     lidar: [LidarRay; LIDAR_RAYS],
     obs: Observation,
     done: bool,
@@ -81,15 +76,13 @@ impl BipedalWalker {
     /// Creates an env, already reset with seed 0.
     pub fn new(config: WalkerConfig) -> BipedalWalker {
         let terrain = Terrain::generate(&mut NpRandom::from_seed(0), config.hardcore);
-        let scene = Scene::build(&terrain, &post_reset_pose(0.0), &config.physics);
+        let scene = Scene::reset(&terrain, 0.0, &config.physics);
         let mut env = BipedalWalker {
             config,
             terrain,
             scene,
             steps: 0,
             prev_shaping: 0.0,
-            hull_angle: 0.0,
-            raw_hull_angle: 0.0,
             lidar: [(1.0, (0.0, 0.0)); LIDAR_RAYS],
             obs: Observation([0.0; OBS_DIM]),
             done: false,
@@ -147,14 +140,12 @@ impl BipedalWalker {
     /// Reads the scene into the observation.
     fn observe(&mut self) {
         let hull = self.scene.hull();
-        self.hull_angle += wrap_angle(hull.angle - self.raw_hull_angle);
-        self.raw_hull_angle = hull.angle;
         self.lidar = lidar::scan(&self.terrain, hull.position);
         let joints = self.scene.joints();
         let contact = self.scene.ground_contact();
         let flag = |c: bool| if c { 1.0 } else { 0.0 };
         let mut o = [0.0f32; OBS_DIM];
-        o[0] = self.hull_angle;
+        o[0] = hull.angle;
         o[1] = 2.0 * hull.angvel / FPS;
         o[2] = 0.3 * hull.linvel.0 * (VIEWPORT_W / SCALE) / FPS;
         o[3] = 0.3 * hull.linvel.1 * (VIEWPORT_H / SCALE) / FPS;
@@ -188,12 +179,8 @@ impl Env for BipedalWalker {
         let mut rng = NpRandom::from_seed(seed);
         self.terrain = Terrain::generate(&mut rng, self.config.hardcore);
         let push = rng.uniform(-f64::from(INITIAL_RANDOM), f64::from(INITIAL_RANDOM)) as f32;
-        // The state Gymnasium's reset step leaves, for this push (see `start`).
-        let pose = post_reset_pose(push);
-        self.scene = Scene::build(&self.terrain, &pose, &self.config.physics);
-        self.scene.start_on_ground();
-        self.hull_angle = pose.hull.angle;
-        self.raw_hull_angle = pose.hull.angle;
+        // Gymnasium's creation of the walker and its reset step, with this push.
+        self.scene = Scene::reset(&self.terrain, push, &self.config.physics);
         self.observe();
         self.prev_shaping = self.shaping();
         self.steps = 0;

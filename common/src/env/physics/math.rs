@@ -118,11 +118,6 @@ pub(crate) fn cross_sv(s: f32, v: Vec2) -> Vec2 {
     Vec2::new(-s * v.y, s * v.x)
 }
 
-/// `v × s`: `(s·v.y, −s·v.x)`.
-pub(crate) fn cross_vs(v: Vec2, s: f32) -> Vec2 {
-    Vec2::new(s * v.y, -s * v.x)
-}
-
 /// A rotation, stored as its sine and cosine.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct Rot {
@@ -157,14 +152,6 @@ impl Rot {
         Rot {
             s: self.c * b.s - self.s * b.c,
             c: self.c * b.c + self.s * b.s,
-        }
-    }
-
-    /// `A · B`.
-    pub fn times(self, b: Rot) -> Rot {
-        Rot {
-            s: self.s * b.c + self.c * b.s,
-            c: self.c * b.c - self.s * b.s,
         }
     }
 }
@@ -203,7 +190,10 @@ impl Transform {
     pub fn apply_inverse(&self, v: Vec2) -> Vec2 {
         let px = v.x - self.p.x;
         let py = v.y - self.p.y;
-        Vec2::new(self.q.c * px + self.q.s * py, -self.q.s * px + self.q.c * py)
+        Vec2::new(
+            self.q.c * px + self.q.s * py,
+            -self.q.s * px + self.q.c * py,
+        )
     }
 
     /// `Aᵀ · B`: `b` expressed in `self`'s frame.
@@ -237,7 +227,6 @@ mod tests {
         let y = Vec2::new(0.0, 1.0);
         assert_eq!(cross(x, y), 1.0);
         assert_eq!(cross_sv(1.0, x), y);
-        assert_eq!(cross_vs(y, 1.0), x);
         assert_eq!(x.right_perp(), Vec2::new(0.0, -1.0));
         assert_eq!(x.left_perp(), y);
     }
