@@ -17,3 +17,6 @@ pub(crate) mod math;
 pub(crate) mod shape;
 pub(crate) mod toi;
 pub(crate) mod world;
+
+#[cfg(test)]
+mod collide_cases;

@@ -1,0 +1,1 @@
+//! Box2D's recorded manifolds against [`super::collide`] (to be written).
