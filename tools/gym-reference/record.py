@@ -15,7 +15,8 @@ Writes, into the output folder (default: common/data/gym-reference/ of this repo
 - start_states.json: the push and every body's state after reset for 300 seeds, the data
   from which fit_start.py fits stride's start state as a function of the push.
 - random_policy.json: returns, lengths and outcomes of uniform random actions on 100 seeds,
-  the actions drawn from one numpy stream (see random_policy()).
+  in both modes ("normal": BipedalWalker-v3, "hardcore": BipedalWalkerHardcore-v3), each
+  mode's actions drawn from one numpy stream of its own (see random_policy()).
 
 Usage: python record.py [--out DIR]. Requires the pinned requirements.txt beside this file.
 """
@@ -347,11 +348,13 @@ def main():
         "versions": versions,
         "protocol": random_policy.__doc__.strip(),
         "normal": random_policy(False),
+        "hardcore": random_policy(True),
     }
     with open(os.path.join(args.out, "random_policy.json"), "w") as f:
         json.dump(result, f, indent=1)
-    returns = np.array([e["return"] for e in result["normal"]])
-    print(f"random policy: mean {returns.mean():.3f} std {returns.std():.3f}")
+    for mode in ("normal", "hardcore"):
+        returns = np.array([e["return"] for e in result[mode]])
+        print(f"random policy ({mode}): mean {returns.mean():.3f} std {returns.std():.3f}")
 
 
 if __name__ == "__main__":

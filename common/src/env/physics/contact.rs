@@ -71,6 +71,8 @@ pub(crate) struct ContactConstraint {
     points: [PointConstraint; 2],
     /// Points the velocity rows use (a badly conditioned pair is solved as one point).
     count: usize,
+    /// The body's inverse mass and inertia.
+    inv: (f32, f32),
     /// The block solver's matrix and its inverse.
     k: [[f32; 2]; 2],
     normal_mass: [[f32; 2]; 2],
@@ -104,6 +106,7 @@ impl ContactConstraint {
             normal: Vec2::ZERO,
             points,
             count: manifold.count,
+            inv: (0.0, 0.0),
             k: [[0.0; 2]; 2],
             normal_mass: [[0.0; 2]; 2],
             kind: manifold.kind,
@@ -122,6 +125,7 @@ impl ContactConstraint {
     pub fn init_velocity(&mut self, bodies: &[SolverBody], masses: &[BodyMass]) {
         let (b, m) = (&bodies[self.body], &masses[self.body]);
         let (mb, ib) = (m.inv_mass, m.inv_inertia);
+        self.inv = (mb, ib);
         let xf_b = m.transform(b.c, b.a);
         let manifold = self.manifold();
         let world = WorldManifold::new(&manifold, &Transform::IDENTITY, &xf_b);
@@ -182,8 +186,9 @@ impl ContactConstraint {
     }
 
     /// One sequential-impulse pass: friction rows, then the normal rows.
-    pub fn solve_velocity(&mut self, bodies: &mut [SolverBody], masses: &[BodyMass]) {
-        let (mb, ib) = (masses[self.body].inv_mass, masses[self.body].inv_inertia);
+    #[inline]
+    pub fn solve_velocity(&mut self, bodies: &mut [SolverBody]) {
+        let (mb, ib) = self.inv;
         let normal = self.normal;
         let tangent = normal.right_perp();
         let b = &mut bodies[self.body];

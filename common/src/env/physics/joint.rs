@@ -51,6 +51,13 @@ pub(crate) struct RevoluteJoint {
     /// The 3 × 3 effective mass, column-major (`ex`, `ey`, `ez`).
     mass: [[f32; 3]; 3],
     motor_mass: f32,
+    /// Inverse masses and inertias of `a` and `b` for the step.
+    inv: [f32; 4],
+    /// The parts of Cramer's rule that stay fixed through the step: `ey × ez`, the inverse
+    /// determinants of the 3 × 3 matrix and of its upper-left 2 × 2 block (0 where singular).
+    ey_cross_ez: [f32; 3],
+    inv_det33: f32,
+    inv_det22: f32,
 }
 
 impl RevoluteJoint {
@@ -78,6 +85,10 @@ impl RevoluteJoint {
             r_b: Vec2::ZERO,
             mass: [[0.0; 3]; 3],
             motor_mass: 0.0,
+            inv: [0.0; 4],
+            ey_cross_ez: [0.0; 3],
+            inv_det33: 0.0,
+            inv_det22: 0.0,
         }
     }
 
@@ -107,6 +118,10 @@ impl RevoluteJoint {
         ];
         let ez = [ex[2], ey[2], i_a + i_b];
         self.mass = [ex, ey, ez];
+        self.inv = [m_a, m_b, i_a, i_b];
+        self.ey_cross_ez = cross3(ey, ez);
+        self.inv_det33 = inverse_or_zero(dot3(ex, self.ey_cross_ez));
+        self.inv_det22 = inverse_or_zero(ex[0] * ey[1] - ey[0] * ex[1]);
         self.motor_mass = i_a + i_b;
         if self.motor_mass > 0.0 {
             self.motor_mass = 1.0 / self.motor_mass;
@@ -142,9 +157,9 @@ impl RevoluteJoint {
     }
 
     /// One velocity pass: the motor, then the point (and the limit while it is active).
-    pub fn solve_velocity(&mut self, bodies: &mut [SolverBody], masses: &[BodyMass], dt: f32) {
-        let (m_a, m_b) = (masses[self.a].inv_mass, masses[self.b].inv_mass);
-        let (i_a, i_b) = (masses[self.a].inv_inertia, masses[self.b].inv_inertia);
+    #[inline]
+    pub fn solve_velocity(&mut self, bodies: &mut [SolverBody], dt: f32) {
+        let [m_a, m_b, i_a, i_b] = self.inv;
         let (ra, rb) = (self.r_a, self.r_b);
         let (ba, bb) = pair_mut(bodies, self.a, self.b);
         let (mut va, mut wa, mut vb, mut wb) = (ba.v, ba.w, bb.v, bb.w);
@@ -249,21 +264,10 @@ impl RevoluteJoint {
     /// `mass⁻¹ · b` for the full 3 × 3 matrix, by Cramer's rule (`b2Mat33::Solve33`).
     fn solve33(&self, b: (f32, f32, f32)) -> (f32, f32, f32) {
         let [ex, ey, ez] = self.mass;
-        let cross3 = |u: [f32; 3], v: [f32; 3]| {
-            [
-                u[1] * v[2] - u[2] * v[1],
-                u[2] * v[0] - u[0] * v[2],
-                u[0] * v[1] - u[1] * v[0],
-            ]
-        };
-        let dot3 = |u: [f32; 3], v: [f32; 3]| u[0] * v[0] + u[1] * v[1] + u[2] * v[2];
         let b = [b.0, b.1, b.2];
-        let mut det = dot3(ex, cross3(ey, ez));
-        if det != 0.0 {
-            det = 1.0 / det;
-        }
+        let det = self.inv_det33;
         (
-            det * dot3(b, cross3(ey, ez)),
+            det * dot3(b, self.ey_cross_ez),
             det * dot3(ex, cross3(b, ez)),
             det * dot3(ex, cross3(ey, b)),
         )
@@ -272,8 +276,31 @@ impl RevoluteJoint {
     /// The upper-left 2 × 2 block's inverse times `b` (`b2Mat33::Solve22`).
     fn solve22(&self, b: Vec2) -> Vec2 {
         let [ex, ey, _] = self.mass;
-        solve2((ex[0], ex[1], ey[0], ey[1]), b)
+        let det = self.inv_det22;
+        Vec2::new(
+            det * (ey[1] * b.x - ey[0] * b.y),
+            det * (ex[0] * b.y - ex[1] * b.x),
+        )
     }
+}
+
+/// `u × v` for 3-vectors.
+fn cross3(u: [f32; 3], v: [f32; 3]) -> [f32; 3] {
+    [
+        u[1] * v[2] - u[2] * v[1],
+        u[2] * v[0] - u[0] * v[2],
+        u[0] * v[1] - u[1] * v[0],
+    ]
+}
+
+/// `u · v` for 3-vectors.
+fn dot3(u: [f32; 3], v: [f32; 3]) -> f32 {
+    u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+}
+
+/// `1 / x`, or 0 for `x = 0` (Box2D's convention for singular matrices).
+fn inverse_or_zero(x: f32) -> f32 {
+    if x != 0.0 { 1.0 / x } else { x }
 }
 
 /// `A⁻¹ · b` for `A` given as columns (`ex.x, ex.y, ey.x, ey.y`), zero where singular.
@@ -286,6 +313,7 @@ fn solve2((a11, a21, a12, a22): (f32, f32, f32, f32), b: Vec2) -> Vec2 {
 }
 
 /// Mutable references to two distinct elements.
+#[inline]
 fn pair_mut<T>(items: &mut [T], a: usize, b: usize) -> (&mut T, &mut T) {
     assert_ne!(a, b, "a joint joins two bodies");
     if a < b {

@@ -502,10 +502,10 @@ impl World {
         }
         for _ in 0..self.settings.velocity_iterations {
             for &k in &self.island_joints {
-                self.joints[k].solve_velocity(bodies, masses, h);
+                self.joints[k].solve_velocity(bodies, h);
             }
             for c in &mut self.constraints {
-                c.solve_velocity(bodies, masses);
+                c.solve_velocity(bodies);
             }
         }
         for (c, &i) in self.constraints.iter().zip(&self.island_contacts) {
@@ -686,7 +686,7 @@ impl World {
         }
         for _ in 0..self.settings.velocity_iterations {
             for c in &mut self.constraints {
-                c.solve_velocity(&mut bodies, &masses);
+                c.solve_velocity(&mut bodies);
             }
         }
         integrate(&mut bodies[0], h);
