@@ -10,7 +10,7 @@ use super::constants::{
 use super::physics::joint::RevoluteJoint;
 use super::physics::math::Vec2;
 use super::physics::shape::Polygon;
-use super::physics::world::{StaticShape, StepSettings, World};
+use super::physics::world::{StaticShape, StepSettings, World, step_together};
 use super::terrain::Terrain;
 
 /// Solver settings of the scene. The defaults are Gymnasium's: `world.Step(1/50, 6·30, 2·30)`
@@ -255,6 +255,21 @@ impl Scene {
     /// touching one, the last event winning; any hull contact ends the episode.
     pub fn step(&mut self) {
         self.world.step();
+        self.apply_events();
+    }
+
+    /// Steps several scenes as [`Scene::step`] steps each, with their solvers interleaved
+    /// ([`step_together`]).
+    pub(crate) fn step_together(scenes: &mut [&mut Scene]) {
+        let mut worlds: Vec<&mut World> = scenes.iter_mut().map(|s| &mut s.world).collect();
+        step_together(&mut worlds);
+        for s in scenes.iter_mut() {
+            s.apply_events();
+        }
+    }
+
+    /// The flags from the last step's contact events.
+    fn apply_events(&mut self) {
         for e in self.world.events() {
             if e.body == HULL && e.begin {
                 self.hull_contact = true;

@@ -169,8 +169,8 @@ impl VecEnv {
             final_obs: vec![None; n],
             episodes: Vec::new(),
         };
-        for k in 0..n {
-            let step = self.envs[k].step(&actions[k * ACT_DIM..(k + 1) * ACT_DIM])?;
+        let steps = super::walker::step_all(&mut self.envs, actions)?;
+        for (k, step) in steps.into_iter().enumerate() {
             self.returns[k] += f64::from(step.reward);
             out.rewards.push(step.reward);
             out.terminated.push(step.terminated);

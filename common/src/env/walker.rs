@@ -189,13 +189,26 @@ impl Env for BipedalWalker {
     }
 
     fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
+        let action = self.begin_step(action)?;
+        self.scene.step();
+        Ok(self.finish_step(&action))
+    }
+}
+
+impl BipedalWalker {
+    /// Checks an action and sets the motors from it, before the physics step.
+    fn begin_step(&mut self, action: &[f32]) -> Result<[f32; ACT_DIM], EnvError> {
         validate_action(action, ACT_DIM)?;
         if self.done {
             return Err(EnvError::EpisodeOver);
         }
         let action: [f32; ACT_DIM] = std::array::from_fn(|k| action[k]);
         self.scene.set_motors(&action);
-        self.scene.step();
+        Ok(action)
+    }
+
+    /// Observation, reward and termination after the physics step.
+    fn finish_step(&mut self, action: &[f32; ACT_DIM]) -> Step {
         self.steps += 1;
         self.observe();
 
@@ -219,13 +232,34 @@ impl Env for BipedalWalker {
         }
         let truncated = self.steps >= self.config.time_limit();
         self.done = terminated || truncated;
-        Ok(Step {
+        Step {
             obs: self.obs,
             reward,
             terminated,
             truncated,
-        })
+        }
     }
+}
+
+/// Steps every walker once with its slice of `actions` (`envs.len() × ACT_DIM`), the physics
+/// of all of them together ([`Scene::step_together`]); the same results as stepping each.
+/// Nothing moves unless every action is valid and every episode is running.
+pub(crate) fn step_all(envs: &mut [BipedalWalker], actions: &[f32]) -> Result<Vec<Step>, EnvError> {
+    validate_action(actions, envs.len() * ACT_DIM)?;
+    if envs.iter().any(|e| e.done) {
+        return Err(EnvError::EpisodeOver);
+    }
+    let mut chosen = Vec::with_capacity(envs.len());
+    for (env, action) in envs.iter_mut().zip(actions.chunks_exact(ACT_DIM)) {
+        chosen.push(env.begin_step(action)?);
+    }
+    let mut scenes: Vec<&mut Scene> = envs.iter_mut().map(|e| &mut e.scene).collect();
+    Scene::step_together(&mut scenes);
+    Ok(envs
+        .iter_mut()
+        .zip(&chosen)
+        .map(|(env, action)| env.finish_step(action))
+        .collect())
 }
 
 /// Resets a new env with `seed` and plays up to `steps` uniformly random actions (drawn from
@@ -270,6 +304,39 @@ mod tests {
 
     // Agreement with Gymnasium (reset state, first steps, zero-action falls, random
     // returns) is tested against the recorded traces in common/tests/fidelity.rs.
+
+    #[test]
+    fn walkers_stepped_together_move_bit_for_bit_as_walkers_stepped_alone() {
+        let mut rng = Pcg64::seed_from_u64(9);
+        let seeds = [3u64, 4, 5, 6];
+        let start = || -> Vec<BipedalWalker> {
+            seeds
+                .iter()
+                .map(|&s| {
+                    let mut e = BipedalWalker::new(WalkerConfig::normal());
+                    e.reset(s);
+                    e
+                })
+                .collect()
+        };
+        let (mut together, mut alone) = (start(), start());
+        for _ in 0..300 {
+            if together.iter().any(|e| e.is_done()) {
+                break;
+            }
+            let actions: Vec<f32> = (0..4 * ACT_DIM)
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let steps = step_all(&mut together, &actions).expect("valid");
+            for (k, env) in alone.iter_mut().enumerate() {
+                let step = env
+                    .step(&actions[k * ACT_DIM..(k + 1) * ACT_DIM])
+                    .expect("valid");
+                assert_eq!(step, steps[k], "walker {k}");
+            }
+        }
+        assert!(together.iter().all(|e| e.steps() > 50));
+    }
 
     #[test]
     fn same_seed_gives_a_bit_identical_episode_fresh_or_reused() {

@@ -318,22 +318,48 @@ impl World {
 
     /// Advances the world by one step (see the module documentation).
     pub fn step(&mut self) {
+        self.begin_step();
+        for _ in 0..self.settings.velocity_iterations {
+            self.velocity_pass();
+        }
+        self.end_step();
+    }
+
+    /// The step up to the velocity passes: collide, build the island, integrate gravity,
+    /// initialise and warm-start the constraints.
+    fn begin_step(&mut self) {
         self.events.clear();
         if self.new_fixtures {
             self.find_new_contacts();
             self.new_fixtures = false;
         }
-        let dt = self.settings.dt;
-        let inv_dt = 1.0 / dt;
-        let dt_ratio = self.inv_dt0 * dt;
+        let dt_ratio = self.inv_dt0 * self.settings.dt;
         self.collide();
-        self.solve(dt_ratio);
+        self.init_solve(dt_ratio);
+    }
+
+    /// The step after the velocity passes: positions, broad phase, time of impact.
+    fn end_step(&mut self) {
+        self.finish_solve();
         if self.settings.continuous {
             self.solve_toi();
         }
-        self.inv_dt0 = inv_dt;
+        self.inv_dt0 = 1.0 / self.settings.dt;
         for b in &mut self.bodies {
             b.force = Vec2::ZERO;
+        }
+    }
+
+    /// One velocity pass over the island: the joints, then the contacts.
+    #[inline]
+    fn velocity_pass(&mut self) {
+        let h = self.settings.dt;
+        let bodies = &mut self.solver_bodies;
+        for &k in &self.island_joints {
+            self.joints[k].solve_velocity(bodies, h);
+        }
+        for c in &mut self.constraints {
+            c.solve_velocity(bodies);
         }
     }
 
@@ -461,8 +487,8 @@ impl World {
         }
     }
 
-    /// Step 2 of the module documentation, then the broad-phase update.
-    fn solve(&mut self, dt_ratio: f32) {
+    /// Step 2 of the module documentation up to the velocity passes.
+    fn init_solve(&mut self, dt_ratio: f32) {
         let h = self.settings.dt;
         let gravity = self.settings.gravity;
         self.build_island();
@@ -500,14 +526,13 @@ impl World {
         for &k in &self.island_joints {
             self.joints[k].init_velocity(bodies, masses, dt_ratio);
         }
-        for _ in 0..self.settings.velocity_iterations {
-            for &k in &self.island_joints {
-                self.joints[k].solve_velocity(bodies, h);
-            }
-            for c in &mut self.constraints {
-                c.solve_velocity(bodies);
-            }
-        }
+    }
+
+    /// Step 2 of the module documentation after the velocity passes, then the broad-phase
+    /// update.
+    fn finish_solve(&mut self) {
+        let h = self.settings.dt;
+        let (bodies, masses) = (&mut self.solver_bodies, &self.masses);
         for (c, &i) in self.constraints.iter().zip(&self.island_contacts) {
             c.store_impulses(&mut self.contacts[i].manifold);
         }
@@ -695,6 +720,39 @@ impl World {
         b.v = bodies[0].v;
         b.w = bodies[0].w;
         b.synchronize_transform();
+    }
+}
+
+/// Steps every world once, as [`World::step`] does each, with the velocity passes of the
+/// worlds interleaved: each world's arithmetic is unchanged (the results are bit for bit those
+/// of stepping them one by one), but the processor can overlap one world's long chain of
+/// dependent operations with another's.
+pub(crate) fn step_together(worlds: &mut [&mut World]) {
+    for w in worlds.iter_mut() {
+        w.begin_step();
+    }
+    let passes = worlds.iter().map(|w| w.settings.velocity_iterations).max();
+    let joints = worlds.iter().map(|w| w.island_joints.len()).max();
+    for pass in 0..passes.unwrap_or(0) {
+        // Joint by joint across the worlds, so that neighbouring operations are independent.
+        for slot in 0..joints.unwrap_or(0) {
+            for w in worlds.iter_mut() {
+                if pass < w.settings.velocity_iterations && slot < w.island_joints.len() {
+                    let k = w.island_joints[slot];
+                    w.joints[k].solve_velocity(&mut w.solver_bodies, w.settings.dt);
+                }
+            }
+        }
+        for w in worlds.iter_mut() {
+            if pass < w.settings.velocity_iterations {
+                for c in &mut w.constraints {
+                    c.solve_velocity(&mut w.solver_bodies);
+                }
+            }
+        }
+    }
+    for w in worlds.iter_mut() {
+        w.end_step();
     }
 }
 
