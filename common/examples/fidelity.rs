@@ -140,7 +140,7 @@ fn main() {
             .join(",")
     );
 
-    let gym = load_random_policy(&data_dir()).expect("recorded returns");
+    let gym = load_random_policy(&data_dir(), false).expect("recorded returns");
     let ours = random_policy(config, gym.len() as u64);
     let stats = |v: &[f64]| {
         let m = v.iter().sum::<f64>() / v.len() as f64;

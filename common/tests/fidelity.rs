@@ -105,7 +105,7 @@ fn zero_action_falls_when_gymnasium_s_walker_falls() {
 #[test]
 fn random_policy_returns_match_gymnasium_s_within_three_standard_errors() {
     // The same NumPy action stream in both simulators, 100 episodes.
-    let gym = load_random_policy(&data_dir()).expect("recorded returns");
+    let gym = load_random_policy(&data_dir(), false).expect("recorded returns");
     let ours = random_policy(WalkerConfig::normal(), gym.len() as u64);
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let theirs: Vec<f64> = gym.iter().map(|e| e.1).collect();

@@ -262,14 +262,14 @@ pub fn divergence(theirs: &[TraceRow], ours: &[TraceRow], first: usize, last: us
     d
 }
 
-/// Gymnasium's random-policy episodes (`random_policy.json`): per reset seed, the return and
-/// the length.
-pub fn load_random_policy(dir: &Path) -> Result<Vec<(u64, f64, u32)>, Error> {
+/// Gymnasium's random-policy episodes (`random_policy.json`) of BipedalWalker-v3, or with
+/// `hardcore` of BipedalWalkerHardcore-v3: per reset seed, the return and the length.
+pub fn load_random_policy(dir: &Path, hardcore: bool) -> Result<Vec<(u64, f64, u32)>, Error> {
     let bad = |why: String| Error::BadReference(format!("random_policy.json: {why}"));
     let text =
         std::fs::read_to_string(dir.join("random_policy.json")).map_err(|e| bad(e.to_string()))?;
     let data: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
-    data["normal"]
+    data[if hardcore { "hardcore" } else { "normal" }]
         .as_array()
         .ok_or_else(|| bad("no episodes".into()))?
         .iter()

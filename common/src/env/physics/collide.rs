@@ -8,9 +8,12 @@
 //! reference face's side planes, and keep the clipped points within the two skins. Each point
 //! carries the features it came from, so the solver can carry its impulses to the next step.
 //! The edge collider prefers the edge's own axis (a polygon axis wins only if it beats
-//! `0.98 · edge separation + 0.001`); the polygon collider prefers shape A's (B wins only
-//! if it beats A's by `0.1 · linear slop`). Terrain edges have no neighbour (ghost) vertices,
-//! as Gymnasium creates them.
+//! `0.98 · edge separation + 0.001`); the polygon collider prefers shape A's the same way (B
+//! wins only if it beats `0.98 · A's separation + 0.001`), and finds each polygon's axis by
+//! Box2D 2.3.0's local search from the face towards the other polygon's centroid: the
+//! Box2D that pybox2d 2.3.10, and so Gymnasium, builds. Terrain edges have no neighbour
+//! (ghost) vertices, as Gymnasium creates them. `collide_cases.rs` holds both colliders to
+//! Box2D's recorded manifolds.
 
 use super::math::{Transform, Vec2, dot};
 use super::shape::{MAX_VERTICES, POLYGON_RADIUS, Polygon};
@@ -271,29 +274,80 @@ pub(crate) fn edge_polygon(v1: Vec2, v2: Vec2, polygon: &Polygon, xf_b: &Transfo
     manifold
 }
 
-/// The largest separation of `poly2` from any face of `poly1`, and that face (Box2D's
-/// `b2FindMaxSeparation`).
+/// The separation of `poly2` from face `edge1` of `poly1`, measured at `poly2`'s vertex
+/// deepest along the face's normal (Box2D 2.3.0's `b2EdgeSeparation`).
+fn edge_separation(
+    poly1: &Polygon,
+    xf1: &Transform,
+    edge1: usize,
+    poly2: &Polygon,
+    xf2: &Transform,
+) -> f32 {
+    let normal1_world = xf1.q.apply(poly1.normals[edge1]);
+    let normal1 = xf2.q.apply_inverse(normal1_world);
+    let (mut index, mut min_dot) = (0, f32::MAX);
+    for (i, &v) in poly2.vertices.iter().enumerate() {
+        let d = dot(v, normal1);
+        if d < min_dot {
+            min_dot = d;
+            index = i;
+        }
+    }
+    let v1 = xf1.apply(poly1.vertices[edge1]);
+    let v2 = xf2.apply(poly2.vertices[index]);
+    dot(v2 - v1, normal1_world)
+}
+
+/// The largest separation of `poly2` from a face of `poly1`, and that face, found as Box2D
+/// 2.3.0's `b2FindMaxSeparation` finds it (the version pybox2d 2.3.10, hence Gymnasium,
+/// builds): from the face whose normal points most towards `poly2`'s centroid, a local
+/// search over the neighbouring faces while the separation grows. (Later Box2D versions try
+/// every face; the two can pick different faces, and so different manifolds, near corners.)
 fn max_separation(
     poly1: &Polygon,
     xf1: &Transform,
     poly2: &Polygon,
     xf2: &Transform,
 ) -> (usize, f32) {
-    let xf = xf2.inverse_times(xf1);
-    let (mut best, mut max) = (0, -f32::MAX);
-    for (i, (&n1, &v1)) in poly1.normals.iter().zip(&poly1.vertices).enumerate() {
-        let n = xf.q.apply(n1);
-        let v1 = xf.apply(v1);
-        let mut si = f32::MAX;
-        for &v2 in &poly2.vertices {
-            si = si.min(dot(n, v2 - v1));
-        }
-        if si > max {
-            max = si;
-            best = i;
+    let count1 = poly1.vertices.len();
+    let d = xf2.apply(poly2.centroid) - xf1.apply(poly1.centroid);
+    let d_local1 = xf1.q.apply_inverse(d);
+    let (mut edge, mut max_dot) = (0, -f32::MAX);
+    for (i, &n) in poly1.normals.iter().enumerate() {
+        let d = dot(n, d_local1);
+        if d > max_dot {
+            max_dot = d;
+            edge = i;
         }
     }
-    (best, max)
+    let separation = |edge| edge_separation(poly1, xf1, edge, poly2, xf2);
+    let previous = |edge: usize| if edge == 0 { count1 - 1 } else { edge - 1 };
+    let next = |edge: usize| if edge + 1 < count1 { edge + 1 } else { 0 };
+    let s = separation(edge);
+    let s_previous = separation(previous(edge));
+    let s_next = separation(next(edge));
+    // The search direction, and the best face so far.
+    let (backward, mut best_edge, mut best) = if s_previous > s && s_previous > s_next {
+        (true, previous(edge), s_previous)
+    } else if s_next > s {
+        (false, next(edge), s_next)
+    } else {
+        return (edge, s);
+    };
+    loop {
+        let edge = if backward {
+            previous(best_edge)
+        } else {
+            next(best_edge)
+        };
+        let s = separation(edge);
+        if s > best {
+            best_edge = edge;
+            best = s;
+        } else {
+            return (best_edge, best);
+        }
+    }
 }
 
 /// The manifold of polygon `a` at `xf_a` with polygon `b` at `xf_b` (Box2D's
@@ -308,7 +362,8 @@ pub(crate) fn polygons(a: &Polygon, xf_a: &Transform, b: &Polygon, xf_b: &Transf
     if separation_b > TOTAL_RADIUS {
         return manifold;
     }
-    let flip = separation_b > separation_a + 0.1 * LINEAR_SLOP;
+    // Box2D 2.3.0's hysteresis (the edge collider's tolerances).
+    let flip = separation_b > 0.98 * separation_a + 0.001;
     let (poly1, xf1, poly2, xf2, edge1) = if flip {
         manifold.kind = ManifoldKind::FaceB;
         (b, xf_b, a, xf_a, edge_b)

@@ -146,14 +146,6 @@ impl Rot {
     pub fn apply_inverse(self, v: Vec2) -> Vec2 {
         Vec2::new(self.c * v.x + self.s * v.y, -self.s * v.x + self.c * v.y)
     }
-
-    /// `Aᵀ · B`: the rotation of `b` relative to `self`.
-    pub fn inverse_times(self, b: Rot) -> Rot {
-        Rot {
-            s: self.c * b.s - self.s * b.c,
-            c: self.c * b.c + self.s * b.s,
-        }
-    }
 }
 
 /// A rigid transform: rotation `q` then translation `p`.
@@ -195,14 +187,6 @@ impl Transform {
             -self.q.s * px + self.q.c * py,
         )
     }
-
-    /// `Aᵀ · B`: `b` expressed in `self`'s frame.
-    pub fn inverse_times(&self, b: &Transform) -> Transform {
-        Transform {
-            q: self.q.inverse_times(b.q),
-            p: self.q.apply_inverse(b.p - self.p),
-        }
-    }
 }
 
 #[cfg(test)]
@@ -215,10 +199,6 @@ mod tests {
         let v = Vec2::new(0.3, 0.9);
         let back = xf.apply_inverse(xf.apply(v));
         assert!((back - v).length() < 1e-6, "{back:?}");
-        let other = Transform::new(Vec2::new(-0.5, 4.0), -1.1);
-        let relative = xf.inverse_times(&other);
-        let direct = xf.apply_inverse(other.apply(v));
-        assert!((relative.apply(v) - direct).length() < 1e-5);
     }
 
     #[test]
