@@ -2,9 +2,11 @@
 //! report behind docs/env-fidelity.md.
 //!
 //! `cargo run --release -p stride-common --example fidelity -- [--velocity N] [--position N]
-//! [--discrete] [--json FILE] [--overlay FILE]` replays every recorded run (20 seeds × 6 scripts) with the
-//! given solver settings (default: the env's), prints the largest errors over steps 1-25 and
-//! 1-100 per script, the zero-action fall steps, the random-policy returns and the env's
+//! [--discrete] [--json FILE] [--overlay FILE]` replays every recorded run (20 seeds × 6
+//! scripts) with the given solver settings (default: the env's, which are Gymnasium's:
+//! `--velocity` and `--position` set the iteration counts, `--discrete` turns the
+//! time-of-impact sub-steps off), prints the largest errors over steps 1-25 and 1-100 per
+//! script, the zero-action fall steps, the random-policy returns (both modes) and the env's
 //! single-thread speed; `--json` writes the figures, `--overlay` a CSV of both trajectories
 //! for seeds 0-2 (plotted by tools/gym-reference/plot_overlay.py).
 
@@ -84,7 +86,7 @@ fn main() {
         }
         let row = |d: &Divergence| {
             format!(
-                "{:.3} {:.3} {:.3} {:.3}",
+                "{:.1e} {:.1e} {:.1e} {:.3}",
                 d.hull_angle,
                 d.joint_angle,
                 d.hull_y,
@@ -171,6 +173,25 @@ fn main() {
     let _ = write!(
         json,
         ",\"random_policy\":{{\"gymnasium_mean\":{mg},\"gymnasium_std\":{sg},\"stride_mean\":{mo},\"stride_std\":{so},\"gymnasium_time_outs\":{tg},\"stride_time_outs\":{to}}}"
+    );
+
+    let gym_hc = load_random_policy(&data_dir(), true).expect("recorded hardcore returns");
+    let hardcore = WalkerConfig {
+        physics: config.physics,
+        ..WalkerConfig::hardcore()
+    };
+    let ours_hc = random_policy(hardcore, gym_hc.len() as u64);
+    let (mgh, sgh) = stats(&gym_hc.iter().map(|e| e.1).collect::<Vec<_>>());
+    let (moh, soh) = stats(&ours_hc.iter().map(|e| e.0).collect::<Vec<_>>());
+    let seh = sgh / (gym_hc.len() as f64).sqrt();
+    println!(
+        "hardcore random policy, {} episodes: Gymnasium {mgh:.2} ± {sgh:.2} (standard error {seh:.2}), stride {moh:.2} ± {soh:.2}: {:.1} standard errors apart",
+        gym_hc.len(),
+        (moh - mgh).abs() / seh
+    );
+    let _ = write!(
+        json,
+        ",\"hardcore_random_policy\":{{\"gymnasium_mean\":{mgh},\"gymnasium_std\":{sgh},\"stride_mean\":{moh},\"stride_std\":{soh}}}"
     );
 
     // Single-thread speed, random actions with auto-reset: the median of 3 runs.

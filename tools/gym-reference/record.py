@@ -12,8 +12,8 @@ Writes, into the output folder (default: common/data/gym-reference/ of this repo
   column names; traces.f32 holds the rows as little-endian float32, row 0 being the state
   after reset and row k the state after the k-th step.
 - rng_vectors.json: SeedSequence state words and the first PCG64 outputs for a few seeds.
-- start_states.json: the push and every body's state after reset for 300 seeds, the data
-  from which fit_start.py fits stride's start state as a function of the push.
+- start_states.json: the push and every body's state after reset for 300 seeds, which
+  stride's simulated reset step is tested against.
 - random_policy.json: returns, lengths and outcomes of uniform random actions on 100 seeds,
   in both modes ("normal": BipedalWalker-v3, "hardcore": BipedalWalkerHardcore-v3), each
   mode's actions drawn from one numpy stream of its own (see random_policy()).
