@@ -258,8 +258,8 @@ impl Scene {
         self.apply_events();
     }
 
-    /// Steps several scenes as [`Scene::step`] steps each, with their solvers interleaved
-    /// ([`step_together`]).
+    /// Steps several scenes as [`Scene::step`] steps each, their velocity passes solved
+    /// together in SIMD lanes ([`step_together`]).
     pub(crate) fn step_together(scenes: &mut [&mut Scene]) {
         let mut worlds: Vec<&mut World> = scenes.iter_mut().map(|s| &mut s.world).collect();
         step_together(&mut worlds);

@@ -51,14 +51,16 @@ impl BodyMass {
     }
 }
 
+/// One point's velocity rows (the velocity solver's state, which the lane solver,
+/// `super::lanes`, also reads and writes).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-struct PointConstraint {
+pub(super) struct PointConstraint {
     /// From the body's centre of mass to the contact point.
-    r_b: Vec2,
-    normal_impulse: f32,
-    tangent_impulse: f32,
-    normal_mass: f32,
-    tangent_mass: f32,
+    pub r_b: Vec2,
+    pub normal_impulse: f32,
+    pub tangent_impulse: f32,
+    pub normal_mass: f32,
+    pub tangent_mass: f32,
 }
 
 /// One contact's velocity and position constraint for one (sub-)step.
@@ -66,16 +68,18 @@ struct PointConstraint {
 pub(crate) struct ContactConstraint {
     /// The dynamic body (index into the solver's body arrays).
     pub body: usize,
-    friction: f32,
-    normal: Vec2,
-    points: [PointConstraint; 2],
+    // The velocity solver's state, which the lane solver (`super::lanes`) also reads and
+    // writes.
+    pub(super) friction: f32,
+    pub(super) normal: Vec2,
+    pub(super) points: [PointConstraint; 2],
     /// Points the velocity rows use (a badly conditioned pair is solved as one point).
-    count: usize,
+    pub(super) count: usize,
     /// The body's inverse mass and inertia.
-    inv: (f32, f32),
+    pub(super) inv: (f32, f32),
     /// The block solver's matrix and its inverse.
-    k: [[f32; 2]; 2],
-    normal_mass: [[f32; 2]; 2],
+    pub(super) k: [[f32; 2]; 2],
+    pub(super) normal_mass: [[f32; 2]; 2],
     // The manifold, for the position pass.
     kind: ManifoldKind,
     local_normal: Vec2,

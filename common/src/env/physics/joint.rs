@@ -41,23 +41,25 @@ pub(crate) struct RevoluteJoint {
     /// Motor target speed, rad/s, and torque budget, N·m.
     pub motor_speed: f32,
     pub max_motor_torque: f32,
+    // The velocity solver's state, which the lane solver (`super::lanes`) also reads and
+    // writes.
     /// Accumulated impulses (point x, point y, limit) and the motor's, kept between steps.
-    impulse: (f32, f32, f32),
-    motor_impulse: f32,
-    limit_state: LimitState,
+    pub(super) impulse: (f32, f32, f32),
+    pub(super) motor_impulse: f32,
+    pub(super) limit_state: LimitState,
     // Per step:
-    r_a: Vec2,
-    r_b: Vec2,
+    pub(super) r_a: Vec2,
+    pub(super) r_b: Vec2,
     /// The 3 × 3 effective mass, column-major (`ex`, `ey`, `ez`).
-    mass: [[f32; 3]; 3],
-    motor_mass: f32,
+    pub(super) mass: [[f32; 3]; 3],
+    pub(super) motor_mass: f32,
     /// Inverse masses and inertias of `a` and `b` for the step.
-    inv: [f32; 4],
+    pub(super) inv: [f32; 4],
     /// The parts of Cramer's rule that stay fixed through the step: `ey × ez`, the inverse
     /// determinants of the 3 × 3 matrix and of its upper-left 2 × 2 block (0 where singular).
-    ey_cross_ez: [f32; 3],
-    inv_det33: f32,
-    inv_det22: f32,
+    pub(super) ey_cross_ez: [f32; 3],
+    pub(super) inv_det33: f32,
+    pub(super) inv_det22: f32,
 }
 
 impl RevoluteJoint {

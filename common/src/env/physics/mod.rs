@@ -8,11 +8,13 @@
 //! - [`toi`]: closest distance and time of impact of convex shapes.
 //! - [`contact`]: the contact constraints (velocity, block solver, position).
 //! - [`joint`]: the revolute joint with motor and limit.
+//! - [`lanes`]: the velocity passes of several worlds at once, one world per SIMD lane.
 //! - [`world`]: bodies, contacts and the step: collide, solve, broad phase, time of impact.
 
 pub(crate) mod collide;
 pub(crate) mod contact;
 pub(crate) mod joint;
+pub(crate) mod lanes;
 pub(crate) mod math;
 pub(crate) mod shape;
 pub(crate) mod toi;

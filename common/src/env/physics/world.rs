@@ -28,6 +28,7 @@
 use super::collide::{self, LINEAR_SLOP, Manifold};
 use super::contact::{BAUMGARTE, BodyMass, ContactConstraint, SolverBody, TOI_BAUMGARTE};
 use super::joint::RevoluteJoint;
+use super::lanes::{LANES, Lanes};
 use super::math::{Transform, Vec2};
 use super::shape::{Aabb, POLYGON_RADIUS, Polygon, edge_aabb};
 use super::toi::{Proxy, Sweep, ToiState, time_of_impact};
@@ -361,6 +362,14 @@ impl World {
         for c in &mut self.constraints {
             c.solve_velocity(bodies);
         }
+    }
+
+    /// The bodies of the island's joints, in solving order.
+    fn island_joint_bodies(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        let joints = &self.joints;
+        self.island_joints
+            .iter()
+            .map(|&k| (joints[k].a, joints[k].b))
     }
 
     /// Re-collides every contact, destroying those whose fattened boxes no longer overlap.
@@ -723,30 +732,20 @@ impl World {
     }
 }
 
-/// Steps every world once, as [`World::step`] does each, with the velocity passes of the
-/// worlds interleaved: each world's arithmetic is unchanged (the results are bit for bit those
-/// of stepping them one by one), but the processor can overlap one world's long chain of
-/// dependent operations with another's.
+/// Steps every world once, as [`World::step`] does each, with the velocity passes of up to
+/// [`LANES`] worlds at a time solved together in SIMD lanes ([`super::lanes`]): each world's
+/// arithmetic is unchanged (the results are bit for bit those of stepping them one by one).
+/// A group of worlds that differ in their settings or joint structure is solved world by
+/// world.
 pub(crate) fn step_together(worlds: &mut [&mut World]) {
     for w in worlds.iter_mut() {
         w.begin_step();
     }
-    let passes = worlds.iter().map(|w| w.settings.velocity_iterations).max();
-    let joints = worlds.iter().map(|w| w.island_joints.len()).max();
-    for pass in 0..passes.unwrap_or(0) {
-        // Joint by joint across the worlds, so that neighbouring operations are independent.
-        for slot in 0..joints.unwrap_or(0) {
-            for w in worlds.iter_mut() {
-                if pass < w.settings.velocity_iterations && slot < w.island_joints.len() {
-                    let k = w.island_joints[slot];
-                    w.joints[k].solve_velocity(&mut w.solver_bodies, w.settings.dt);
-                }
-            }
-        }
-        for w in worlds.iter_mut() {
-            if pass < w.settings.velocity_iterations {
-                for c in &mut w.constraints {
-                    c.solve_velocity(&mut w.solver_bodies);
+    for group in worlds.chunks_mut(LANES) {
+        if !solve_in_lanes(group) {
+            for w in group.iter_mut() {
+                for _ in 0..w.settings.velocity_iterations {
+                    w.velocity_pass();
                 }
             }
         }
@@ -754,6 +753,38 @@ pub(crate) fn step_together(worlds: &mut [&mut World]) {
     for w in worlds.iter_mut() {
         w.end_step();
     }
+}
+
+/// The velocity passes of `group` (at most [`LANES`] worlds after `begin_step`) solved in
+/// lanes ([`Lanes`]); `false` (and nothing done) if the worlds differ in their settings or
+/// in the bodies and order of their island's joints.
+fn solve_in_lanes(group: &mut [&mut World]) -> bool {
+    let first = &group[0];
+    let (settings, body_count) = (first.settings, first.solver_bodies.len());
+    let joints: Vec<(usize, usize)> = first.island_joint_bodies().collect();
+    let same = |w: &World| {
+        w.settings == settings
+            && w.solver_bodies.len() == body_count
+            && w.island_joint_bodies().eq(joints.iter().copied())
+    };
+    if group.len() > LANES || !group.iter().all(|w| same(w)) || joints.iter().any(|(a, b)| a == b) {
+        return false;
+    }
+    let mut lanes = Lanes::new(body_count, &joints, settings.dt);
+    for (l, w) in group.iter().enumerate() {
+        lanes.load(l, &w.solver_bodies, &w.constraints);
+        for (slot, &k) in w.island_joints.iter().enumerate() {
+            lanes.load_joint(l, slot, &w.joints[k]);
+        }
+    }
+    lanes.solve(settings.velocity_iterations);
+    for (l, w) in group.iter_mut().enumerate() {
+        lanes.store(l, &mut w.solver_bodies, &mut w.constraints);
+        for (slot, &k) in w.island_joints.iter().enumerate() {
+            lanes.store_joint(l, slot, &mut w.joints[k]);
+        }
+    }
+    true
 }
 
 /// Moves a body by its velocities over `h`, limited to Box2D's largest step motion.
@@ -770,4 +801,88 @@ fn integrate(b: &mut SolverBody, h: f32) {
     }
     b.c += h * b.v;
     b.a += h * b.w;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::joint::LimitState;
+    use super::*;
+
+    /// A box on the ground with an arm at a motor-driven, limited joint (and, with `extra`,
+    /// a second arm), started at `speed`.
+    fn arm_world(speed: f32, extra: bool) -> World {
+        let mut w = World::new(StepSettings {
+            dt: 0.02,
+            gravity: Vec2::new(0.0, -10.0),
+            velocity_iterations: 180,
+            position_iterations: 60,
+            continuous: true,
+        });
+        w.add_static(
+            StaticShape::Edge(Vec2::new(-50.0, 0.0), Vec2::new(50.0, 0.0)),
+            0.8,
+        );
+        let base = w.add_body(
+            Polygon::boxed(0.5, 0.25),
+            5.0,
+            0.8,
+            Vec2::new(0.0, 0.3),
+            0.0,
+        );
+        w.set_velocity(base, Vec2::new(speed, 0.0), 0.0);
+        for k in 0..1 + usize::from(extra) {
+            let arm = w.add_body(Polygon::boxed(0.1, 0.4), 1.0, 0.2, Vec2::new(0.0, 0.9), 0.0);
+            let mut joint = RevoluteJoint::new(
+                (base, arm),
+                (Vec2::new(0.0, 0.25), Vec2::new(0.0, -0.4)),
+                0.0,
+                [-0.5, 0.5],
+            );
+            joint.motor_speed = if k == 0 { 3.0 } else { -2.0 };
+            joint.max_motor_torque = 40.0;
+            w.add_joint(joint);
+        }
+        w
+    }
+
+    fn state(w: &World) -> Vec<u32> {
+        w.bodies
+            .iter()
+            .flat_map(|b| [b.xf.p.x, b.xf.p.y, b.sweep.a, b.v.x, b.v.y, b.w])
+            .map(f32::to_bits)
+            .collect()
+    }
+
+    #[test]
+    fn worlds_stepped_together_move_bit_for_bit_as_worlds_stepped_alone() {
+        // The first group of LANES worlds holds one of another structure (so it is solved
+        // world by world); the last three fill their lanes partly.
+        let make = || -> Vec<World> {
+            (0..LANES + 3)
+                .map(|k| arm_world(k as f32 - 8.0, k == 1))
+                .collect()
+        };
+        let (mut together, mut alone) = (make(), make());
+        for step in 0..300 {
+            if step % 50 == 25 {
+                for worlds in [&mut together, &mut alone] {
+                    for (k, w) in worlds.iter_mut().enumerate() {
+                        w.joint_mut(0).motor_speed *= if k % 2 == 0 { -1.0 } else { 1.5 };
+                    }
+                }
+            }
+            let mut refs: Vec<&mut World> = together.iter_mut().collect();
+            step_together(&mut refs);
+            for (k, w) in alone.iter_mut().enumerate() {
+                w.step();
+                assert_eq!(state(w), state(&together[k]), "world {k}, step {step}");
+            }
+        }
+        let limited = |w: &World| {
+            w.joints
+                .iter()
+                .any(|j| j.limit_state != LimitState::Inactive)
+        };
+        assert!(together.iter().any(limited), "no limit reached");
+    }
 }
