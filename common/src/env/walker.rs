@@ -305,37 +305,56 @@ mod tests {
     // Agreement with Gymnasium (reset state, first steps, zero-action falls, random
     // returns) is tested against the recorded traces in common/tests/fidelity.rs.
 
+    /// The bits of a step's observation, reward and flags.
+    fn step_bits(step: &Step) -> (Vec<u32>, u32, bool, bool) {
+        let obs = step.obs.iter().map(|v| v.to_bits()).collect();
+        (obs, step.reward.to_bits(), step.terminated, step.truncated)
+    }
+
     #[test]
     fn walkers_stepped_together_move_bit_for_bit_as_walkers_stepped_alone() {
-        let mut rng = Pcg64::seed_from_u64(9);
-        let seeds = [3u64, 4, 5, 6];
-        let start = || -> Vec<BipedalWalker> {
-            seeds
-                .iter()
-                .map(|&s| {
-                    let mut e = BipedalWalker::new(WalkerConfig::normal());
-                    e.reset(s);
-                    e
-                })
-                .collect()
-        };
-        let (mut together, mut alone) = (start(), start());
-        for _ in 0..300 {
-            if together.iter().any(|e| e.is_done()) {
-                break;
+        // 16 walkers fill the solver's lanes (physics::lanes); 1000 steps with random actions
+        // and resets put them through limits held and free, feet on and off the ground, one
+        // and two contact points and time-of-impact sub-steps, each walker at its own moment.
+        const WALKERS: usize = 16;
+        for config in [WalkerConfig::normal(), WalkerConfig::hardcore()] {
+            let mut rng = Pcg64::seed_from_u64(9);
+            let start = || -> Vec<BipedalWalker> {
+                (0..WALKERS as u64)
+                    .map(|s| {
+                        let mut e = BipedalWalker::new(config);
+                        e.reset(s);
+                        e
+                    })
+                    .collect()
+            };
+            let (mut together, mut alone) = (start(), start());
+            let mut next_seed = WALKERS as u64;
+            let (mut episodes, mut contact_flags) = (0, [false; 2]);
+            for _ in 0..1000 {
+                let actions: Vec<f32> = (0..WALKERS * ACT_DIM)
+                    .map(|_| rng.random_range(-1.0..1.0))
+                    .collect();
+                let steps = step_all(&mut together, &actions).expect("valid");
+                for (k, env) in alone.iter_mut().enumerate() {
+                    let step = env
+                        .step(&actions[k * ACT_DIM..(k + 1) * ACT_DIM])
+                        .expect("valid");
+                    assert_eq!(step_bits(&step), step_bits(&steps[k]), "walker {k}");
+                    for flag in [step.obs[8], step.obs[13]] {
+                        contact_flags[usize::from(flag > 0.5)] = true;
+                    }
+                    if env.is_done() {
+                        episodes += 1;
+                        let obs = together[k].reset(next_seed);
+                        assert_eq!(obs, env.reset(next_seed));
+                        next_seed += 1;
+                    }
+                }
             }
-            let actions: Vec<f32> = (0..4 * ACT_DIM)
-                .map(|_| rng.random_range(-1.0..1.0))
-                .collect();
-            let steps = step_all(&mut together, &actions).expect("valid");
-            for (k, env) in alone.iter_mut().enumerate() {
-                let step = env
-                    .step(&actions[k * ACT_DIM..(k + 1) * ACT_DIM])
-                    .expect("valid");
-                assert_eq!(step, steps[k], "walker {k}");
-            }
+            assert!(episodes >= WALKERS, "{episodes} episodes ended");
+            assert_eq!(contact_flags, [true; 2]);
         }
-        assert!(together.iter().all(|e| e.steps() > 50));
     }
 
     #[test]
