@@ -141,6 +141,16 @@ struct Contact {
     toi_count: u32,
 }
 
+/// A time-of-impact sub-step's island between its position and velocity passes: the body,
+/// its state in the solver (the island's contacts act on solver body 0), and the rest of the
+/// step, s.
+#[derive(Debug, Clone)]
+struct ToiIsland {
+    body: usize,
+    solver: [SolverBody; 1],
+    h: f32,
+}
+
 /// A change in whether a body touches a terrain shape, in the order Box2D reports them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct ContactEvent {
@@ -345,6 +355,11 @@ impl World {
         if self.settings.continuous {
             self.solve_toi();
         }
+        self.finish_step();
+    }
+
+    /// The very end of a step: its length kept for the next warm start, forces cleared.
+    fn finish_step(&mut self) {
         self.inv_dt0 = 1.0 / self.settings.dt;
         for b in &mut self.bodies {
             b.force = Vec2::ZERO;
@@ -577,6 +592,19 @@ impl World {
 
     /// Step 4 of the module documentation.
     fn solve_toi(&mut self) {
+        self.begin_toi();
+        while let Some(mut island) = self.next_toi_island() {
+            for _ in 0..self.settings.velocity_iterations {
+                for c in &mut self.constraints {
+                    c.solve_velocity(&mut island.solver);
+                }
+            }
+            self.finish_toi_island(island);
+        }
+    }
+
+    /// The start of step 4: every sweep and contact back at the step's start.
+    fn begin_toi(&mut self) {
         for b in &mut self.bodies {
             b.sweep.alpha0 = 0.0;
         }
@@ -587,6 +615,11 @@ impl World {
             c.toi = None;
             c.toi_count = 0;
         }
+    }
+
+    /// The next time-of-impact event of step 4, its island ready for the velocity passes
+    /// (on its `solver` body and `self.constraints`), or `None` when no event is left.
+    fn next_toi_island(&mut self) -> Option<ToiIsland> {
         loop {
             let mut min: Option<(usize, f32)> = None;
             for i in 0..self.contacts.len() {
@@ -606,9 +639,7 @@ impl World {
                     min = Some((i, alpha));
                 }
             }
-            let Some((i, alpha)) = min.filter(|&(_, a)| a <= 1.0 - 10.0 * f32::EPSILON) else {
-                break;
-            };
+            let (i, alpha) = min.filter(|&(_, a)| a <= 1.0 - 10.0 * f32::EPSILON)?;
             let (shape, body) = (self.contacts[i].shape, self.contacts[i].body);
             let backup = (self.statics[shape].alpha0, self.bodies[body].sweep);
             self.statics[shape].alpha0 = alpha;
@@ -644,14 +675,7 @@ impl World {
                     self.statics[other].alpha0 = backup;
                 }
             }
-            self.solve_toi_island(body, (1.0 - alpha) * self.settings.dt);
-            self.bodies[body].synchronize_fixture();
-            for c in &mut self.contacts {
-                if c.body == body {
-                    c.toi = None;
-                }
-            }
-            self.find_new_contacts();
+            return Some(self.prepare_toi_island(body, (1.0 - alpha) * self.settings.dt));
         }
     }
 
@@ -686,8 +710,9 @@ impl World {
     }
 
     /// Box2D's `b2Island::SolveTOI` for one body and its touching contacts over the rest of
-    /// the step, `h` seconds.
-    fn solve_toi_island(&mut self, body: usize, h: f32) {
+    /// the step, `h` seconds, up to the velocity passes: the position passes, and the
+    /// contacts' velocity rows in `self.constraints`.
+    fn prepare_toi_island(&mut self, body: usize, h: f32) -> ToiIsland {
         let b = &self.bodies[body];
         let mut bodies = [SolverBody {
             c: b.sweep.c,
@@ -718,17 +743,31 @@ impl World {
         for c in &mut self.constraints {
             c.init_velocity(&bodies, &masses);
         }
-        for _ in 0..self.settings.velocity_iterations {
-            for c in &mut self.constraints {
-                c.solve_velocity(&mut bodies);
+        ToiIsland {
+            body,
+            solver: bodies,
+            h,
+        }
+    }
+
+    /// `b2Island::SolveTOI` after the velocity passes: the body moved on for the rest of the
+    /// step; then its contacts' times of impact forgotten and new contacts found.
+    fn finish_toi_island(&mut self, mut island: ToiIsland) {
+        let solver = &mut island.solver[0];
+        integrate(solver, island.h);
+        let b = &mut self.bodies[island.body];
+        b.sweep.c = solver.c;
+        b.sweep.a = solver.a;
+        b.v = solver.v;
+        b.w = solver.w;
+        b.synchronize_transform();
+        b.synchronize_fixture();
+        for c in &mut self.contacts {
+            if c.body == island.body {
+                c.toi = None;
             }
         }
-        integrate(&mut bodies[0], h);
-        b.sweep.c = bodies[0].c;
-        b.sweep.a = bodies[0].a;
-        b.v = bodies[0].v;
-        b.w = bodies[0].w;
-        b.synchronize_transform();
+        self.find_new_contacts();
     }
 }
 
