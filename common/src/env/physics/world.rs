@@ -772,10 +772,11 @@ impl World {
 }
 
 /// Steps every world once, as [`World::step`] does each, with the velocity passes of up to
-/// [`LANES`] worlds at a time solved together in SIMD lanes ([`super::lanes`]): each world's
-/// arithmetic is unchanged (the results are bit for bit those of stepping them one by one).
-/// A group of worlds that differ in their settings or joint structure is solved world by
-/// world.
+/// [`LANES`] worlds at a time solved together in SIMD lanes ([`super::lanes`]): those of the
+/// step's island, and those of the time-of-impact sub-steps, whose islands the worlds take
+/// in turn (each world's first, then each one's second, …). Each world's arithmetic is
+/// unchanged: the results are bit for bit those of stepping the worlds one by one. A group of
+/// worlds that differ in their settings or joint structure is solved world by world.
 pub(crate) fn step_together(worlds: &mut [&mut World]) {
     for w in worlds.iter_mut() {
         w.begin_step();
@@ -790,7 +791,29 @@ pub(crate) fn step_together(worlds: &mut [&mut World]) {
         }
     }
     for w in worlds.iter_mut() {
-        w.end_step();
+        w.finish_solve();
+        if w.settings.continuous {
+            w.begin_toi();
+        }
+    }
+    let mut pending: Vec<usize> = (0..worlds.len())
+        .filter(|&k| worlds[k].settings.continuous)
+        .collect();
+    while !pending.is_empty() {
+        let mut islands: Vec<(usize, ToiIsland)> = pending
+            .iter()
+            .filter_map(|&k| Some((k, worlds[k].next_toi_island()?)))
+            .collect();
+        pending = islands.iter().map(|&(k, _)| k).collect();
+        for group in islands.chunks_mut(LANES) {
+            solve_toi_islands(worlds, group);
+        }
+        for (k, island) in islands {
+            worlds[k].finish_toi_island(island);
+        }
+    }
+    for w in worlds.iter_mut() {
+        w.finish_step();
     }
 }
 
@@ -824,6 +847,35 @@ fn solve_in_lanes(group: &mut [&mut World]) -> bool {
         }
     }
     true
+}
+
+/// The velocity passes of the time-of-impact islands `group` (at most [`LANES`], each of
+/// the world whose index it comes with, those worlds distinct): in lanes where the worlds
+/// agree on the number of passes, else island by island.
+fn solve_toi_islands(worlds: &mut [&mut World], group: &mut [(usize, ToiIsland)]) {
+    let passes = worlds[group[0].0].settings.velocity_iterations;
+    let same = group
+        .iter()
+        .all(|&(k, _)| worlds[k].settings.velocity_iterations == passes);
+    if group.len() > LANES || !same {
+        for (k, island) in group.iter_mut() {
+            for _ in 0..worlds[*k].settings.velocity_iterations {
+                for c in &mut worlds[*k].constraints {
+                    c.solve_velocity(&mut island.solver);
+                }
+            }
+        }
+        return;
+    }
+    // One body, no joints (`dt` only serves joint motors).
+    let mut lanes = Lanes::new(1, &[], 0.0);
+    for (l, (k, island)) in group.iter().enumerate() {
+        lanes.load(l, &island.solver, &worlds[*k].constraints);
+    }
+    lanes.solve(passes);
+    for (l, (k, island)) in group.iter_mut().enumerate() {
+        lanes.store(l, &mut island.solver, &mut worlds[*k].constraints);
+    }
 }
 
 /// Moves a body by its velocities over `h`, limited to Box2D's largest step motion.
