@@ -28,6 +28,7 @@
 use super::collide::{self, LINEAR_SLOP, Manifold};
 use super::contact::{BAUMGARTE, BodyMass, ContactConstraint, SolverBody, TOI_BAUMGARTE};
 use super::joint::RevoluteJoint;
+use super::lanes::{LANES, Lanes};
 use super::math::{Transform, Vec2};
 use super::shape::{Aabb, POLYGON_RADIUS, Polygon, edge_aabb};
 use super::toi::{Proxy, Sweep, ToiState, time_of_impact};
@@ -138,6 +139,16 @@ struct Contact {
     /// The cached time of impact in this step, if computed.
     toi: Option<f32>,
     toi_count: u32,
+}
+
+/// A time-of-impact sub-step's island between its position and velocity passes: the body,
+/// its state in the solver (the island's contacts act on solver body 0), and the rest of the
+/// step, s.
+#[derive(Debug, Clone)]
+struct ToiIsland {
+    body: usize,
+    solver: [SolverBody; 1],
+    h: f32,
 }
 
 /// A change in whether a body touches a terrain shape, in the order Box2D reports them.
@@ -344,6 +355,11 @@ impl World {
         if self.settings.continuous {
             self.solve_toi();
         }
+        self.finish_step();
+    }
+
+    /// The very end of a step: its length kept for the next warm start, forces cleared.
+    fn finish_step(&mut self) {
         self.inv_dt0 = 1.0 / self.settings.dt;
         for b in &mut self.bodies {
             b.force = Vec2::ZERO;
@@ -361,6 +377,14 @@ impl World {
         for c in &mut self.constraints {
             c.solve_velocity(bodies);
         }
+    }
+
+    /// The bodies of the island's joints, in solving order.
+    fn island_joint_bodies(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        let joints = &self.joints;
+        self.island_joints
+            .iter()
+            .map(|&k| (joints[k].a, joints[k].b))
     }
 
     /// Re-collides every contact, destroying those whose fattened boxes no longer overlap.
@@ -568,6 +592,19 @@ impl World {
 
     /// Step 4 of the module documentation.
     fn solve_toi(&mut self) {
+        self.begin_toi();
+        while let Some(mut island) = self.next_toi_island() {
+            for _ in 0..self.settings.velocity_iterations {
+                for c in &mut self.constraints {
+                    c.solve_velocity(&mut island.solver);
+                }
+            }
+            self.finish_toi_island(island);
+        }
+    }
+
+    /// The start of step 4: every sweep and contact back at the step's start.
+    fn begin_toi(&mut self) {
         for b in &mut self.bodies {
             b.sweep.alpha0 = 0.0;
         }
@@ -578,6 +615,11 @@ impl World {
             c.toi = None;
             c.toi_count = 0;
         }
+    }
+
+    /// The next time-of-impact event of step 4, its island ready for the velocity passes
+    /// (on its `solver` body and `self.constraints`), or `None` when no event is left.
+    fn next_toi_island(&mut self) -> Option<ToiIsland> {
         loop {
             let mut min: Option<(usize, f32)> = None;
             for i in 0..self.contacts.len() {
@@ -597,9 +639,7 @@ impl World {
                     min = Some((i, alpha));
                 }
             }
-            let Some((i, alpha)) = min.filter(|&(_, a)| a <= 1.0 - 10.0 * f32::EPSILON) else {
-                break;
-            };
+            let (i, alpha) = min.filter(|&(_, a)| a <= 1.0 - 10.0 * f32::EPSILON)?;
             let (shape, body) = (self.contacts[i].shape, self.contacts[i].body);
             let backup = (self.statics[shape].alpha0, self.bodies[body].sweep);
             self.statics[shape].alpha0 = alpha;
@@ -635,14 +675,7 @@ impl World {
                     self.statics[other].alpha0 = backup;
                 }
             }
-            self.solve_toi_island(body, (1.0 - alpha) * self.settings.dt);
-            self.bodies[body].synchronize_fixture();
-            for c in &mut self.contacts {
-                if c.body == body {
-                    c.toi = None;
-                }
-            }
-            self.find_new_contacts();
+            return Some(self.prepare_toi_island(body, (1.0 - alpha) * self.settings.dt));
         }
     }
 
@@ -677,8 +710,9 @@ impl World {
     }
 
     /// Box2D's `b2Island::SolveTOI` for one body and its touching contacts over the rest of
-    /// the step, `h` seconds.
-    fn solve_toi_island(&mut self, body: usize, h: f32) {
+    /// the step, `h` seconds, up to the velocity passes: the position passes, and the
+    /// contacts' velocity rows in `self.constraints`.
+    fn prepare_toi_island(&mut self, body: usize, h: f32) -> ToiIsland {
         let b = &self.bodies[body];
         let mut bodies = [SolverBody {
             c: b.sweep.c,
@@ -709,50 +743,138 @@ impl World {
         for c in &mut self.constraints {
             c.init_velocity(&bodies, &masses);
         }
-        for _ in 0..self.settings.velocity_iterations {
-            for c in &mut self.constraints {
-                c.solve_velocity(&mut bodies);
+        ToiIsland {
+            body,
+            solver: bodies,
+            h,
+        }
+    }
+
+    /// `b2Island::SolveTOI` after the velocity passes: the body moved on for the rest of the
+    /// step; then its contacts' times of impact forgotten and new contacts found.
+    fn finish_toi_island(&mut self, mut island: ToiIsland) {
+        let solver = &mut island.solver[0];
+        integrate(solver, island.h);
+        let b = &mut self.bodies[island.body];
+        b.sweep.c = solver.c;
+        b.sweep.a = solver.a;
+        b.v = solver.v;
+        b.w = solver.w;
+        b.synchronize_transform();
+        b.synchronize_fixture();
+        for c in &mut self.contacts {
+            if c.body == island.body {
+                c.toi = None;
             }
         }
-        integrate(&mut bodies[0], h);
-        b.sweep.c = bodies[0].c;
-        b.sweep.a = bodies[0].a;
-        b.v = bodies[0].v;
-        b.w = bodies[0].w;
-        b.synchronize_transform();
+        self.find_new_contacts();
     }
 }
 
-/// Steps every world once, as [`World::step`] does each, with the velocity passes of the
-/// worlds interleaved: each world's arithmetic is unchanged (the results are bit for bit those
-/// of stepping them one by one), but the processor can overlap one world's long chain of
-/// dependent operations with another's.
+/// Steps every world once, as [`World::step`] does each, with the velocity passes of up to
+/// [`LANES`] worlds at a time solved together in SIMD lanes ([`super::lanes`]): those of the
+/// step's island, and those of the time-of-impact sub-steps, whose islands the worlds take
+/// in turn (each world's first, then each one's second, …). Each world's arithmetic is
+/// unchanged: the results are bit for bit those of stepping the worlds one by one. A group of
+/// worlds that differ in their settings or joint structure is solved world by world.
 pub(crate) fn step_together(worlds: &mut [&mut World]) {
     for w in worlds.iter_mut() {
         w.begin_step();
     }
-    let passes = worlds.iter().map(|w| w.settings.velocity_iterations).max();
-    let joints = worlds.iter().map(|w| w.island_joints.len()).max();
-    for pass in 0..passes.unwrap_or(0) {
-        // Joint by joint across the worlds, so that neighbouring operations are independent.
-        for slot in 0..joints.unwrap_or(0) {
-            for w in worlds.iter_mut() {
-                if pass < w.settings.velocity_iterations && slot < w.island_joints.len() {
-                    let k = w.island_joints[slot];
-                    w.joints[k].solve_velocity(&mut w.solver_bodies, w.settings.dt);
-                }
-            }
-        }
-        for w in worlds.iter_mut() {
-            if pass < w.settings.velocity_iterations {
-                for c in &mut w.constraints {
-                    c.solve_velocity(&mut w.solver_bodies);
+    for group in worlds.chunks_mut(LANES) {
+        if !solve_in_lanes(group) {
+            for w in group.iter_mut() {
+                for _ in 0..w.settings.velocity_iterations {
+                    w.velocity_pass();
                 }
             }
         }
     }
     for w in worlds.iter_mut() {
-        w.end_step();
+        w.finish_solve();
+        if w.settings.continuous {
+            w.begin_toi();
+        }
+    }
+    let mut pending: Vec<usize> = (0..worlds.len())
+        .filter(|&k| worlds[k].settings.continuous)
+        .collect();
+    while !pending.is_empty() {
+        let mut islands: Vec<(usize, ToiIsland)> = pending
+            .iter()
+            .filter_map(|&k| Some((k, worlds[k].next_toi_island()?)))
+            .collect();
+        pending = islands.iter().map(|&(k, _)| k).collect();
+        for group in islands.chunks_mut(LANES) {
+            solve_toi_islands(worlds, group);
+        }
+        for (k, island) in islands {
+            worlds[k].finish_toi_island(island);
+        }
+    }
+    for w in worlds.iter_mut() {
+        w.finish_step();
+    }
+}
+
+/// The velocity passes of `group` (at most [`LANES`] worlds after `begin_step`) solved in
+/// lanes ([`Lanes`]); `false` (and nothing done) if the worlds differ in their settings or
+/// in the bodies and order of their island's joints.
+fn solve_in_lanes(group: &mut [&mut World]) -> bool {
+    let first = &group[0];
+    let (settings, body_count) = (first.settings, first.solver_bodies.len());
+    let joints: Vec<(usize, usize)> = first.island_joint_bodies().collect();
+    let same = |w: &World| {
+        w.settings == settings
+            && w.solver_bodies.len() == body_count
+            && w.island_joint_bodies().eq(joints.iter().copied())
+    };
+    if group.len() > LANES || !group.iter().all(|w| same(w)) || joints.iter().any(|(a, b)| a == b) {
+        return false;
+    }
+    let mut lanes = Lanes::new(body_count, &joints, settings.dt);
+    for (l, w) in group.iter().enumerate() {
+        lanes.load(l, &w.solver_bodies, &w.constraints);
+        for (slot, &k) in w.island_joints.iter().enumerate() {
+            lanes.load_joint(l, slot, &w.joints[k]);
+        }
+    }
+    lanes.solve(settings.velocity_iterations);
+    for (l, w) in group.iter_mut().enumerate() {
+        lanes.store(l, &mut w.solver_bodies, &mut w.constraints);
+        for (slot, &k) in w.island_joints.iter().enumerate() {
+            lanes.store_joint(l, slot, &mut w.joints[k]);
+        }
+    }
+    true
+}
+
+/// The velocity passes of the time-of-impact islands `group` (at most [`LANES`], each of
+/// the world whose index it comes with, those worlds distinct): in lanes where the worlds
+/// agree on the number of passes, else island by island.
+fn solve_toi_islands(worlds: &mut [&mut World], group: &mut [(usize, ToiIsland)]) {
+    let passes = worlds[group[0].0].settings.velocity_iterations;
+    let same = group
+        .iter()
+        .all(|&(k, _)| worlds[k].settings.velocity_iterations == passes);
+    if group.len() > LANES || !same {
+        for (k, island) in group.iter_mut() {
+            for _ in 0..worlds[*k].settings.velocity_iterations {
+                for c in &mut worlds[*k].constraints {
+                    c.solve_velocity(&mut island.solver);
+                }
+            }
+        }
+        return;
+    }
+    // One body, no joints (`dt` only serves joint motors).
+    let mut lanes = Lanes::new(1, &[], 0.0);
+    for (l, (k, island)) in group.iter().enumerate() {
+        lanes.load(l, &island.solver, &worlds[*k].constraints);
+    }
+    lanes.solve(passes);
+    for (l, (k, island)) in group.iter_mut().enumerate() {
+        lanes.store(l, &mut island.solver, &mut worlds[*k].constraints);
     }
 }
 
@@ -770,4 +892,88 @@ fn integrate(b: &mut SolverBody, h: f32) {
     }
     b.c += h * b.v;
     b.a += h * b.w;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::joint::LimitState;
+    use super::*;
+
+    /// A box on the ground with an arm at a motor-driven, limited joint (and, with `extra`,
+    /// a second arm), started at `speed`.
+    fn arm_world(speed: f32, extra: bool) -> World {
+        let mut w = World::new(StepSettings {
+            dt: 0.02,
+            gravity: Vec2::new(0.0, -10.0),
+            velocity_iterations: 180,
+            position_iterations: 60,
+            continuous: true,
+        });
+        w.add_static(
+            StaticShape::Edge(Vec2::new(-50.0, 0.0), Vec2::new(50.0, 0.0)),
+            0.8,
+        );
+        let base = w.add_body(
+            Polygon::boxed(0.5, 0.25),
+            5.0,
+            0.8,
+            Vec2::new(0.0, 0.3),
+            0.0,
+        );
+        w.set_velocity(base, Vec2::new(speed, 0.0), 0.0);
+        for k in 0..1 + usize::from(extra) {
+            let arm = w.add_body(Polygon::boxed(0.1, 0.4), 1.0, 0.2, Vec2::new(0.0, 0.9), 0.0);
+            let mut joint = RevoluteJoint::new(
+                (base, arm),
+                (Vec2::new(0.0, 0.25), Vec2::new(0.0, -0.4)),
+                0.0,
+                [-0.5, 0.5],
+            );
+            joint.motor_speed = if k == 0 { 3.0 } else { -2.0 };
+            joint.max_motor_torque = 40.0;
+            w.add_joint(joint);
+        }
+        w
+    }
+
+    fn state(w: &World) -> Vec<u32> {
+        w.bodies
+            .iter()
+            .flat_map(|b| [b.xf.p.x, b.xf.p.y, b.sweep.a, b.v.x, b.v.y, b.w])
+            .map(f32::to_bits)
+            .collect()
+    }
+
+    #[test]
+    fn worlds_stepped_together_move_bit_for_bit_as_worlds_stepped_alone() {
+        // The first group of LANES worlds holds one of another structure (so it is solved
+        // world by world); the last three fill their lanes partly.
+        let make = || -> Vec<World> {
+            (0..LANES + 3)
+                .map(|k| arm_world(k as f32 - 8.0, k == 1))
+                .collect()
+        };
+        let (mut together, mut alone) = (make(), make());
+        for step in 0..300 {
+            if step % 50 == 25 {
+                for worlds in [&mut together, &mut alone] {
+                    for (k, w) in worlds.iter_mut().enumerate() {
+                        w.joint_mut(0).motor_speed *= if k % 2 == 0 { -1.0 } else { 1.5 };
+                    }
+                }
+            }
+            let mut refs: Vec<&mut World> = together.iter_mut().collect();
+            step_together(&mut refs);
+            for (k, w) in alone.iter_mut().enumerate() {
+                w.step();
+                assert_eq!(state(w), state(&together[k]), "world {k}, step {step}");
+            }
+        }
+        let limited = |w: &World| {
+            w.joints
+                .iter()
+                .any(|j| j.limit_state != LimitState::Inactive)
+        };
+        assert!(together.iter().any(limited), "no limit reached");
+    }
 }
