@@ -1,7 +1,7 @@
 //! Frame rendering: draws a [`SceneView`] (plain world-space data the env fills in) into a
 //! 600 × 400 RGB [`Frame`] the way Gymnasium's BipedalWalker `render()` does (docs/env-fidelity.md §1, "Rendering").
 //!
-//! The renderer knows nothing about rapier or the env: the env copies its terrain, obstacle
+//! The renderer knows nothing about the physics or the env: the env copies its terrain, obstacle
 //! boxes, clouds, body polygons and the lidar ray of the frame into a [`SceneView`], and
 //! [`render`] turns that into pixels with tiny-skia. Only this module talks to tiny-skia.
 //!
