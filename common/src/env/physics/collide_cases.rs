@@ -10,43 +10,15 @@
 use serde_json::Value;
 
 use super::collide::{FeatureId, Manifold, ManifoldKind, edge_polygon, polygons};
-use super::math::{Rot, Transform, Vec2};
+use super::math::{Transform, Vec2};
+use super::recorded::{load, nums, point, transform};
 use super::shape::Polygon;
 
 /// The largest difference allowed in a normal, a point or a manifold point, m.
 const TOLERANCE: f32 = 1e-6;
 
-fn recorded() -> Value {
-    let path = crate::env::reference::data_dir().join("manifold_cases.json");
-    let text = std::fs::read_to_string(&path).expect("recorded manifold cases");
-    serde_json::from_str(&text).expect("json")
-}
-
-fn num(v: &Value) -> f32 {
-    v.as_f64().expect("a number") as f32
-}
-
-fn nums(v: &Value) -> Vec<f32> {
-    v.as_array().expect("an array").iter().map(num).collect()
-}
-
-fn point(v: &Value) -> Vec2 {
-    let xy = nums(v);
-    assert_eq!(xy.len(), 2, "a point: {v}");
-    Vec2::new(xy[0], xy[1])
-}
-
 fn points(v: &Value) -> Vec<Vec2> {
     v.as_array().expect("points").iter().map(point).collect()
-}
-
-/// `[px, py, sin, cos]`, the rotation as Box2D stored it.
-fn transform(v: &Value) -> Transform {
-    let x = nums(v);
-    Transform {
-        p: Vec2::new(x[0], x[1]),
-        q: Rot { s: x[2], c: x[3] },
-    }
 }
 
 /// A recorded shape, built as stride builds it.
@@ -234,7 +206,7 @@ fn check(collider: &str, cases: &[Value], shapes: &[Shape], tally: &mut Tally) -
 
 #[test]
 fn every_recorded_manifold_is_box2d_s() {
-    let data = recorded();
+    let data = load("manifold_cases.json");
     let shapes = shapes(&data);
     let mut tally = Tally::default();
     let mut failures = Vec::new();

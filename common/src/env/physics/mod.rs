@@ -22,3 +22,5 @@ pub(crate) mod world;
 
 #[cfg(test)]
 mod collide_cases;
+#[cfg(test)]
+mod recorded;

@@ -783,39 +783,11 @@ pub(crate) fn time_of_impact(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::env::physics::recorded::{load, num, nums, point, transform};
     use serde_json::Value;
 
     /// Box2D's skin on polygons and edges, `b2_polygonRadius`.
     const SKIN: f32 = 2.0 * LINEAR_SLOP;
-
-    /// The recorded Box2D answers (tools/gym-reference/record_toi.py).
-    fn recorded() -> Value {
-        let path = crate::env::reference::data_dir().join("toi_cases.json");
-        let text = std::fs::read_to_string(&path).expect("recorded TOI cases");
-        serde_json::from_str(&text).expect("json")
-    }
-
-    fn num(v: &Value) -> f32 {
-        v.as_f64().expect("a number") as f32
-    }
-
-    fn nums(v: &Value) -> Vec<f32> {
-        v.as_array().expect("an array").iter().map(num).collect()
-    }
-
-    fn point(v: &Value) -> Vec2 {
-        let xy = nums(v);
-        Vec2::new(xy[0], xy[1])
-    }
-
-    /// `[px, py, sin, cos]`.
-    fn transform(v: &Value) -> Transform {
-        let x = nums(v);
-        Transform {
-            p: Vec2::new(x[0], x[1]),
-            q: Rot { s: x[2], c: x[3] },
-        }
-    }
 
     /// `[localCenter.x, localCenter.y, c0.x, c0.y, c.x, c.y, a0, a, alpha0]`.
     fn sweep(v: &Value) -> Sweep {
@@ -884,7 +856,7 @@ mod tests {
 
     #[test]
     fn distances_agree_with_box2d() {
-        let data = recorded();
+        let data = load("toi_cases.json");
         let proxies = shapes(&data);
         let cases = data["distance"].as_array().expect("distance cases");
         assert!(cases.len() >= 150, "{} distance cases", cases.len());
@@ -934,7 +906,7 @@ mod tests {
 
     #[test]
     fn times_of_impact_agree_with_box2d() {
-        let data = recorded();
+        let data = load("toi_cases.json");
         let proxies = shapes(&data);
         let cases = data["toi"].as_array().expect("toi cases");
         assert!(cases.len() >= 350, "{} TOI cases", cases.len());
@@ -1012,7 +984,7 @@ mod tests {
 
     #[test]
     fn sweep_methods_agree_with_box2d() {
-        let data = recorded();
+        let data = load("toi_cases.json");
         let cases = data["sweeps"].as_array().expect("sweep cases");
         assert!(cases.len() >= 20);
         for (k, c) in cases.iter().enumerate() {
