@@ -168,6 +168,16 @@ impl Process {
         assert!(status.success(), "kill -{signal} failed");
     }
 
+    /// Sends SIGTERM and asserts that the process exits with status 0 within `within`
+    /// (`what` names it in the failure message).
+    pub fn terminate(&mut self, what: &str, within: std::time::Duration) {
+        self.signal("TERM");
+        let status = self
+            .wait_timeout(within)
+            .unwrap_or_else(|| panic!("{what} still running {within:?} after SIGTERM"));
+        assert!(status.success(), "{what} exit status {status}");
+    }
+
     /// Waits up to `timeout` for the process to exit and returns its status.
     pub fn wait_timeout(
         &mut self,

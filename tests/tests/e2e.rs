@@ -73,42 +73,39 @@ fn wait_until(
     cluster::wait_until(STRIDE, url, token, secs, what, done)
 }
 
+/// A learner on a free loopback port with `config`, 32-step fragments and `extra` arguments.
+fn tiny_learner(config: &str, extra: &[&str], env: &[(&str, &str)]) -> Process {
+    let mut args = vec![
+        "learner",
+        "--listen",
+        "127.0.0.1:0",
+        "--config",
+        config,
+        "--fragment-steps",
+        "32",
+    ];
+    args.extend_from_slice(extra);
+    Process::start(STRIDE, &args, env)
+}
+
+/// An actor named `name` with 2 env copies, joining the learner at `url` with `extra`
+/// arguments.
+fn tiny_actor(url: &str, name: &str, extra: &[&str], env: &[(&str, &str)]) -> Process {
+    let mut args = vec!["actor", "--learner", url, "--envs", "2", "--name", name];
+    args.extend_from_slice(extra);
+    Process::start(STRIDE, &args, env)
+}
+
 #[test]
 fn a_learner_and_two_actor_processes_train_and_survive_a_killed_actor() {
     let dir = Scratch::new("train");
     let config = dir.write("tiny.toml", stride_e2e::TINY_CONFIG);
     let token = "e2e-secret";
     let env = [("STRIDE_TOKEN", token), ("RUST_LOG", "warn")];
-    let mut learner = Process::start(
-        STRIDE,
-        &[
-            "learner",
-            "--listen",
-            "127.0.0.1:0",
-            "--config",
-            &config,
-            "--fragment-steps",
-            "32",
-        ],
-        &env,
-    );
+    let mut learner = tiny_learner(&config, &[], &env);
     let url = learner.learner_url();
     let actor = |name: &str, compression: &str| {
-        Process::start(
-            STRIDE,
-            &[
-                "actor",
-                "--learner",
-                &url,
-                "--envs",
-                "2",
-                "--name",
-                name,
-                "--compression",
-                compression,
-            ],
-            &env,
-        )
+        tiny_actor(&url, name, &["--compression", compression], &env)
     };
     // One actor talks zstd both ways, the other sends and receives plain messages.
     let mut a = actor("a", "zstd");
@@ -149,16 +146,8 @@ fn a_learner_and_two_actor_processes_train_and_survive_a_killed_actor() {
     });
 
     // SIGTERM: the actor deregisters and exits 0; so does the learner.
-    a.signal("TERM");
-    let status_a = a
-        .wait_timeout(std::time::Duration::from_secs(15))
-        .expect("actor stops on SIGTERM");
-    assert!(status_a.success(), "actor exit status {status_a}");
-    learner.signal("TERM");
-    let status_l = learner
-        .wait_timeout(std::time::Duration::from_secs(15))
-        .expect("learner stops on SIGTERM");
-    assert!(status_l.success(), "learner exit status {status_l}");
+    a.terminate("actor", std::time::Duration::from_secs(15));
+    learner.terminate("learner", std::time::Duration::from_secs(15));
 }
 
 #[test]
@@ -274,12 +263,7 @@ fn actors_on_another_host_train_a_learner_across_a_veth_link() {
         );
         std::thread::sleep(std::time::Duration::from_millis(300));
     }
-    learner.signal("TERM");
-    assert!(
-        learner
-            .wait_timeout(std::time::Duration::from_secs(15))
-            .is_some_and(|s| s.success())
-    );
+    learner.terminate("learner", std::time::Duration::from_secs(15));
 }
 
 #[test]
@@ -758,44 +742,12 @@ fn learner_actors_and_status_train_over_tls_from_the_command_line() {
     let config = dir.write("tiny.toml", stride_e2e::TINY_CONFIG);
     let token = "tls-secret";
     let env = [("STRIDE_TOKEN", token), ("RUST_LOG", "warn")];
-    let mut learner = Process::start(
-        STRIDE,
-        &[
-            "learner",
-            "--listen",
-            "127.0.0.1:0",
-            "--config",
-            &config,
-            "--fragment-steps",
-            "32",
-            "--tls-cert",
-            &cert,
-            "--tls-key",
-            &key,
-        ],
-        &env,
-    );
+    let mut learner = tiny_learner(&config, &["--tls-cert", &cert, "--tls-key", &key], &env);
     let addr = learner.learner_address();
     let port = addr.rsplit(':').next().expect("a port").to_owned();
     let by_ip = format!("https://127.0.0.1:{port}");
     let by_name = format!("https://localhost:{port}");
-    let actor = |url: &str, name: &str| {
-        Process::start(
-            STRIDE,
-            &[
-                "actor",
-                "--learner",
-                url,
-                "--envs",
-                "2",
-                "--name",
-                name,
-                "--ca-cert",
-                &ca,
-            ],
-            &env,
-        )
-    };
+    let actor = |url: &str, name: &str| tiny_actor(url, name, &["--ca-cert", &ca], &env);
     let _a = actor(&by_ip, "by-ip");
     let _b = actor(&by_name, "by-name");
     let s = cluster::wait_for(
@@ -816,11 +768,7 @@ fn learner_actors_and_status_train_over_tls_from_the_command_line() {
         "another CA's client trusted the learner: {stranger:?}"
     );
 
-    learner.signal("TERM");
-    let st = learner
-        .wait_timeout(std::time::Duration::from_secs(15))
-        .expect("learner stops on SIGTERM");
-    assert!(st.success(), "learner exit status {st}");
+    learner.terminate("learner", std::time::Duration::from_secs(15));
 }
 
 /// The value column of the table's `key` line (keys are padded to 22 characters).
@@ -846,33 +794,9 @@ fn status_prints_the_table_and_watch_prints_frames_until_stopped() {
     let config = dir.write("tiny.toml", stride_e2e::TINY_CONFIG);
     let token = "table-secret";
     let env = [("STRIDE_TOKEN", token), ("RUST_LOG", "warn")];
-    let mut learner = Process::start(
-        STRIDE,
-        &[
-            "learner",
-            "--listen",
-            "127.0.0.1:0",
-            "--config",
-            &config,
-            "--fragment-steps",
-            "32",
-        ],
-        &env,
-    );
+    let mut learner = tiny_learner(&config, &[], &env);
     let url = learner.learner_url();
-    let _actor = Process::start(
-        STRIDE,
-        &[
-            "actor",
-            "--learner",
-            &url,
-            "--envs",
-            "2",
-            "--name",
-            "tabled",
-        ],
-        &env,
-    );
+    let _actor = tiny_actor(&url, "tabled", &[], &env);
     let before = wait_until(&url, token, 60, "two updates", |s| {
         cluster::field(s, "updates") >= 2 && connected_actors(s).len() == 1
     });
@@ -1000,17 +924,8 @@ fn status_prints_the_table_and_watch_prints_frames_until_stopped() {
         rx.recv_timeout(std::time::Duration::from_secs(10))
             .unwrap_or_else(|e| panic!("frame {frame} of --watch: {e}"));
     }
-    watch.signal("TERM");
-    let st = watch
-        .wait_timeout(std::time::Duration::from_secs(5))
-        .expect("--watch stops on SIGTERM");
-    assert!(st.success(), "--watch exit status {st}");
-    learner.signal("TERM");
-    assert!(
-        learner
-            .wait_timeout(std::time::Duration::from_secs(15))
-            .is_some_and(|s| s.success())
-    );
+    watch.terminate("--watch", std::time::Duration::from_secs(5));
+    learner.terminate("learner", std::time::Duration::from_secs(15));
 }
 
 /// `stride train` whose actors all fail (here each asks for more env copies than a learner

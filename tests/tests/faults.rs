@@ -183,11 +183,7 @@ fn a_killed_learner_resumes_from_its_checkpoint_and_the_actors_follow() {
             assert!(alive(a), "the actors ride out the learner's restarts");
         }
     }
-    l.signal("TERM");
-    assert!(
-        l.wait_timeout(Duration::from_secs(15))
-            .is_some_and(|st| st.success())
-    );
+    l.terminate("learner", Duration::from_secs(15));
     let updates = std::fs::read_to_string(run.join("updates.csv")).expect("updates.csv");
     let versions: Vec<u64> = updates
         .lines()
@@ -283,11 +279,7 @@ fn actors_ride_out_a_network_partition() {
         assert!(alive(a), "an actor died after the partition");
     }
     assert_whole_fragments_booked_once(&s);
-    l.signal("TERM");
-    assert!(
-        l.wait_timeout(Duration::from_secs(15))
-            .is_some_and(|st| st.success())
-    );
+    l.terminate("learner", Duration::from_secs(15));
 }
 
 /// Proves: an artificially slow actor (20 ms sleep after every env step, so a fragment
@@ -356,11 +348,7 @@ fn sigterm_stops_actors_and_the_learner_cleanly() {
     wait_until(&url, 60, "two actors training", |s| {
         connected_actors(s).len() == 2 && field(s, "updates") >= 3
     });
-    leaving.signal("TERM");
-    let st = leaving
-        .wait_timeout(Duration::from_secs(15))
-        .expect("actor stops on SIGTERM");
-    assert!(st.success(), "actor exit status {st}");
+    leaving.terminate("actor", Duration::from_secs(15));
     let s = wait_until(&url, 10, "the actor to be deregistered", |s| {
         s["actors"]
             .as_array()
@@ -368,11 +356,7 @@ fn sigterm_stops_actors_and_the_learner_cleanly() {
     });
     assert_eq!(s["actors"].as_array().map(Vec::len), Some(1), "{s}");
 
-    l.signal("TERM");
-    let st = l
-        .wait_timeout(Duration::from_secs(15))
-        .expect("learner stops on SIGTERM");
-    assert!(st.success(), "learner exit status {st}");
+    l.terminate("learner", Duration::from_secs(15));
     let last = Checkpoint::read(&RunDir::new(&run).last_path()).expect("final checkpoint");
     let rows = std::fs::read_to_string(run.join("updates.csv")).expect("updates.csv");
     assert_eq!(last.version() as usize, rows.lines().count() - 1, "{rows}");
@@ -381,9 +365,5 @@ fn sigterm_stops_actors_and_the_learner_cleanly() {
         alive(&mut staying),
         "the actor waits for the learner to come back"
     );
-    staying.signal("TERM");
-    let st = staying
-        .wait_timeout(Duration::from_secs(15))
-        .expect("actor stops on SIGTERM");
-    assert!(st.success(), "actor exit status {st}");
+    staying.terminate("actor", Duration::from_secs(15));
 }
