@@ -80,12 +80,9 @@ pub(crate) struct ContactConstraint {
     /// The block solver's matrix and its inverse.
     pub(super) k: [[f32; 2]; 2],
     pub(super) normal_mass: [[f32; 2]; 2],
-    // The manifold, for the position pass.
-    kind: ManifoldKind,
-    local_normal: Vec2,
-    local_point: Vec2,
-    local_points: [Vec2; 2],
-    manifold_count: usize,
+    /// The manifold (its geometry; the impulses are `points`'), for the world manifold and
+    /// the position pass.
+    manifold: Manifold,
 }
 
 impl ContactConstraint {
@@ -113,14 +110,7 @@ impl ContactConstraint {
             inv: (0.0, 0.0),
             k: [[0.0; 2]; 2],
             normal_mass: [[0.0; 2]; 2],
-            kind: manifold.kind,
-            local_normal: manifold.local_normal,
-            local_point: manifold.local_point,
-            local_points: [
-                manifold.points[0].local_point,
-                manifold.points[1].local_point,
-            ],
-            manifold_count: manifold.count,
+            manifold: *manifold,
         }
     }
 
@@ -131,8 +121,7 @@ impl ContactConstraint {
         let (mb, ib) = (m.inv_mass, m.inv_inertia);
         self.inv = (mb, ib);
         let xf_b = m.transform(b.c, b.a);
-        let manifold = self.manifold();
-        let world = WorldManifold::new(&manifold, &Transform::IDENTITY, &xf_b);
+        let world = WorldManifold::new(&self.manifold, &Transform::IDENTITY, &xf_b);
         self.normal = world.normal;
         let tangent = self.normal.right_perp();
         for (j, p) in self.points[..self.count].iter_mut().enumerate() {
@@ -163,18 +152,6 @@ impl ContactConstraint {
                 self.count = 1;
             }
         }
-    }
-
-    fn manifold(&self) -> Manifold {
-        let mut m = Manifold::EMPTY;
-        m.kind = self.kind;
-        m.local_normal = self.local_normal;
-        m.local_point = self.local_point;
-        m.count = self.manifold_count;
-        for (p, &lp) in m.points.iter_mut().zip(&self.local_points) {
-            p.local_point = lp;
-        }
-        m
     }
 
     /// Applies the carried impulses to the body.
@@ -294,19 +271,21 @@ impl ContactConstraint {
         let b = &mut bodies[self.body];
         let (mut c, mut a) = (b.c, b.a);
         let mut min_separation = 0.0f32;
-        for j in 0..self.manifold_count {
+        let manifold = &self.manifold;
+        for point in &manifold.points[..manifold.count] {
             let xf_b = m.transform(c, a);
-            let (normal, point, separation) = match self.kind {
+            let (normal, point, separation) = match manifold.kind {
                 ManifoldKind::FaceA => {
-                    let normal = self.local_normal;
-                    let clip = xf_b.apply(self.local_points[j]);
-                    let s = dot(clip - self.local_point, normal) - POLYGON_RADIUS - POLYGON_RADIUS;
+                    let normal = manifold.local_normal;
+                    let clip = xf_b.apply(point.local_point);
+                    let s =
+                        dot(clip - manifold.local_point, normal) - POLYGON_RADIUS - POLYGON_RADIUS;
                     (normal, clip, s)
                 }
                 ManifoldKind::FaceB => {
-                    let normal = xf_b.q.apply(self.local_normal);
-                    let plane = xf_b.apply(self.local_point);
-                    let clip = self.local_points[j];
+                    let normal = xf_b.q.apply(manifold.local_normal);
+                    let plane = xf_b.apply(manifold.local_point);
+                    let clip = point.local_point;
                     let s = dot(clip - plane, normal) - POLYGON_RADIUS - POLYGON_RADIUS;
                     (-normal, clip, s)
                 }
