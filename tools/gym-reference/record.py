@@ -63,7 +63,7 @@ class LoggedGenerator:
 
     def uniform(self, low=0.0, high=1.0, size=None):
         r = self._g.uniform(low, high, size)
-        self.log.append(["uniform", float(low), float(high), float(r)])
+        self.log.append(["uniform", float(low), float(high), float(r) if size is None else r.tolist()])
         return r
 
     def integers(self, low, high=None, size=None):

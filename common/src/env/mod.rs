@@ -15,6 +15,7 @@
 //! - [`vec_env`]: [`VecEnv`], N copies with auto-reset and per-episode records.
 
 pub mod constants;
+pub mod lander;
 pub mod lidar;
 pub mod np_random;
 mod physics;
@@ -26,20 +27,60 @@ pub mod view;
 pub mod walker;
 
 pub use constants::{ACT_DIM, OBS_DIM};
+pub use lander::{LanderConfig, LunarLander};
 pub use scene::PhysicsSettings;
 pub use terrain::{FeatureKind, Obstacle, Terrain};
-pub use vec_env::{EpisodeRecord, Outcome, SeedStream, VecEnv, VecStep};
+pub use vec_env::{EnvCopies, EpisodeRecord, MakeEnv, Outcome, SeedStream, VecEnv, VecStep};
 pub use walker::{BipedalWalker, WalkerConfig, play_random};
 
-/// One observation: 24 values (hull angle and speeds, joint angles and speeds, leg contacts,
-/// 10 lidar fractions), scaled as in docs/env-fidelity.md §1.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Observation(pub [f32; OBS_DIM]);
+/// The widest observation of any registered env (the walker's 24 values).
+pub const MAX_OBS_DIM: usize = 24;
+
+/// One observation: up to [`MAX_OBS_DIM`] values, as many as the env observes (the walker's
+/// 24 are scaled as in docs/env-fidelity.md §1, the lander's 8 as in docs/lunar-lander.md
+/// §1). Reads as a slice.
+#[derive(Clone, Copy)]
+pub struct Observation {
+    values: [f32; MAX_OBS_DIM],
+    len: usize,
+}
+
+impl Observation {
+    /// The observation of these values.
+    ///
+    /// # Panics
+    /// If there are more than [`MAX_OBS_DIM`] of them.
+    pub fn new(values: &[f32]) -> Observation {
+        assert!(
+            values.len() <= MAX_OBS_DIM,
+            "{} observation values, at most {MAX_OBS_DIM}",
+            values.len()
+        );
+        let mut obs = Observation {
+            values: [0.0; MAX_OBS_DIM],
+            len: values.len(),
+        };
+        obs.values[..values.len()].copy_from_slice(values);
+        obs
+    }
+}
 
 impl std::ops::Deref for Observation {
     type Target = [f32];
     fn deref(&self) -> &[f32] {
-        &self.0
+        &self.values[..self.len]
+    }
+}
+
+impl PartialEq for Observation {
+    fn eq(&self, other: &Observation) -> bool {
+        **self == **other
+    }
+}
+
+impl std::fmt::Debug for Observation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_tuple("Observation").field(&&**self).finish()
     }
 }
 
@@ -82,10 +123,44 @@ pub enum EnvError {
 
 /// An episodic environment with continuous actions.
 pub trait Env {
+    /// Values per observation.
+    fn obs_dim(&self) -> usize;
+    /// Values per action.
+    fn act_dim(&self) -> usize;
     /// Starts a new episode whose terrain and initial push are determined by `seed`.
     fn reset(&mut self, seed: u64) -> Observation;
     /// Applies `action` for one step.
     fn step(&mut self, action: &[f32]) -> Result<Step, EnvError>;
+    /// Steps taken in the current episode (the reset step not counted).
+    fn steps(&self) -> u32;
+    /// Whether the current episode has ended (a reset is needed before the next step).
+    fn is_done(&self) -> bool;
+    /// The x of the env's main body (the walker's hull, the lander), m.
+    fn body_x(&self) -> f32;
+    /// How the episode ended, read after its last step: a termination the env counts as
+    /// reaching its goal is [`Outcome::Finished`], any other [`Outcome::Fell`], and an end
+    /// without termination [`Outcome::TimeLimit`].
+    fn outcome(&self) -> Outcome;
+    /// Steps several copies once each with their slices of `actions`
+    /// (`envs.len() × act_dim`); nothing moves unless every action is valid. Envs that can
+    /// solve copies together (the walker's SIMD lanes) override this; the results are those
+    /// of stepping each copy.
+    fn step_copies(envs: &mut [Self], actions: &[f32]) -> Result<Vec<Step>, EnvError>
+    where
+        Self: Sized,
+    {
+        let Some(width) = envs.first().map(|e| e.act_dim()) else {
+            return validate_action(actions, 0).map(|()| Vec::new());
+        };
+        validate_action(actions, envs.len() * width)?;
+        if envs.iter().any(|e| e.is_done()) {
+            return Err(EnvError::EpisodeOver);
+        }
+        envs.iter_mut()
+            .zip(actions.chunks_exact(width))
+            .map(|(env, action)| env.step(action))
+            .collect()
+    }
 }
 
 /// Checks that `action` holds `expected` finite values.

@@ -159,7 +159,7 @@ pub fn observe_row(
         action,
         bodies,
         joints: scene.joints(),
-        obs: env.observation().0,
+        obs: std::array::from_fn(|k| env.observation()[k]),
         reward,
         terminated,
     }

@@ -174,6 +174,9 @@ impl Scene {
             velocity_iterations: settings.velocity_iterations,
             position_iterations: settings.position_iterations,
             continuous: settings.continuous,
+            // Gymnasium's walker can fall asleep at rest, but its next action wakes it (setting
+            // a motor wakes both bodies); stride's never sleeps (docs/env-fidelity.md §5).
+            allow_sleep: false,
         });
         // Gymnasium creates the obstacles while it generates the terrain, and the edges after.
         for obstacle in &terrain.obstacles {

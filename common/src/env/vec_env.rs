@@ -1,25 +1,26 @@
-//! [`VecEnv`]: N walker copies stepped together, with auto-reset and a record of every
+//! [`VecEnv`]: N copies of one env stepped together, with auto-reset and a record of every
 //! finished episode.
 
-use super::constants::{ACT_DIM, FINISH_X, OBS_DIM};
-use super::walker::{BipedalWalker, WalkerConfig};
-use super::{Env, EnvError, Observation, validate_action};
+use super::constants::FINISH_X;
+use super::{Env, EnvError, Observation, Step};
 
 /// How an episode ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Outcome {
-    /// The hull touched the ground or the walker left the course to the left.
+    /// A termination short of the goal: the walker's hull touched the ground or it left the
+    /// course to the left; the lander crashed or left the screen.
     Fell,
-    /// The hull passed the finish line.
+    /// A termination at the goal: the walker's hull passed the finish line; the lander came
+    /// to rest.
     Finished,
     /// The time limit ended the episode.
     TimeLimit,
 }
 
 impl Outcome {
-    /// How an episode that just ended did: a termination past the finish line is a finish,
-    /// any other termination a fall, and the end of an episode without termination the
-    /// time limit. `final_x` is the hull's x at the end.
+    /// How a walker episode that just ended did: a termination past the finish line is a
+    /// finish, any other termination a fall, and the end of an episode without termination
+    /// the time limit. `final_x` is the hull's x at the end.
     pub fn of_end(terminated: bool, final_x: f32) -> Outcome {
         if !terminated {
             Outcome::TimeLimit
@@ -53,14 +54,14 @@ pub struct EpisodeRecord {
     pub length: u32,
     /// How it ended.
     pub outcome: Outcome,
-    /// Hull x when it ended, metres.
+    /// The env's main body's x when it ended (the walker's hull, the lander), metres.
     pub final_x: f32,
 }
 
 /// The result of stepping every copy once.
 #[derive(Debug, Clone, PartialEq)]
 pub struct VecStep {
-    /// Observations to act on next, `num_envs × OBS_DIM`: for a copy whose episode just ended,
+    /// Observations to act on next, `num_envs × obs_dim`: for a copy whose episode just ended,
     /// the first observation of its next episode.
     pub obs: Vec<f32>,
     /// Rewards, one per copy.
@@ -85,11 +86,62 @@ pub struct SeedStream {
     pub stride: u64,
 }
 
-/// N copies of the walker. With [`VecEnv::new`], episode `j` of copy `k` uses seed
+/// What builds the copies of a [`VecEnv`]: an env's config ([`super::WalkerConfig`],
+/// [`super::LanderConfig`]) or a registry entry ([`super::EnvConfig`]).
+pub trait MakeEnv {
+    /// `n` fresh copies.
+    fn copies(&self, n: usize) -> Box<dyn EnvCopies>;
+}
+
+/// N copies of one env, stepped together ([`Env::step_copies`]).
+pub trait EnvCopies: Send {
+    /// Values per observation.
+    fn obs_dim(&self) -> usize;
+    /// Values per action.
+    fn act_dim(&self) -> usize;
+    /// Number of copies.
+    fn len(&self) -> usize;
+    /// Whether there are no copies.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Resets copy `k` with `seed`.
+    fn reset(&mut self, k: usize, seed: u64) -> Observation;
+    /// Steps every copy with its slice of `actions`; nothing moves unless all are valid.
+    fn step(&mut self, actions: &[f32]) -> Result<Vec<Step>, EnvError>;
+    /// Copy `k`'s steps in its episode, its outcome and its main body's x (read after an
+    /// episode's last step).
+    fn end_of(&self, k: usize) -> (u32, Outcome, f32);
+}
+
+impl<E: Env + Send + 'static> EnvCopies for Vec<E> {
+    fn obs_dim(&self) -> usize {
+        self.first().map_or(0, |e| e.obs_dim())
+    }
+    fn act_dim(&self) -> usize {
+        self.first().map_or(0, |e| e.act_dim())
+    }
+    fn len(&self) -> usize {
+        self.as_slice().len()
+    }
+    fn reset(&mut self, k: usize, seed: u64) -> Observation {
+        self[k].reset(seed)
+    }
+    fn step(&mut self, actions: &[f32]) -> Result<Vec<Step>, EnvError> {
+        E::step_copies(self, actions)
+    }
+    fn end_of(&self, k: usize) -> (u32, Outcome, f32) {
+        let e = &self[k];
+        (e.steps(), e.outcome(), e.body_x())
+    }
+}
+
+/// N copies of one env. With [`VecEnv::new`], episode `j` of copy `k` uses seed
 /// `base_seed + j·N + k`, so no two episodes of one `VecEnv` share a seed and the whole run is
 /// a function of `base_seed`; [`VecEnv::with_seeds`] gives each copy its own stream instead.
 pub struct VecEnv {
-    envs: Vec<BipedalWalker>,
+    envs: Box<dyn EnvCopies>,
+    obs_dim: usize,
     streams: Vec<SeedStream>,
     episodes_started: Vec<u64>,
     seeds: Vec<u64>,
@@ -99,29 +151,32 @@ pub struct VecEnv {
 
 impl VecEnv {
     /// Creates `num_envs` copies and resets each with its first seed.
-    pub fn new(config: WalkerConfig, num_envs: usize, base_seed: u64) -> VecEnv {
+    pub fn new(env: impl MakeEnv, num_envs: usize, base_seed: u64) -> VecEnv {
         let streams = (0..num_envs as u64)
             .map(|k| SeedStream {
                 first: base_seed.wrapping_add(k),
                 stride: num_envs as u64,
             })
             .collect();
-        Self::with_seeds(config, streams)
+        Self::with_seeds(env, streams)
     }
 
     /// Creates one copy per seed stream (copy `k`'s episode `j` uses
     /// `streams[k].first + j·streams[k].stride`) and resets each with its first seed. A copy's
     /// episodes then depend only on its own stream, not on how many copies share the
     /// `VecEnv` (what reproducible mode's env slots need).
-    pub fn with_seeds(config: WalkerConfig, streams: Vec<SeedStream>) -> VecEnv {
+    pub fn with_seeds(env: impl MakeEnv, streams: Vec<SeedStream>) -> VecEnv {
         let num_envs = streams.len();
+        let envs = env.copies(num_envs);
+        let obs_dim = envs.obs_dim();
         let mut vec = VecEnv {
-            envs: (0..num_envs).map(|_| BipedalWalker::new(config)).collect(),
+            envs,
+            obs_dim,
             streams,
             episodes_started: vec![0; num_envs],
             seeds: vec![0; num_envs],
             returns: vec![0.0; num_envs],
-            obs: vec![0.0; num_envs * OBS_DIM],
+            obs: vec![0.0; num_envs * obs_dim],
         };
         for k in 0..num_envs {
             vec.reset_copy(k);
@@ -134,14 +189,19 @@ impl VecEnv {
         self.envs.len()
     }
 
-    /// Current observations, `num_envs × OBS_DIM`.
-    pub fn observations(&self) -> &[f32] {
-        &self.obs
+    /// Values per observation.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
     }
 
-    /// The copies, e.g. for rendering one of them.
-    pub fn envs(&self) -> &[BipedalWalker] {
-        &self.envs
+    /// Values per action.
+    pub fn act_dim(&self) -> usize {
+        self.envs.act_dim()
+    }
+
+    /// Current observations, `num_envs × obs_dim`.
+    pub fn observations(&self) -> &[f32] {
+        &self.obs
     }
 
     fn reset_copy(&mut self, k: usize) {
@@ -152,15 +212,16 @@ impl VecEnv {
         self.episodes_started[k] += 1;
         self.seeds[k] = seed;
         self.returns[k] = 0.0;
-        let obs = self.envs[k].reset(seed);
-        self.obs[k * OBS_DIM..(k + 1) * OBS_DIM].copy_from_slice(&obs);
+        let obs = self.envs.reset(k, seed);
+        let d = self.obs_dim;
+        self.obs[k * d..(k + 1) * d].copy_from_slice(&obs);
     }
 
-    /// Steps every copy with its slice of `actions` (`num_envs × ACT_DIM`). Invalid actions
+    /// Steps every copy with its slice of `actions` (`num_envs × act_dim`). Invalid actions
     /// are refused before any copy moves.
     pub fn step(&mut self, actions: &[f32]) -> Result<VecStep, EnvError> {
-        validate_action(actions, self.envs.len() * ACT_DIM)?;
         let n = self.envs.len();
+        let d = self.obs_dim;
         let mut out = VecStep {
             obs: Vec::new(),
             rewards: Vec::with_capacity(n),
@@ -169,21 +230,20 @@ impl VecEnv {
             final_obs: vec![None; n],
             episodes: Vec::new(),
         };
-        let steps = super::walker::step_all(&mut self.envs, actions)?;
+        let steps = self.envs.step(actions)?;
         for (k, step) in steps.into_iter().enumerate() {
             self.returns[k] += f64::from(step.reward);
             out.rewards.push(step.reward);
             out.terminated.push(step.terminated);
             out.truncated.push(step.truncated);
-            self.obs[k * OBS_DIM..(k + 1) * OBS_DIM].copy_from_slice(&step.obs);
+            self.obs[k * d..(k + 1) * d].copy_from_slice(&step.obs);
             if step.terminated || step.truncated {
-                let final_x = self.envs[k].hull_position().0;
-                let outcome = Outcome::of_end(step.terminated, final_x);
+                let (length, outcome, final_x) = self.envs.end_of(k);
                 out.episodes.push(EpisodeRecord {
                     env_index: k,
                     seed: self.seeds[k],
                     episode_return: self.returns[k],
-                    length: self.envs[k].steps(),
+                    length,
                     outcome,
                     final_x,
                 });
@@ -198,6 +258,8 @@ impl VecEnv {
 
 #[cfg(test)]
 mod tests {
+    use super::super::constants::OBS_DIM;
+    use super::super::walker::{BipedalWalker, WalkerConfig};
     use super::*;
 
     #[test]
@@ -219,9 +281,14 @@ mod tests {
                 assert_eq!(step.final_obs[k].is_some(), ended);
                 if ended {
                     // The observation to act on is the next episode's first one.
-                    let reset = envs.envs()[k].observation();
+                    let ended_seed = step
+                        .episodes
+                        .iter()
+                        .find(|r| r.env_index == k)
+                        .expect("a record")
+                        .seed;
+                    let reset = BipedalWalker::new(config).reset(ended_seed + 3);
                     assert_eq!(&step.obs[k * OBS_DIM..(k + 1) * OBS_DIM], &reset[..]);
-                    assert_eq!(envs.envs()[k].steps(), 0);
                 }
             }
             for r in &step.episodes {
@@ -322,6 +389,10 @@ mod tests {
             })
         ));
         assert_eq!(envs.observations(), &before[..]);
-        assert!(envs.envs().iter().all(|e| e.steps() == 0));
+        // Had a copy moved, the same valid step would now differ from a fresh VecEnv's.
+        let fresh = VecEnv::new(WalkerConfig::normal(), 2, 0)
+            .step(&[0.5; 8])
+            .expect("valid");
+        assert_eq!(envs.step(&[0.5; 8]).expect("valid"), fresh);
     }
 }

@@ -12,6 +12,7 @@ use super::lidar::{self, LidarRay};
 use super::np_random::NpRandom;
 use super::scene::{PhysicsSettings, Scene};
 use super::terrain::Terrain;
+use super::vec_env::Outcome;
 use super::{Env, EnvError, Observation, Step, validate_action};
 
 /// Configuration of one env copy.
@@ -70,6 +71,7 @@ pub struct BipedalWalker {
     lidar: [LidarRay; LIDAR_RAYS],
     obs: Observation,
     done: bool,
+    outcome: Outcome,
 }
 
 impl BipedalWalker {
@@ -84,8 +86,9 @@ impl BipedalWalker {
             steps: 0,
             prev_shaping: 0.0,
             lidar: [(1.0, (0.0, 0.0)); LIDAR_RAYS],
-            obs: Observation([0.0; OBS_DIM]),
+            obs: Observation::new(&[0.0; OBS_DIM]),
             done: false,
+            outcome: Outcome::TimeLimit,
         };
         env.reset(0);
         env
@@ -162,7 +165,7 @@ impl BipedalWalker {
         for (i, &(fraction, _)) in self.lidar.iter().enumerate() {
             o[14 + i] = fraction;
         }
-        self.obs = Observation(o);
+        self.obs = Observation::new(&o);
     }
 
     /// shaping = 130·x/SCALE − 5·|hull angle|, in f64 as the original computes it.
@@ -173,6 +176,36 @@ impl BipedalWalker {
 }
 
 impl Env for BipedalWalker {
+    fn obs_dim(&self) -> usize {
+        OBS_DIM
+    }
+
+    fn act_dim(&self) -> usize {
+        ACT_DIM
+    }
+
+    fn steps(&self) -> u32 {
+        self.steps
+    }
+
+    fn is_done(&self) -> bool {
+        self.done
+    }
+
+    fn body_x(&self) -> f32 {
+        self.hull_position().0
+    }
+
+    /// Past the finish line is [`Outcome::Finished`], a fall or leaving to the left
+    /// [`Outcome::Fell`].
+    fn outcome(&self) -> Outcome {
+        self.outcome
+    }
+
+    fn step_copies(envs: &mut [Self], actions: &[f32]) -> Result<Vec<Step>, EnvError> {
+        step_all(envs, actions)
+    }
+
     fn reset(&mut self, seed: u64) -> Observation {
         // Gymnasium's generator for the seed, drawn in its order: terrain, clouds, then the
         // initial push.
@@ -232,6 +265,7 @@ impl BipedalWalker {
         }
         let truncated = self.steps >= self.config.time_limit();
         self.done = terminated || truncated;
+        self.outcome = Outcome::of_end(terminated, x);
         Step {
             obs: self.obs,
             reward,
@@ -244,7 +278,7 @@ impl BipedalWalker {
 /// Steps every walker once with its slice of `actions` (`envs.len() × ACT_DIM`), the physics
 /// of all of them together ([`Scene::step_together`]); the same results as stepping each.
 /// Nothing moves unless every action is valid and every episode is running.
-pub(crate) fn step_all(envs: &mut [BipedalWalker], actions: &[f32]) -> Result<Vec<Step>, EnvError> {
+fn step_all(envs: &mut [BipedalWalker], actions: &[f32]) -> Result<Vec<Step>, EnvError> {
     validate_action(actions, envs.len() * ACT_DIM)?;
     if envs.iter().any(|e| e.done) {
         return Err(EnvError::EpisodeOver);
@@ -279,6 +313,16 @@ pub fn play_random(config: WalkerConfig, seed: u64, steps: u32) -> BipedalWalker
 
 /// Separates the action generator of [`play_random`] from the terrain generator of the same seed.
 const RANDOM_ACTIONS_STREAM: u64 = 0x5EED_AC71_0000_0001;
+
+impl super::vec_env::MakeEnv for WalkerConfig {
+    fn copies(&self, n: usize) -> Box<dyn super::vec_env::EnvCopies> {
+        Box::new(
+            (0..n)
+                .map(|_| BipedalWalker::new(*self))
+                .collect::<Vec<_>>(),
+        )
+    }
+}
 
 #[cfg(test)]
 mod tests {

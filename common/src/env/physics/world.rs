@@ -55,7 +55,17 @@ pub(crate) struct StepSettings {
     pub position_iterations: usize,
     /// Box2D's continuous physics (time-of-impact sub-steps).
     pub continuous: bool,
+    /// Box2D's sleeping: once every body has moved slower than the sleep tolerances for
+    /// [`TIME_TO_SLEEP`] and the position passes converged, the world falls asleep.
+    pub allow_sleep: bool,
 }
+
+/// Box2D's `b2_linearSleepTolerance`, m/s.
+const LINEAR_SLEEP_TOLERANCE: f32 = 0.01;
+/// Box2D's `b2_angularSleepTolerance` (2°), rad/s.
+const ANGULAR_SLEEP_TOLERANCE: f32 = 2.0 / 180.0 * std::f32::consts::PI;
+/// Box2D's `b2_timeToSleep`, s.
+const TIME_TO_SLEEP: f32 = 0.5;
 
 /// A static terrain shape.
 #[derive(Debug, Clone, PartialEq)]
@@ -89,6 +99,8 @@ struct Body {
     force: Vec2,
     fat: Aabb,
     moved: bool,
+    /// How long the body has moved slower than the sleep tolerances, s.
+    sleep_time: f32,
 }
 
 impl Body {
@@ -173,6 +185,8 @@ pub(crate) struct World {
     /// `1 / dt` of the previous step (0 before the first), for the warm start's ratio.
     inv_dt0: f32,
     events: Vec<ContactEvent>,
+    /// `false` once the world has fallen asleep (only with `allow_sleep`).
+    awake: bool,
     // Reused buffers.
     solver_bodies: Vec<SolverBody>,
     masses: Vec<BodyMass>,
@@ -193,6 +207,7 @@ impl World {
             new_fixtures: false,
             inv_dt0: 0.0,
             events: Vec::new(),
+            awake: true,
             solver_bodies: Vec::new(),
             masses: Vec::new(),
             constraints: Vec::new(),
@@ -262,6 +277,7 @@ impl World {
             force: Vec2::ZERO,
             fat,
             moved: true,
+            sleep_time: 0.0,
         });
         self.new_fixtures = true;
         self.bodies.len() - 1
@@ -291,7 +307,33 @@ impl World {
 
     /// Adds `force` (N, at the centre of mass) to body `b` for the next step.
     pub fn apply_force_to_center(&mut self, b: usize, force: Vec2) {
+        self.wake();
         self.bodies[b].force += force;
+    }
+
+    /// Box2D's `ApplyLinearImpulse` (waking the body): `impulse` (N·s) at world point
+    /// `point` changes body `b`'s velocity at once, `Δv = impulse / m` and
+    /// `Δω = (point − centre) × impulse / I`.
+    pub fn apply_linear_impulse(&mut self, b: usize, impulse: Vec2, point: Vec2) {
+        self.wake();
+        let body = &mut self.bodies[b];
+        body.v += body.mass.inv_mass * impulse;
+        body.w += body.mass.inv_inertia * super::math::cross(point - body.sweep.c, impulse);
+    }
+
+    /// Whether the world is awake: always, unless `allow_sleep` let it fall asleep.
+    pub fn is_awake(&self) -> bool {
+        self.awake
+    }
+
+    /// Box2D's `SetAwake(true)`: a sleeping world wakes with every sleep timer at 0.
+    fn wake(&mut self) {
+        if !self.awake {
+            self.awake = true;
+            for b in &mut self.bodies {
+                b.sleep_time = 0.0;
+            }
+        }
     }
 
     /// Body `b`'s origin.
@@ -327,8 +369,14 @@ impl World {
             .count()
     }
 
-    /// Advances the world by one step (see the module documentation).
+    /// Advances the world by one step (see the module documentation). A sleeping world
+    /// stays where it is: no contact is updated and nothing moves.
     pub fn step(&mut self) {
+        if !self.awake {
+            self.events.clear();
+            self.finish_step();
+            return;
+        }
         self.begin_step();
         for _ in 0..self.settings.velocity_iterations {
             self.velocity_pass();
@@ -352,7 +400,7 @@ impl World {
     /// The step after the velocity passes: positions, broad phase, time of impact.
     fn end_step(&mut self) {
         self.finish_solve();
-        if self.settings.continuous {
+        if self.settings.continuous && self.awake {
             self.solve_toi();
         }
         self.finish_step();
@@ -563,6 +611,7 @@ impl World {
         for b in bodies.iter_mut() {
             integrate(b, h);
         }
+        let mut position_solved = false;
         for _ in 0..self.settings.position_iterations {
             let mut min_separation = 0.0f32;
             for c in &self.constraints {
@@ -574,6 +623,7 @@ impl World {
                 joints_ok &= self.joints[k].solve_position(bodies, masses);
             }
             if contacts_ok && joints_ok {
+                position_solved = true;
                 break;
             }
         }
@@ -584,10 +634,42 @@ impl World {
             b.w = s.w;
             b.synchronize_transform();
         }
+        if self.settings.allow_sleep {
+            self.update_sleep(position_solved);
+        }
         for b in &mut self.bodies {
             b.synchronize_fixture();
         }
         self.find_new_contacts();
+    }
+
+    /// Box2D's island sleep: each body's timer grows by the step while it moves slower than
+    /// the tolerances and restarts otherwise; once the smallest timer reaches
+    /// [`TIME_TO_SLEEP`] in a step whose position passes converged, every body stops (its
+    /// velocity and force zeroed) and the world sleeps.
+    fn update_sleep(&mut self, position_solved: bool) {
+        let h = self.settings.dt;
+        let lin_tol_sqr = LINEAR_SLEEP_TOLERANCE * LINEAR_SLEEP_TOLERANCE;
+        let ang_tol_sqr = ANGULAR_SLEEP_TOLERANCE * ANGULAR_SLEEP_TOLERANCE;
+        let mut min_sleep_time = f32::MAX;
+        for b in &mut self.bodies {
+            if b.w * b.w > ang_tol_sqr || super::math::dot(b.v, b.v) > lin_tol_sqr {
+                b.sleep_time = 0.0;
+                min_sleep_time = 0.0;
+            } else {
+                b.sleep_time += h;
+                min_sleep_time = min_sleep_time.min(b.sleep_time);
+            }
+        }
+        if min_sleep_time >= TIME_TO_SLEEP && position_solved {
+            self.awake = false;
+            for b in &mut self.bodies {
+                b.sleep_time = 0.0;
+                b.v = Vec2::ZERO;
+                b.w = 0.0;
+                b.force = Vec2::ZERO;
+            }
+        }
     }
 
     /// Step 4 of the module documentation.
@@ -779,6 +861,10 @@ impl World {
 /// worlds that differ in their settings or joint structure is solved world by world.
 pub(crate) fn step_together(worlds: &mut [&mut World]) {
     for w in worlds.iter_mut() {
+        debug_assert!(
+            !w.settings.allow_sleep,
+            "worlds stepped together never sleep"
+        );
         w.begin_step();
     }
     for group in worlds.chunks_mut(LANES) {
@@ -908,6 +994,7 @@ mod tests {
             velocity_iterations: 180,
             position_iterations: 60,
             continuous: true,
+            allow_sleep: false,
         });
         w.add_static(
             StaticShape::Edge(Vec2::new(-50.0, 0.0), Vec2::new(50.0, 0.0)),
