@@ -211,7 +211,8 @@ mod tests {
     fn step(terminated: [bool; 2], truncated: [bool; 2], obs_fill: f32) -> VecStep {
         let final_obs = (0..2)
             .map(|e| {
-                (terminated[e] || truncated[e]).then_some(Observation([100.0 + e as f32; OBS_DIM]))
+                (terminated[e] || truncated[e])
+                    .then_some(Observation::new(&[100.0 + e as f32; OBS_DIM]))
             })
             .collect();
         let episodes = (0..2)
