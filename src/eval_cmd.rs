@@ -5,8 +5,10 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Args, ValueEnum};
-use stride_common::env::WalkerConfig;
+use stride_common::env::EnvConfig;
 use stride_learner::eval::{Actor, EvalReport, TEST_SEED, evaluate_episodes};
+
+use crate::env_choice::EnvChoice;
 use stride_learner::runs::load_policy;
 
 /// A policy that needs no checkpoint.
@@ -29,9 +31,9 @@ pub struct EvalArgs {
     /// Episodes to run.
     #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     pub episodes: u64,
-    /// BipedalWalkerHardcore-v3 instead of BipedalWalker-v3.
-    #[arg(long)]
-    pub hardcore: bool,
+    /// The env to run.
+    #[command(flatten)]
+    pub env: EnvChoice,
     /// Seed of the first episode (episode i uses seed + i); default: the standard test
     /// episodes, which training never uses.
     #[arg(long, default_value_t = TEST_SEED)]
@@ -63,18 +65,14 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         },
         None => Actor::Random,
     };
-    let walker = if args.hardcore {
-        WalkerConfig::hardcore()
-    } else {
-        WalkerConfig::normal()
-    };
+    let (env, _) = args.env.resolve(args.checkpoint.as_deref())?;
     let threads = args
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let episodes = usize::try_from(args.episodes).context("--episodes is too large")?;
-    let results = evaluate_episodes(actor, &walker, episodes, args.seed, threads)
+    let results = evaluate_episodes(actor, &EnvConfig::new(env), episodes, args.seed, threads)
         .context("running the episodes")?;
-    let report = EvalReport::of(&results);
+    let report = EvalReport::of(&results, env);
     let what = match &bundle {
         Some(b) => format!(
             "policy version {}{}",
@@ -101,22 +99,14 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             .collect();
         let doc = serde_json::json!({
             "policy": what,
-            "env": walker_name(args.hardcore),
+            "env": env.name(),
             "first_seed": args.seed,
             "report": report,
             "episodes": episodes,
         });
         println!("{}", serde_json::to_string_pretty(&doc)?);
     } else {
-        println!("{} ({what}): {report}", walker_name(args.hardcore));
+        println!("{env} ({what}): {report}");
     }
     Ok(())
-}
-
-fn walker_name(hardcore: bool) -> &'static str {
-    if hardcore {
-        "BipedalWalkerHardcore-v3"
-    } else {
-        "BipedalWalker-v3"
-    }
 }

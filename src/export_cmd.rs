@@ -8,6 +8,8 @@ use clap::Args;
 use stride_learner::export::export_safetensors;
 use stride_learner::runs::load_policy;
 
+use crate::env_choice::EnvChoice;
+
 /// Arguments of `stride export`.
 #[derive(Args, Debug)]
 pub struct ExportArgs {
@@ -19,17 +21,21 @@ pub struct ExportArgs {
     /// `actor.out.weight|bias`, PyTorch's [out, in] convention), `log_std` and `obs_norm.*`.
     #[arg(long, default_value = "policy.safetensors")]
     pub out: PathBuf,
+    /// The env the policy acts on, written into the file's metadata (`env_id`).
+    #[command(flatten)]
+    pub env: EnvChoice,
 }
 
 /// Exports the policy and prints what was written.
 pub fn run(args: &ExportArgs) -> anyhow::Result<()> {
     let bundle = load_policy(&args.checkpoint)
         .with_context(|| format!("loading the policy from {}", args.checkpoint.display()))?;
-    let summary = export_safetensors(&bundle, &args.out)
+    let (env, _) = args.env.resolve(Some(&args.checkpoint))?;
+    let summary = export_safetensors(&bundle, env, &args.out)
         .with_context(|| format!("exporting to {}", args.out.display()))?;
     let spec = bundle.policy.spec();
     println!(
-        "wrote {}: {} tensors, {} bytes (policy version {}, {} -> {:?} -> {}, tanh)",
+        "wrote {}: {} tensors, {} bytes ({env} policy version {}, {} -> {:?} -> {}, tanh)",
         args.out.display(),
         summary.tensors.len(),
         summary.bytes,
@@ -61,6 +67,7 @@ mod tests {
         let args = ExportArgs {
             checkpoint: input,
             out: dir.join("policy.safetensors"),
+            env: EnvChoice::default(),
         };
         run(&args).expect("export");
         let bytes = std::fs::read(&args.out).expect("written");
@@ -69,6 +76,7 @@ mod tests {
         let missing = ExportArgs {
             checkpoint: dir.join("nothing-here.ckpt"),
             out: dir.join("x.safetensors"),
+            env: EnvChoice::default(),
         };
         let err = run(&missing).expect_err("missing checkpoint");
         assert!(format!("{err:#}").contains("nothing-here.ckpt"), "{err:#}");

@@ -12,7 +12,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
-use stride_common::env::WalkerConfig;
+use stride_common::env::EnvConfig;
 use stride_learner::eval::{Actor, EvalReport, TEST_SEED, evaluate_episodes};
 use stride_learner::runs::{RunDir, load_policy};
 use stride_proto::pb;
@@ -188,11 +188,7 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
     println!("run directory: {}", out.display());
     let dir = RunDir::new(&out);
     if args.eval_episodes > 0 && dir.last_path().exists() {
-        let walker = if train.env_id.contains("Hardcore") {
-            WalkerConfig::hardcore()
-        } else {
-            WalkerConfig::normal()
-        };
+        let env = EnvConfig::new(train.env_id);
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
         let last = load_policy(&dir.last_path()).context("reading the last checkpoint")?;
         let best = load_policy(&dir.best_path()).ok();
@@ -204,12 +200,12 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
                 bundle,
                 stochastic: false,
             };
-            let results = evaluate_episodes(actor, &walker, args.eval_episodes, TEST_SEED, threads)
+            let results = evaluate_episodes(actor, &env, args.eval_episodes, TEST_SEED, threads)
                 .with_context(|| format!("evaluating the {label} checkpoint"))?;
             println!(
                 "eval {label} (version {}): {}",
                 bundle.version,
-                EvalReport::of(&results)
+                EvalReport::of(&results, train.env_id)
             );
         }
     }

@@ -2,6 +2,7 @@
 
 mod actor_cmd;
 mod bench;
+mod env_choice;
 mod eval_cmd;
 mod export_cmd;
 mod launch;

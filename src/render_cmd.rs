@@ -10,6 +10,8 @@ use anyhow::Context;
 use clap::Args;
 use stride_common::env::WalkerConfig;
 use stride_common::policy::PolicyBundle;
+
+use crate::env_choice::EnvChoice;
 use stride_learner::replay::{ReplayOptions, record_episode, write_gif};
 use stride_learner::runs::load_policy;
 
@@ -26,10 +28,9 @@ pub struct RenderArgs {
     /// Directory for the GIFs, episode-seed<S>.gif (created if missing).
     #[arg(long)]
     pub out: PathBuf,
-    /// BipedalWalkerHardcore-v3 terrain. A checkpoint does not record which env its run
-    /// trained on, so the normal terrain is used unless this is given.
-    #[arg(long)]
-    pub hardcore: bool,
+    /// The env to draw (the walker's, on normal or Hardcore terrain).
+    #[command(flatten)]
+    pub env: EnvChoice,
     /// Draw every N-th env step: 2 gives 25 frames per second, 1 all 50; the GIF plays in
     /// real time either way.
     #[arg(long, default_value_t = 2)]
@@ -53,15 +54,16 @@ struct Written {
 /// Records and writes one GIF per seed and prints each path with its episode's return,
 /// length and outcome.
 pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
+    let (env, from) = args.env.resolve(Some(&args.checkpoint))?;
+    let Some(walker) = env.walker() else {
+        anyhow::bail!(
+            "stride render draws the walker's envs only; {env} (from {from}) has no renderer yet"
+        );
+    };
     let bundle = load_policy(&args.checkpoint)
         .with_context(|| format!("loading the policy from {}", args.checkpoint.display()))?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let walker = if args.hardcore {
-        WalkerConfig::hardcore()
-    } else {
-        WalkerConfig::normal()
-    };
     // A seed given twice would have two threads write the same file.
     let mut seeds = Vec::with_capacity(args.seeds.len());
     for &s in &args.seeds {
@@ -161,7 +163,7 @@ mod tests {
         let cli = Cli::try_parse_from(["render", "--checkpoint", "c", "--out", "o"]).expect("ok");
         assert_eq!(cli.render.seeds, [0]);
         assert_eq!(cli.render.frame_skip, 2);
-        assert!(!cli.render.hardcore && !cli.render.stochastic);
+        assert!(!cli.render.env.hardcore && !cli.render.stochastic);
         let cli = Cli::try_parse_from([
             "render",
             "--checkpoint",
@@ -179,6 +181,7 @@ mod tests {
         .expect("ok");
         assert_eq!(cli.render.seeds, [0, 1, 2]);
         assert_eq!(cli.render.max_steps, Some(9));
+        assert!(cli.render.env.hardcore);
         assert!(
             Cli::try_parse_from(["render", "--out", "o"]).is_err(),
             "--checkpoint"
@@ -214,13 +217,22 @@ mod tests {
             checkpoint: dir.join("no-such.ckpt"),
             seeds: vec![0],
             out: dir.clone(),
-            hardcore: false,
+            env: EnvChoice::default(),
             frame_skip: 2,
             stochastic: false,
             max_steps: Some(1),
         };
         let err = run(&missing).expect_err("no checkpoint");
         assert!(format!("{err:#}").contains("no-such.ckpt"), "{err:#}");
+        let lander = RenderArgs {
+            env: EnvChoice {
+                env: Some(stride_common::env::EnvId::LunarLanderContinuous),
+                hardcore: false,
+            },
+            ..missing
+        };
+        let err = run(&lander).expect_err("no lander renderer");
+        assert!(format!("{err:#}").contains("walker's envs only"), "{err:#}");
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -19,22 +19,19 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 use anyhow::{Context, bail};
 use clap::Args;
 use stride_common::config::TrainConfig;
-use stride_common::env::{EpisodeRecord, Outcome, WalkerConfig};
+use stride_common::env::{EnvConfig, EnvId, EpisodeRecord, Outcome};
 use stride_common::policy::PolicyBundle;
 use stride_common::rollout::EpisodeSummary;
-use stride_learner::eval::SOLVED_RETURN;
 use stride_learner::ppo::UpdateStats;
 use stride_learner::runs::metrics::{
     CsvLog, EPISODES_HEADER, UPDATES_HEADER, UpdateRow, episode_line, update_line,
 };
 use stride_learner::trainer::{EpisodeStats, SerialTrainer, evaluate};
-use stride_learner::walker_env::WalkerVecEnv;
+use stride_learner::trainer_env::TrainerVecEnv;
 use tracing::{debug, info};
 
 const WALKER_PRESET: &str = include_str!("../deploy/configs/bipedal-walker.toml");
 const HARDCORE_PRESET: &str = include_str!("../deploy/configs/bipedal-walker-hardcore.toml");
-const WALKER_ID: &str = "BipedalWalker-v3";
-const HARDCORE_ID: &str = "BipedalWalkerHardcore-v3";
 /// Episodes in the window behind the recent mean return and length of updates.csv.
 const RECENT_EPISODES: usize = 100;
 /// The final test evaluation resets from base seed `seed + TEST_SEED_OFFSET` (wrapping).
@@ -92,15 +89,15 @@ impl TrainArgs {
 
 /// Trains, writes the outputs and prints the evaluation of the best and final bundles.
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
-    let (cfg, walker) = resolve_config(args)?;
-    SeedPlan::new(&cfg, walker.time_limit(), args)?.check()?;
+    let (cfg, env_config) = resolve_config(args)?;
+    SeedPlan::new(&cfg, env_config.time_limit(), args)?.check()?;
     let out = args.out.clone().unwrap_or_else(|| default_out_dir(&cfg));
     fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let cfg_text = toml::to_string(&cfg).context("serialising the config")?;
     write_atomic(&out.join("config.toml"), cfg_text.as_bytes())?;
     let mut logs = Logs::create(&out)?;
 
-    let env = WalkerVecEnv::new(walker, cfg.num_envs);
+    let env = TrainerVecEnv::new(env_config, cfg.num_envs);
     let mut trainer = SerialTrainer::new(env, cfg.clone()).context("setting up the trainer")?;
     let updates = cfg.total_timesteps.div_ceil(cfg.batch_size() as u64);
     info!(
@@ -117,7 +114,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let (final_path, best_path) = (out.join("final.bundle"), out.join("best.bundle"));
     let mut recent = RecentEpisodes::new(RECENT_EPISODES);
     let validation_seed = cfg.seed.wrapping_add(VALIDATION_SEED_OFFSET);
-    let mut validation_env = WalkerVecEnv::new(walker, args.eval_envs.max(1));
+    let mut validation_env = TrainerVecEnv::new(env_config, args.eval_envs.max(1));
     let mut best = BestBundle::default();
     let start = Instant::now();
     while !trainer.is_done() {
@@ -189,6 +186,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     let final_bundle = trainer.bundle();
+    let solved = f64::from(cfg.env_id.reward_threshold());
     let mut eval_csv = String::from("bundle,episode,return,length\n");
     let eval_seed = cfg.seed.wrapping_add(TEST_SEED_OFFSET);
     let mut candidates = vec![("final", &final_bundle, None)];
@@ -196,7 +194,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         candidates.insert(0, ("best", bundle, Some(*mean)));
     }
     for (name, bundle, validation_mean) in candidates {
-        let mut env = WalkerVecEnv::new(walker, args.eval_envs.max(1));
+        let mut env = TrainerVecEnv::new(env_config, args.eval_envs.max(1));
         let episodes = evaluate(bundle, &mut env, args.eval_episodes, eval_seed)
             .with_context(|| format!("evaluating the {name} bundle"))?;
         for (i, e) in episodes.iter().enumerate() {
@@ -221,10 +219,10 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
             s.min,
             s.max,
             s.mean_length,
-            if s.mean >= SOLVED_RETURN {
-                format!("solved (≥ {SOLVED_RETURN})")
+            if s.mean >= solved {
+                format!("solved (≥ {solved})")
             } else {
-                format!("below the {SOLVED_RETURN} threshold")
+                format!("below the {solved} threshold")
             }
         );
     }
@@ -233,8 +231,8 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
 }
 
 /// The config from `--config` (or the embedded preset) with the flags applied and checked,
-/// and the walker it describes.
-fn resolve_config(args: &TrainArgs) -> anyhow::Result<(TrainConfig, WalkerConfig)> {
+/// and the env it describes.
+fn resolve_config(args: &TrainArgs) -> anyhow::Result<(TrainConfig, EnvConfig)> {
     let mut cfg = match &args.config {
         Some(path) => {
             let text = fs::read_to_string(path)
@@ -258,24 +256,15 @@ fn resolve_config(args: &TrainArgs) -> anyhow::Result<(TrainConfig, WalkerConfig
         cfg.seed = seed;
     }
     if args.hardcore {
-        cfg.env_id = HARDCORE_ID.into();
+        cfg.env_id = EnvId::BipedalWalkerHardcore;
     }
     cfg.validate()
         .context("invalid config after the command-line overrides")?;
-    let walker = match cfg.env_id.as_str() {
-        WALKER_ID => WalkerConfig::normal(),
-        HARDCORE_ID => WalkerConfig::hardcore(),
-        other => bail!("env_id {other:?} is not supported: use {WALKER_ID:?} or {HARDCORE_ID:?}"),
-    };
-    Ok((cfg, walker))
+    Ok((cfg.clone(), EnvConfig::new(cfg.env_id)))
 }
 
 fn default_out_dir(cfg: &TrainConfig) -> PathBuf {
-    let env = if cfg.env_id == HARDCORE_ID {
-        "hardcore"
-    } else {
-        "walker"
-    };
+    let env = cfg.env_id.name();
     // A clock before 1970 only makes the name less unique.
     let now = SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -587,10 +576,10 @@ mod tests {
 
     #[test]
     fn flags_override_the_embedded_presets() {
-        let (cfg, walker) = resolve_config(&args()).expect("preset");
-        assert_eq!((cfg.env_id.as_str(), cfg.num_envs), (WALKER_ID, 32));
-        assert!(!walker.hardcore);
-        let (cfg, walker) = resolve_config(&TrainArgs {
+        let (cfg, env) = resolve_config(&args()).expect("preset");
+        assert_eq!((cfg.env_id, cfg.num_envs), (EnvId::BipedalWalker, 32));
+        assert_eq!(env.id, EnvId::BipedalWalker);
+        let (cfg, env) = resolve_config(&TrainArgs {
             total_steps: Some(1234),
             seed: Some(9),
             hardcore: true,
@@ -598,11 +587,11 @@ mod tests {
         })
         .expect("hardcore preset");
         assert_eq!(
-            (cfg.env_id.as_str(), cfg.total_timesteps, cfg.seed),
-            (HARDCORE_ID, 1234, 9)
+            (cfg.env_id, cfg.total_timesteps, cfg.seed),
+            (EnvId::BipedalWalkerHardcore, 1234, 9)
         );
         assert_eq!(cfg.num_envs, 16, "the hardcore preset");
-        assert!(walker.hardcore);
+        assert_eq!(env.id, EnvId::BipedalWalkerHardcore);
     }
 
     #[test]
@@ -709,9 +698,9 @@ mod tests {
     /// finished episode's seed lies in its range (with a 30-step limit, so that episodes end).
     #[test]
     fn the_seed_spans_cover_the_seeds_actually_used() {
-        let walker = WalkerConfig {
+        let env_config = EnvConfig {
+            id: EnvId::BipedalWalker,
             max_episode_steps: Some(30),
-            ..WalkerConfig::normal()
         };
         let cfg = TrainConfig::from_toml_str(
             "seed = 11\ntotal_timesteps = 256\nnum_envs = 2\nnum_steps = 64\n\
@@ -719,7 +708,7 @@ mod tests {
         )
         .expect("config");
         let mut trainer =
-            SerialTrainer::new(WalkerVecEnv::new(walker, 2), cfg.clone()).expect("trainer");
+            SerialTrainer::new(TrainerVecEnv::new(env_config, 2), cfg.clone()).expect("trainer");
         let mut records = Vec::new();
         while !trainer.is_done() {
             trainer.train_iteration().expect("iteration");
@@ -733,7 +722,7 @@ mod tests {
         );
 
         let base = cfg.seed.wrapping_add(VALIDATION_SEED_OFFSET);
-        let mut env = WalkerVecEnv::new(walker, 3);
+        let mut env = TrainerVecEnv::new(env_config, 3);
         let episodes = evaluate(&trainer.bundle(), &mut env, 7, base).expect("eval");
         assert_eq!(episodes.len(), 7);
         let records = env.take_episodes();
@@ -748,7 +737,7 @@ mod tests {
     #[test]
     fn the_best_bundle_is_the_one_with_the_best_validation_mean() {
         let trainer = SerialTrainer::new(
-            WalkerVecEnv::new(WalkerConfig::normal(), 2),
+            TrainerVecEnv::new(EnvId::BipedalWalker.into(), 2),
             TrainConfig::from_toml_str("num_envs = 2\nnum_steps = 64\n").expect("config"),
         )
         .expect("trainer");

@@ -4,7 +4,7 @@
 use std::future::Future;
 use std::time::Duration;
 
-use stride_common::env::{ACT_DIM, OBS_DIM, WalkerConfig};
+use stride_common::env::EnvConfig;
 use stride_proto::pb;
 use stride_proto::pb::learner_client::LearnerClient;
 use tonic::codec::CompressionEncoding;
@@ -159,27 +159,10 @@ impl Registration {
         let Some(env) = reply.env else {
             return bad("the reply has no env spec".into());
         };
-        let hardcore = match env.env_id.as_str() {
-            "BipedalWalker-v3" => false,
-            "BipedalWalkerHardcore-v3" => true,
-            other => {
-                return bad(format!(
-                    "env `{other}` is not BipedalWalker-v3 or BipedalWalkerHardcore-v3"
-                ));
-            }
+        let env = match EnvConfig::try_from(&env) {
+            Ok(env) => env,
+            Err(e) => return bad(e.to_string()),
         };
-        if hardcore != env.hardcore {
-            return bad(format!(
-                "env `{}` with hardcore = {} is contradictory",
-                env.env_id, env.hardcore
-            ));
-        }
-        if (env.obs_dim as usize, env.act_dim as usize) != (OBS_DIM, ACT_DIM) {
-            return bad(format!(
-                "env has {} observations and {} actions, the walker {OBS_DIM} and {ACT_DIM}",
-                env.obs_dim, env.act_dim
-            ));
-        }
         let fragment_steps = reply.rollout.map_or(0, |r| r.fragment_steps) as usize;
         if fragment_steps == 0 {
             return bad("fragment_steps is 0 (or rollout settings are missing)".into());
@@ -208,17 +191,12 @@ impl Registration {
                 reply.seed_start, reply.seed_count
             ));
         }
-        let walker = WalkerConfig {
-            hardcore,
-            max_episode_steps: (env.max_episode_steps > 0).then_some(env.max_episode_steps),
-            ..WalkerConfig::normal()
-        };
         Ok(Self {
-            env_id: env.env_id,
+            env_id: env.id.name().to_owned(),
             reproducible: reply.reproducible,
             stepper: StepperSettings {
                 actor_id: reply.actor_id,
-                walker,
+                env,
                 num_envs,
                 fragment_steps,
                 seed_start: reply.seed_start,
@@ -244,7 +222,6 @@ mod tests {
             actor_id: 4,
             env: Some(pb::EnvSpec {
                 env_id: "BipedalWalkerHardcore-v3".into(),
-                hardcore: true,
                 max_episode_steps: 2000,
                 obs_dim: 24,
                 act_dim: 4,
@@ -269,7 +246,8 @@ mod tests {
         let s = &r.stepper;
         assert_eq!((s.actor_id, s.num_envs, s.fragment_steps), (4, 3, 64));
         assert_eq!((s.seed_start, s.sampling_seed), (1 << 32, 99));
-        assert!(s.walker.hardcore && s.walker.time_limit() == 2000);
+        assert_eq!(s.env.id, stride_common::env::EnvId::BipedalWalkerHardcore);
+        assert_eq!(s.env.time_limit(), 2000);
         assert!(!r.reproducible && s.slots.is_empty());
     }
 
@@ -288,8 +266,7 @@ mod tests {
             why(|r| r.env.as_mut().expect("env").env_id = "Pendulum-v1".into())
                 .contains("Pendulum")
         );
-        assert!(why(|r| r.env.as_mut().expect("env").hardcore = false).contains("contradictory"));
-        assert!(why(|r| r.env.as_mut().expect("env").obs_dim = 25).contains("25 observations"));
+        assert!(why(|r| r.env.as_mut().expect("env").obs_dim = 25).contains("says 25 and 4"));
         assert!(why(|r| r.rollout = None).contains("fragment_steps"));
         assert!(why(|r| r.num_envs = 0).contains("0 envs"));
         assert!(why(|r| r.seed_count = 2).contains("seed range"));

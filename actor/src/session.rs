@@ -241,7 +241,7 @@ async fn follow(
         Err(e) => return lost(e),
     };
     let (policy_tx, mut policy_rx) = watch::channel(None);
-    let weights = weights::follow(stream, policy_tx);
+    let weights = weights::follow(stream, policy_tx, registration.stepper.env.id);
     tokio::pin!(weights);
     tokio::select! {
         first = policy_rx.wait_for(Option::is_some) => {

@@ -5,7 +5,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use stride_common::env::{ACT_DIM, OBS_DIM, SeedStream, VecEnv, WalkerConfig};
+use stride_common::env::{EnvConfig, EnvId, SeedStream, VecEnv};
 use stride_common::policy::{PolicyBundle, PolicyCache, PolicyRng, gaussian, rng_from_seed};
 use stride_common::rollout::Fragment;
 use stride_proto::convert::fragment_to_pb;
@@ -29,21 +29,22 @@ pub struct PolicyUpdate {
 /// The newest policy the actor has received (`None` until the first arrives).
 pub type PolicyWatch = watch::Receiver<Option<PolicyUpdate>>;
 
-/// Checks that a policy acts on the walker: 24 observations in, 4 actions out, and
-/// observation statistics (if any) of width 24.
-pub fn check_policy(bundle: &PolicyBundle) -> Result<(), ActorError> {
+/// Checks that a policy acts on `env`: its observations in, its actions out, and
+/// observation statistics (if any) of the observation width.
+pub fn check_policy(bundle: &PolicyBundle, env: EnvId) -> Result<(), ActorError> {
     let spec = bundle.policy.spec();
-    if (spec.obs_dim, spec.act_dim) != (OBS_DIM, ACT_DIM) {
+    let (obs_dim, act_dim) = (env.obs_dim(), env.act_dim());
+    if (spec.obs_dim, spec.act_dim) != (obs_dim, act_dim) {
         return Err(ActorError::IncompatiblePolicy(format!(
-            "policy maps {} observations to {} actions, the walker has {OBS_DIM} and {ACT_DIM}",
+            "policy maps {} observations to {} actions, {env} has {obs_dim} and {act_dim}",
             spec.obs_dim, spec.act_dim
         )));
     }
     if let Some(n) = &bundle.obs_norm
-        && n.stats().dim() != OBS_DIM
+        && n.stats().dim() != obs_dim
     {
         return Err(ActorError::IncompatiblePolicy(format!(
-            "observation statistics have width {}, expected {OBS_DIM}",
+            "observation statistics have width {}, expected {obs_dim}",
             n.stats().dim()
         )));
     }
@@ -56,7 +57,7 @@ pub struct StepperSettings {
     /// The registered actor id, stamped on every fragment.
     pub actor_id: u64,
     /// The environment.
-    pub walker: WalkerConfig,
+    pub env: EnvConfig,
     /// Env copies.
     pub num_envs: usize,
     /// Steps per copy in one fragment.
@@ -88,6 +89,7 @@ pub struct StepperStats {
 /// The env copies, the acting policy and the fragment being built.
 pub struct Stepper {
     env: VecEnv,
+    env_id: EnvId,
     builder: FragmentBuilder,
     policy_rx: PolicyWatch,
     policy: PolicyUpdate,
@@ -118,7 +120,9 @@ impl Stepper {
             .borrow_and_update()
             .clone()
             .ok_or_else(|| ActorError::Stepper("started before the first policy arrived".into()))?;
-        check_policy(&policy.bundle)?;
+        let env_id = settings.env.id;
+        let (obs_dim, act_dim) = (env_id.obs_dim(), env_id.act_dim());
+        check_policy(&policy.bundle, env_id)?;
         let seed_end = u128::from(settings.seed_start) + u128::from(settings.seed_count);
         let reproducible = !settings.slots.is_empty();
         // Reproducible mode: slot s's seeds are seed_start + j·slot_count + s.
@@ -158,8 +162,8 @@ impl Stepper {
             settings.actor_id,
             n,
             settings.fragment_steps,
-            OBS_DIM,
-            ACT_DIM,
+            obs_dim,
+            act_dim,
             settings.slots.clone(),
         )?;
         // One sampling stream per env column (per slot in reproducible mode), so an env's
@@ -172,9 +176,10 @@ impl Stepper {
             .collect();
         Ok(Self {
             seed_stride: streams.first().map_or(n as u64, |s| s.stride),
-            env: VecEnv::with_seeds(settings.walker, streams),
+            env: VecEnv::with_seeds(settings.env, streams),
+            env_id,
             row_by_row: reproducible,
-            means: vec![0.0; n * ACT_DIM],
+            means: vec![0.0; n * act_dim],
             builder,
             policy_rx,
             policy,
@@ -182,9 +187,9 @@ impl Stepper {
             cache: PolicyCache::default(),
             seed_start: settings.seed_start,
             seed_end,
-            obs: vec![0.0; n * OBS_DIM],
-            normalized: vec![0.0; n * OBS_DIM],
-            actions: vec![0.0; n * ACT_DIM],
+            obs: vec![0.0; n * obs_dim],
+            normalized: vec![0.0; n * obs_dim],
+            actions: vec![0.0; n * act_dim],
             log_probs: vec![0.0; n],
             stats: StepperStats::default(),
             step_delay: Duration::ZERO,
@@ -278,7 +283,7 @@ impl Stepper {
             _ => None,
         };
         if let Some(update) = newer {
-            check_policy(&update.bundle)?;
+            check_policy(&update.bundle, self.env_id)?;
             self.policy = update;
         }
         Ok(())
@@ -295,10 +300,11 @@ impl Stepper {
             }
             None => &self.obs,
         };
+        let (obs_dim, act_dim) = (self.env_id.obs_dim(), self.env_id.act_dim());
         if self.row_by_row {
             for (row, out) in input
-                .chunks_exact(OBS_DIM)
-                .zip(self.means.chunks_exact_mut(ACT_DIM))
+                .chunks_exact(obs_dim)
+                .zip(self.means.chunks_exact_mut(act_dim))
             {
                 bundle.policy.forward_actor(row, &mut self.cache)?;
                 out.copy_from_slice(self.cache.means());
@@ -312,8 +318,8 @@ impl Stepper {
         for ((rng, mean), out) in self
             .rngs
             .iter_mut()
-            .zip(means.chunks_exact(ACT_DIM))
-            .zip(self.actions.chunks_exact_mut(ACT_DIM))
+            .zip(means.chunks_exact(act_dim))
+            .zip(self.actions.chunks_exact_mut(act_dim))
         {
             gaussian::sample(mean, log_std, rng, out);
         }
@@ -381,6 +387,7 @@ fn step_until_stopped(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use stride_common::env::constants::{ACT_DIM, OBS_DIM};
     use stride_common::policy::{ActorCritic, ObsNormalizer, PolicySpec};
 
     pub(crate) fn bundle(version: u64, seed: u64, log_std: f32) -> PolicyBundle {
@@ -408,9 +415,9 @@ mod tests {
     fn settings(steps: usize) -> StepperSettings {
         StepperSettings {
             actor_id: 3,
-            walker: WalkerConfig {
+            env: EnvConfig {
+                id: EnvId::BipedalWalker,
                 max_episode_steps: Some(6),
-                ..WalkerConfig::normal()
             },
             num_envs: 2,
             fragment_steps: steps,
@@ -491,7 +498,7 @@ mod tests {
             (first_obs, frags)
         };
         let (first_obs, frags) = run();
-        let reference = VecEnv::new(settings(4).walker, 2, 1000);
+        let reference = VecEnv::new(settings(4).env, 2, 1000);
         assert_eq!(
             first_obs,
             reference.observations(),
@@ -632,10 +639,18 @@ mod tests {
             return_stats: None,
         };
         assert!(matches!(
-            check_policy(&wrong),
+            check_policy(&wrong, EnvId::BipedalWalker),
             Err(ActorError::IncompatiblePolicy(_))
         ));
-        assert!(check_policy(&bundle(1, 0, 0.0)).is_ok());
+        assert!(check_policy(&bundle(1, 0, 0.0), EnvId::BipedalWalker).is_ok());
+        // A walker policy does not act on the lander.
+        let err = check_policy(&bundle(1, 0, 0.0), EnvId::LunarLanderContinuous)
+            .expect_err("24 x 4 on an 8 x 2 env")
+            .to_string();
+        assert!(
+            err.contains("LunarLanderContinuous-v3 has 8 and 2"),
+            "{err}"
+        );
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

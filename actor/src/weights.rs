@@ -3,6 +3,7 @@
 
 use std::sync::Arc;
 
+use stride_common::env::EnvId;
 use stride_common::policy::PolicyBundle;
 use stride_proto::convert::WeightsAssembler;
 use stride_proto::pb;
@@ -12,8 +13,8 @@ use tracing::{debug, info, warn};
 use crate::error::ActorError;
 use crate::stepper::{PolicyUpdate, check_policy};
 
-/// Decodes a reassembled bundle of `version` and checks that it fits the walker.
-pub fn decode_bundle(version: u64, bytes: &[u8]) -> Result<PolicyUpdate, ActorError> {
+/// Decodes a reassembled bundle of `version` and checks that it fits `env`.
+pub fn decode_bundle(version: u64, bytes: &[u8], env: EnvId) -> Result<PolicyUpdate, ActorError> {
     let bundle = PolicyBundle::from_bytes(bytes)
         .map_err(|e| ActorError::BadWeights(format!("version {version}: {e}")))?;
     if bundle.version != version {
@@ -24,7 +25,7 @@ pub fn decode_bundle(version: u64, bytes: &[u8]) -> Result<PolicyUpdate, ActorEr
             "bundle's own version differs from its chunks'; using the chunks'"
         );
     }
-    check_policy(&bundle)?;
+    check_policy(&bundle, env)?;
     Ok(PolicyUpdate {
         version,
         bundle: Arc::new(bundle),
@@ -36,6 +37,7 @@ pub fn decode_bundle(version: u64, bytes: &[u8]) -> Result<PolicyUpdate, ActorEr
 pub(crate) async fn follow(
     mut stream: tonic::Streaming<pb::WeightsChunk>,
     policy: watch::Sender<Option<PolicyUpdate>>,
+    env: EnvId,
 ) -> ActorError {
     let mut assembler = WeightsAssembler::default();
     loop {
@@ -54,7 +56,7 @@ pub(crate) async fn follow(
             debug!(version, "ignoring a version that is not newer");
             continue;
         }
-        match decode_bundle(version, &bytes) {
+        match decode_bundle(version, &bytes, env) {
             Ok(update) => {
                 info!(version, bytes = bytes.len(), "received policy");
                 policy.send_replace(Some(update));

@@ -140,7 +140,6 @@ impl Learner for Fake {
             actor_id,
             env: Some(pb::EnvSpec {
                 env_id: "BipedalWalker-v3".into(),
-                hardcore: false,
                 max_episode_steps: TIME_LIMIT,
                 obs_dim: OBS_DIM as u32,
                 act_dim: ACT_DIM as u32,

@@ -7,6 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::env::EnvId;
 use crate::error::Error;
 use crate::policy::PolicySpec;
 
@@ -14,8 +15,9 @@ use crate::policy::PolicySpec;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
-    /// Environment id, e.g. `BipedalWalker-v3` or `BipedalWalkerHardcore-v3`.
-    pub env_id: String,
+    /// The environment, by Gymnasium id (`BipedalWalker-v3`, `BipedalWalkerHardcore-v3`,
+    /// `LunarLanderContinuous-v3`); an unknown id is an error when the config is read.
+    pub env_id: EnvId,
     /// Master seed: initialisation, action sampling, env resets and minibatch order derive
     /// from it, so one seed reproduces a run.
     pub seed: u64,
@@ -99,7 +101,7 @@ pub struct NormalizeConfig {
 impl Default for TrainConfig {
     fn default() -> Self {
         Self {
-            env_id: "BipedalWalker-v3".into(),
+            env_id: EnvId::BipedalWalker,
             seed: 0,
             total_timesteps: 1_000_000,
             num_envs: 1,
@@ -211,9 +213,6 @@ impl TrainConfig {
 
     /// Checks every value; the error names the first offending field by its TOML path.
     pub fn validate(&self) -> Result<(), Error> {
-        if self.env_id.trim().is_empty() {
-            return Err(invalid("env_id", "must not be empty".into()));
-        }
         at_least_one("num_envs", self.num_envs)?;
         at_least_one("num_steps", self.num_steps)?;
         if self.total_timesteps == 0 {
@@ -301,9 +300,22 @@ mod tests {
     const HARDCORE: &str = include_str!("../../deploy/configs/bipedal-walker-hardcore.toml");
 
     #[test]
+    fn an_unknown_env_id_is_refused_when_read() {
+        let err = TrainConfig::from_toml_str("env_id = \"CartPole-v1\"\n").expect_err("unknown");
+        let text = err.to_string();
+        assert!(
+            text.contains("CartPole-v1") && text.contains("BipedalWalker-v3"),
+            "{text}"
+        );
+        let lander = TrainConfig::from_toml_str("env_id = \"LunarLanderContinuous-v3\"\n")
+            .expect("registered");
+        assert_eq!(lander.env_id, EnvId::LunarLanderContinuous);
+    }
+
+    #[test]
     fn walker_preset_parses_to_the_zoo_values() {
         let c = TrainConfig::from_toml_str(WALKER).expect("preset is valid");
-        assert_eq!(c.env_id, "BipedalWalker-v3");
+        assert_eq!(c.env_id, EnvId::BipedalWalker);
         assert_eq!(
             (c.num_envs, c.num_steps, c.total_timesteps),
             (32, 2048, 5_000_000)
@@ -330,7 +342,7 @@ mod tests {
     #[test]
     fn hardcore_preset_parses() {
         let c = TrainConfig::from_toml_str(HARDCORE).expect("preset is valid");
-        assert_eq!(c.env_id, "BipedalWalkerHardcore-v3");
+        assert_eq!(c.env_id, EnvId::BipedalWalkerHardcore);
         assert_eq!((c.num_envs, c.num_steps), (16, 2048));
         assert!(c.ppo.anneal_lr && c.ppo.anneal_clip_range);
         assert_eq!(

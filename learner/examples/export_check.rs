@@ -15,7 +15,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use serde_json::json;
-use stride_common::env::{BipedalWalker, Env, WalkerConfig};
+use stride_common::env::{BipedalWalker, Env, EnvId, WalkerConfig};
 use stride_common::policy::{PolicyBundle, PolicyCache, rng::fill_standard_normal, rng_from_seed};
 use stride_learner::export::export_safetensors;
 use stride_learner::runs::load_policy;
@@ -37,7 +37,7 @@ fn main() -> anyhow::Result<()> {
     let policy = PathBuf::from(args.first().context(usage)?);
     let out = PathBuf::from(args.get(1).context(usage)?);
     let bundle = load_policy(&policy).with_context(|| format!("loading {}", policy.display()))?;
-    let summary = export_safetensors(&bundle, &out)?;
+    let summary = export_safetensors(&bundle, EnvId::BipedalWalker, &out)?;
     eprintln!(
         "exported {} tensors, {} bytes to {}",
         summary.tensors.len(),

@@ -1,4 +1,4 @@
-//! Evaluation of a policy on BipedalWalker episodes, spread over threads: the mean action (or
+//! Evaluation of a policy on a registered env's episodes, spread over threads: the mean action (or
 //! a sample, or uniform random actions for the baseline) with frozen observation
 //! normalisation, one env per episode. Episode `i` is reset with seed `seed + i` and, when
 //! sampling, draws from its own stream, so the results do not depend on the thread count.
@@ -6,13 +6,10 @@
 use std::thread;
 
 use rand::RngExt;
-use stride_common::env::{ACT_DIM, BipedalWalker, Env, OBS_DIM, Outcome, WalkerConfig};
+use stride_common::env::{EnvConfig, EnvId, Outcome};
 use stride_common::policy::{ActOutput, PolicyBundle, PolicyCache, PolicyRng, rng_from_seed};
 
 use crate::error::Error;
-
-/// The return at which BipedalWalker-v3 counts as solved (Gymnasium's reward threshold).
-pub const SOLVED_RETURN: f64 = 300.0;
 
 /// First seed of the standard test episodes (`stride eval`'s default, and the final
 /// evaluation of `stride train`): one fixed set, so runs and seeds are compared on the same
@@ -59,16 +56,18 @@ pub struct Chooser<'a> {
     cache: PolicyCache,
     sampled: ActOutput,
     action: Vec<f32>,
+    act_dim: usize,
 }
 
 impl<'a> Chooser<'a> {
-    /// A chooser for the episode of `seed`; refuses a policy not shaped for BipedalWalker.
-    pub fn new(actor: Actor<'a>, seed: u64) -> Result<Self, Error> {
+    /// A chooser for `env`'s episode of `seed`; refuses a policy not shaped for `env`.
+    pub fn new(actor: Actor<'a>, env: EnvId, seed: u64) -> Result<Self, Error> {
+        let (obs_dim, act_dim) = (env.obs_dim(), env.act_dim());
         if let Actor::Policy { bundle, .. } = actor {
             let spec = bundle.policy.spec();
-            if (spec.obs_dim, spec.act_dim) != (OBS_DIM, ACT_DIM) {
+            if (spec.obs_dim, spec.act_dim) != (obs_dim, act_dim) {
                 return Err(Error::EnvMismatch(format!(
-                    "the policy is {}x{}, BipedalWalker {OBS_DIM}x{ACT_DIM}",
+                    "the policy is {}x{}, {env} {obs_dim}x{act_dim}",
                     spec.obs_dim, spec.act_dim
                 )));
             }
@@ -76,10 +75,11 @@ impl<'a> Chooser<'a> {
         Ok(Self {
             actor,
             rng: rng_from_seed(seed, SAMPLING_STREAM),
-            obs: vec![0.0; OBS_DIM],
+            obs: vec![0.0; obs_dim],
             cache: PolicyCache::default(),
             sampled: ActOutput::default(),
-            action: Vec::with_capacity(ACT_DIM),
+            action: Vec::with_capacity(act_dim),
+            act_dim,
         })
     }
 
@@ -111,7 +111,7 @@ impl<'a> Chooser<'a> {
                 let rng = &mut self.rng;
                 self.action.clear();
                 self.action
-                    .extend((0..ACT_DIM).map(|_| rng.random_range(-1.0f32..=1.0)));
+                    .extend((0..self.act_dim).map(|_| rng.random_range(-1.0f32..=1.0)));
             }
         }
         Ok(&self.action)
@@ -119,13 +119,9 @@ impl<'a> Chooser<'a> {
 }
 
 /// Runs the episode of `seed`.
-pub fn run_episode(
-    actor: Actor<'_>,
-    walker: &WalkerConfig,
-    seed: u64,
-) -> Result<EpisodeResult, Error> {
-    let mut chooser = Chooser::new(actor, seed)?;
-    let mut env = BipedalWalker::new(*walker);
+pub fn run_episode(actor: Actor<'_>, env: &EnvConfig, seed: u64) -> Result<EpisodeResult, Error> {
+    let mut chooser = Chooser::new(actor, env.id, seed)?;
+    let mut env = env.make();
     let mut raw = env.reset(seed).to_vec();
     let mut total = 0.0f64;
     loop {
@@ -136,7 +132,7 @@ pub fn run_episode(
                 seed,
                 episode_return: total,
                 length: env.steps(),
-                outcome: Outcome::of_end(step.terminated, env.hull_position().0),
+                outcome: env.outcome(),
             });
         }
         raw.copy_from_slice(&step.obs);
@@ -147,7 +143,7 @@ pub fn run_episode(
 /// results in seed order.
 pub fn evaluate_episodes(
     actor: Actor<'_>,
-    walker: &WalkerConfig,
+    env: &EnvConfig,
     episodes: usize,
     seed: u64,
     threads: usize,
@@ -161,7 +157,7 @@ pub fn evaluate_episodes(
             .map(|part| {
                 s.spawn(move || {
                     part.iter()
-                        .map(|&sd| run_episode(actor, walker, sd))
+                        .map(|&sd| run_episode(actor, env, sd))
                         .collect::<Result<Vec<_>, Error>>()
                 })
             })
@@ -192,19 +188,22 @@ pub struct EvalReport {
     pub max: f64,
     /// Mean episode length.
     pub mean_length: f64,
-    /// Episodes that ended in a fall.
+    /// Episodes that ended short of the goal (the walker fell, the lander crashed).
     pub fell: usize,
-    /// Episodes that reached the finish line.
+    /// Episodes that reached the goal (the walker's finish line, the lander at rest).
     pub finished: usize,
     /// Episodes cut by the time limit.
     pub time_limit: usize,
-    /// Whether the mean reaches [`SOLVED_RETURN`].
+    /// The env's solved threshold ([`EnvId::reward_threshold`]).
+    pub threshold: f64,
+    /// Whether the mean reaches `threshold`.
     pub solved: bool,
 }
 
 impl EvalReport {
-    /// Summarises `results`.
-    pub fn of(results: &[EpisodeResult]) -> Self {
+    /// Summarises `results` of episodes of `env`.
+    pub fn of(results: &[EpisodeResult], env: EnvId) -> Self {
+        let threshold = f64::from(env.reward_threshold());
         let n = results.len().max(1) as f64;
         let returns = || results.iter().map(|r| r.episode_return);
         let mean = returns().sum::<f64>() / n;
@@ -220,7 +219,8 @@ impl EvalReport {
             fell: count(Outcome::Fell),
             finished: count(Outcome::Finished),
             time_limit: count(Outcome::TimeLimit),
-            solved: !results.is_empty() && mean >= SOLVED_RETURN,
+            threshold,
+            solved: !results.is_empty() && mean >= threshold,
         }
     }
 }
@@ -241,9 +241,9 @@ impl std::fmt::Display for EvalReport {
             self.fell,
             self.time_limit,
             if self.solved {
-                format!("solved (mean ≥ {SOLVED_RETURN})")
+                format!("solved (mean ≥ {})", self.threshold)
             } else {
-                format!("not solved (mean < {SOLVED_RETURN})")
+                format!("not solved (mean < {})", self.threshold)
             }
         )
     }
@@ -267,7 +267,7 @@ mod tests {
     #[test]
     fn results_do_not_depend_on_the_thread_count() {
         let b = bundle();
-        let walker = WalkerConfig::normal();
+        let walker = EnvConfig::new(EnvId::BipedalWalker);
         for actor in [
             Actor::Policy {
                 bundle: &b,
@@ -295,12 +295,19 @@ mod tests {
             length: 100,
             outcome,
         };
-        let report = EvalReport::of(&[r(310.0, Outcome::Finished), r(290.0, Outcome::Fell)]);
+        let walker = EnvId::BipedalWalker;
+        let report = EvalReport::of(
+            &[r(310.0, Outcome::Finished), r(290.0, Outcome::Fell)],
+            walker,
+        );
         assert_eq!((report.mean, report.std), (300.0, 10.0));
         assert_eq!((report.finished, report.fell, report.time_limit), (1, 1, 0));
         assert!(report.solved);
         assert!(report.to_string().contains("solved (mean ≥ 300)"));
-        assert!(!EvalReport::of(&[r(299.9, Outcome::TimeLimit)]).solved);
+        assert!(!EvalReport::of(&[r(299.9, Outcome::TimeLimit)], walker).solved);
+        // Each env has its own threshold: the lander's is 200.
+        let lander = EvalReport::of(&[r(210.0, Outcome::Finished)], EnvId::LunarLanderContinuous);
+        assert!(lander.solved && lander.to_string().contains("solved (mean ≥ 200)"));
     }
 
     #[test]
@@ -316,7 +323,20 @@ mod tests {
             bundle: &b,
             stochastic: false,
         };
-        let err = run_episode(actor, &WalkerConfig::normal(), 0).expect_err("3 != 24");
+        let walker = EnvConfig::new(EnvId::BipedalWalker);
+        let err = run_episode(actor, &walker, 0).expect_err("3 != 24");
         assert!(matches!(err, Error::EnvMismatch(_)), "{err}");
+        // A walker-shaped policy does not run on the lander.
+        let b = bundle();
+        let actor = Actor::Policy {
+            bundle: &b,
+            stochastic: false,
+        };
+        let lander = EnvConfig::new(EnvId::LunarLanderContinuous);
+        let err = run_episode(actor, &lander, 0).expect_err("24 != 8");
+        assert!(
+            err.to_string().contains("LunarLanderContinuous-v3 8x2"),
+            "{err}"
+        );
     }
 }

@@ -29,8 +29,9 @@
 //!
 //! # Metadata
 //!
-//! The safetensors `__metadata__` (strings only): `format` = [`EXPORT_FORMAT`], `version`
-//! (the policy version), `activation` = `tanh`, `obs_dim`, `act_dim`, `hidden` (comma
+//! The safetensors `__metadata__` (strings only): `format` = [`EXPORT_FORMAT`], `env_id` (the
+//! Gymnasium id of the env the policy acts on), `version` (the policy version), `activation` =
+//! `tanh`, `obs_dim`, `act_dim`, `hidden` (comma
 //! separated widths, e.g. `64,64`), `obs_norm` (`running` or `identity`), and `forward`, the
 //! formula in [`FORWARD_FORMULA`]:
 //!
@@ -75,6 +76,7 @@
 use std::path::Path;
 
 use serde_json::{Map, Value, json};
+use stride_common::env::EnvId;
 use stride_common::policy::PolicyBundle;
 
 use crate::Error;
@@ -160,7 +162,7 @@ fn actor_tensors(bundle: &PolicyBundle) -> Result<Vec<Tensor>, Error> {
 }
 
 /// The `__metadata__` entries (see the module docs).
-fn metadata(bundle: &PolicyBundle) -> Map<String, Value> {
+fn metadata(bundle: &PolicyBundle, env: EnvId) -> Map<String, Value> {
     let spec = bundle.policy.spec();
     let hidden: Vec<String> = spec.hidden.iter().map(ToString::to_string).collect();
     let mut m = Map::new();
@@ -168,6 +170,7 @@ fn metadata(bundle: &PolicyBundle) -> Map<String, Value> {
         m.insert(k.to_owned(), Value::String(v));
     };
     put("format", EXPORT_FORMAT.to_owned());
+    put("env_id", env.name().to_owned());
     put("version", bundle.version.to_string());
     put("activation", "tanh".to_owned());
     put("obs_dim", spec.obs_dim.to_string());
@@ -183,13 +186,27 @@ fn metadata(bundle: &PolicyBundle) -> Map<String, Value> {
     m
 }
 
-/// The safetensors bytes of the bundle's actor and normalisation, and the tensor names in
-/// file order. The file is an 8-byte little-endian header length, the JSON header padded
-/// with spaces to a multiple of 8 bytes, then the tensors' data back to back.
-pub fn to_safetensors(bundle: &PolicyBundle) -> Result<(Vec<u8>, Vec<String>), Error> {
+/// The safetensors bytes of the bundle's actor and normalisation for `env`, and the tensor
+/// names in file order; a policy not shaped for `env` is refused. The file is an 8-byte
+/// little-endian header length, the JSON header padded with spaces to a multiple of 8 bytes,
+/// then the tensors' data back to back.
+pub fn to_safetensors(bundle: &PolicyBundle, env: EnvId) -> Result<(Vec<u8>, Vec<String>), Error> {
+    let spec = bundle.policy.spec();
+    if (spec.obs_dim, spec.act_dim) != (env.obs_dim(), env.act_dim()) {
+        return Err(Error::EnvMismatch(format!(
+            "the policy is {}x{}, {env} {}x{}",
+            spec.obs_dim,
+            spec.act_dim,
+            env.obs_dim(),
+            env.act_dim()
+        )));
+    }
     let tensors = actor_tensors(bundle)?;
     let mut header = Map::new();
-    header.insert("__metadata__".to_owned(), Value::Object(metadata(bundle)));
+    header.insert(
+        "__metadata__".to_owned(),
+        Value::Object(metadata(bundle, env)),
+    );
     let mut offset = 0usize;
     for t in &tensors {
         let end = offset + 4 * t.values.len();
@@ -212,10 +229,14 @@ pub fn to_safetensors(bundle: &PolicyBundle) -> Result<(Vec<u8>, Vec<String>), E
     Ok((out, tensors.into_iter().map(|t| t.name).collect()))
 }
 
-/// Writes the bundle's actor, log-std and observation normalisation to `path` as
+/// Writes the bundle's actor, log-std and observation normalisation for `env` to `path` as
 /// safetensors (format in the module docs), atomically, and says what was written.
-pub fn export_safetensors(bundle: &PolicyBundle, path: &Path) -> Result<ExportSummary, Error> {
-    let (bytes, tensors) = to_safetensors(bundle)?;
+pub fn export_safetensors(
+    bundle: &PolicyBundle,
+    env: EnvId,
+    path: &Path,
+) -> Result<ExportSummary, Error> {
+    let (bytes, tensors) = to_safetensors(bundle, env)?;
     write_atomically(path, &bytes)?;
     Ok(ExportSummary {
         tensors,
@@ -299,7 +320,7 @@ mod tests {
     }
 
     fn check_reproduces_actions(bundle: &PolicyBundle) {
-        let (bytes, _) = to_safetensors(bundle).expect("export");
+        let (bytes, _) = to_safetensors(bundle, EnvId::BipedalWalker).expect("export");
         let st = SafeTensors::deserialize(&bytes).expect("valid safetensors");
         let mut rng = rng_from_seed(3, 1);
         let mut raw = vec![0.0f32; 24];
@@ -339,7 +360,7 @@ mod tests {
     #[test]
     fn tensor_names_shapes_and_metadata_are_as_documented() {
         let b = bundle(vec![64, 32], true);
-        let (bytes, names) = to_safetensors(&b).expect("export");
+        let (bytes, names) = to_safetensors(&b, EnvId::BipedalWalker).expect("export");
         let expected = [
             ("actor.0.weight", vec![64, 24]),
             ("actor.0.bias", vec![64]),
@@ -371,6 +392,7 @@ mod tests {
         let (_, meta) = SafeTensors::read_metadata(&bytes).expect("header");
         let meta = meta.metadata().clone().expect("__metadata__");
         assert_eq!(meta["format"], EXPORT_FORMAT);
+        assert_eq!(meta["env_id"], "BipedalWalker-v3");
         assert_eq!(meta["version"], "42");
         assert_eq!(meta["activation"], "tanh");
         assert_eq!(meta["obs_dim"], "24");
@@ -379,9 +401,13 @@ mod tests {
         assert_eq!(meta["obs_norm"], "running");
         assert!(meta["forward"].contains("sqrt(obs_norm.var + obs_norm.epsilon)"));
         // The same policy gives the same bytes.
-        assert_eq!(to_safetensors(&b).expect("export").0, bytes);
+        assert_eq!(
+            to_safetensors(&b, EnvId::BipedalWalker).expect("export").0,
+            bytes
+        );
         // Without normalisation the statistics are the identity.
-        let (bytes, _) = to_safetensors(&bundle(vec![8], false)).expect("export");
+        let (bytes, _) =
+            to_safetensors(&bundle(vec![8], false), EnvId::BipedalWalker).expect("export");
         let st = SafeTensors::deserialize(&bytes).expect("valid safetensors");
         assert_eq!(f32s(&st, "obs_norm.var").1, vec![1.0; 24]);
         assert_eq!(f32s(&st, "obs_norm.clip").1, [f64::INFINITY]);
@@ -393,13 +419,23 @@ mod tests {
         std::fs::create_dir_all(&dir).expect("dir");
         let path = dir.join("policy.safetensors");
         let b = bundle(vec![64, 64], true);
-        let summary = export_safetensors(&b, &path).expect("export");
+        let summary = export_safetensors(&b, EnvId::BipedalWalker, &path).expect("export");
         let bytes = std::fs::read(&path).expect("written");
         assert_eq!(summary.bytes, bytes.len() as u64);
         assert_eq!(summary.tensors.len(), 11);
-        assert_eq!(bytes, to_safetensors(&b).expect("export").0);
+        assert_eq!(
+            bytes,
+            to_safetensors(&b, EnvId::BipedalWalker).expect("export").0
+        );
         let bad = dir.join("no-such-dir").join("policy.safetensors");
-        let err = export_safetensors(&b, &bad).expect_err("missing directory");
+        let err =
+            export_safetensors(&b, EnvId::BipedalWalker, &bad).expect_err("missing directory");
+        // A walker policy is no lander policy.
+        let err_env = to_safetensors(&b, EnvId::LunarLanderContinuous).expect_err("24x4 on 8x2");
+        assert!(
+            err_env.to_string().contains("LunarLanderContinuous-v3 8x2"),
+            "{err_env}"
+        );
         assert!(err.to_string().contains("no-such-dir"), "{err}");
         std::fs::remove_dir_all(&dir).ok();
     }

@@ -5,7 +5,7 @@
 //!   function that the service, the serial trainer and the tests all call.
 //! - [`trainer`]: [`trainer::SerialTrainer`] over any [`trainer::VecEnvLike`], and
 //!   [`trainer::evaluate`].
-//! - [`walker_env`]: [`walker_env::WalkerVecEnv`], the BipedalWalker `VecEnv` as a
+//! - [`trainer_env`]: [`trainer_env::TrainerVecEnv`], a registered env's `VecEnv` as a
 //!   [`trainer::VecEnvLike`], keeping each finished episode's record (return, length, outcome).
 //! - [`service`]: the gRPC learner service ([`service::run`], [`service::serve`],
 //!   [`service::LearnerConfig`]): registration, weights broadcast, rollout upload and
@@ -35,6 +35,6 @@ pub mod runs;
 pub mod service;
 pub mod tfevents;
 pub mod trainer;
-pub mod walker_env;
+pub mod trainer_env;
 
 pub use error::Error;

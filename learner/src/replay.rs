@@ -30,7 +30,7 @@ use std::path::Path;
 use std::sync::Mutex;
 use std::sync::mpsc::{self, SyncSender};
 
-use stride_common::env::{BipedalWalker, Env, Outcome, WalkerConfig};
+use stride_common::env::{BipedalWalker, Env, EnvId, Outcome, WalkerConfig};
 use stride_common::policy::PolicyBundle;
 use stride_common::render;
 
@@ -216,6 +216,7 @@ fn simulate(
             bundle,
             stochastic: opts.stochastic,
         },
+        EnvId::of_walker(&walker),
         seed,
     )?;
     let mut ep = Episode {
@@ -434,7 +435,7 @@ mod tests {
             },
         )
         .expect("record");
-        let mut env = crate::walker_env::WalkerVecEnv::new(WalkerConfig::normal(), 1);
+        let mut env = crate::trainer_env::TrainerVecEnv::new(EnvId::BipedalWalker.into(), 1);
         let eval = crate::trainer::evaluate(&bundle, &mut env, 1, 0).expect("evaluate");
         assert_eq!(eval[0].episodic_length, u64::from(replay.length));
         assert_eq!(eval[0].episodic_return, replay.episode_return);

@@ -405,7 +405,8 @@ mod tests {
 
     fn config(seed: u64) -> TrainConfig {
         TrainConfig {
-            env_id: "PointMass".into(),
+            // The trainer steps the point-mass env below and never reads the id.
+            env_id: stride_common::env::EnvId::BipedalWalker,
             seed,
             total_timesteps: 40 * 8 * 64,
             num_envs: 8,

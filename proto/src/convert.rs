@@ -2,10 +2,58 @@
 //! place where `pb` types meet domain types; nothing generated leaks past this crate's API
 //! except through these functions.
 
-use stride_common::env::Outcome;
+use stride_common::env::{EnvConfig, EnvId, Outcome, UnknownEnv};
 use stride_common::rollout::{EpisodeSummary, FinalObservation, Fragment, FragmentError};
 
 use crate::pb;
+
+impl From<&EnvConfig> for pb::EnvSpec {
+    fn from(env: &EnvConfig) -> Self {
+        pb::EnvSpec {
+            env_id: env.id.name().to_owned(),
+            max_episode_steps: env.time_limit(),
+            obs_dim: env.id.obs_dim() as u32,
+            act_dim: env.id.act_dim() as u32,
+        }
+    }
+}
+
+/// Why an `EnvSpec` names no env this crate can run.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum EnvSpecError {
+    /// The id is not registered here.
+    #[error(transparent)]
+    Unknown(#[from] UnknownEnv),
+    /// The widths contradict the id.
+    #[error("env {id} has {obs} observations and {act} actions, the spec says {got_obs} and {got_act}", obs = id.obs_dim(), act = id.act_dim())]
+    Widths {
+        /// The env.
+        id: EnvId,
+        /// The spec's observation width.
+        got_obs: u32,
+        /// The spec's action width.
+        got_act: u32,
+    },
+}
+
+impl TryFrom<&pb::EnvSpec> for EnvConfig {
+    type Error = EnvSpecError;
+    /// The env of a spec; a time limit of 0 means the env's own.
+    fn try_from(spec: &pb::EnvSpec) -> Result<EnvConfig, EnvSpecError> {
+        let id: EnvId = spec.env_id.parse()?;
+        if (spec.obs_dim as usize, spec.act_dim as usize) != (id.obs_dim(), id.act_dim()) {
+            return Err(EnvSpecError::Widths {
+                id,
+                got_obs: spec.obs_dim,
+                got_act: spec.act_dim,
+            });
+        }
+        Ok(EnvConfig {
+            id,
+            max_episode_steps: (spec.max_episode_steps > 0).then_some(spec.max_episode_steps),
+        })
+    }
+}
 
 impl From<Outcome> for pb::Outcome {
     fn from(o: Outcome) -> Self {
@@ -192,6 +240,26 @@ impl WeightsAssembler {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn env_specs_round_trip_and_contradictions_are_refused() {
+        for id in EnvId::ALL {
+            let env = EnvConfig::new(id);
+            let spec = pb::EnvSpec::from(&env);
+            assert_eq!(spec.max_episode_steps, id.time_limit());
+            assert_eq!(EnvConfig::try_from(&spec).map(|e| e.id), Ok(id));
+        }
+        let mut spec = pb::EnvSpec::from(&EnvConfig::new(EnvId::LunarLanderContinuous));
+        spec.obs_dim = 24;
+        let err = EnvConfig::try_from(&spec).expect_err("widths").to_string();
+        assert!(
+            err.contains("8 observations") && err.contains("24"),
+            "{err}"
+        );
+        spec.env_id = "Pendulum-v1".into();
+        let err = EnvConfig::try_from(&spec).expect_err("unknown").to_string();
+        assert!(err.contains("Pendulum-v1"), "{err}");
+    }
 
     #[test]
     fn fragments_round_trip() {

@@ -25,8 +25,10 @@ pub mod codec;
 pub mod convert;
 mod fragment_message;
 
-/// The contract version this crate speaks (`stride.v1`).
-pub const PROTOCOL_VERSION: u32 = 1;
+/// The contract version this crate speaks (package `stride.v1`). Version 2 dropped
+/// `EnvSpec.hardcore` (the env id names the env); learners and actors of different versions
+/// refuse each other at registration.
+pub const PROTOCOL_VERSION: u32 = 2;
 
 #[cfg(test)]
 mod tests {

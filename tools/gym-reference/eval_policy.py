@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
-"""Runs an exported stride policy in Gymnasium's BipedalWalker: a transfer check.
+"""Runs an exported stride policy in Gymnasium: a transfer check.
 
 Loads a policy written by `stride export` (safetensors, format "stride-policy-1", see
-learner/src/export.rs), plays its deterministic mean action, clipped to [-1, 1], in
-Gymnasium's BipedalWalker-v3 (BipedalWalkerHardcore-v3 with --hardcore) for N episodes, and
-prints the summary `stride eval` prints, the same line or (with --json) the same JSON
-document, so both can be put side by side:
+learner/src/export.rs), plays its deterministic mean action, clipped to [-1, 1], in the
+Gymnasium env the export names (metadata `env_id`; --env or --hardcore override it) for N
+episodes, and prints the summary `stride eval` prints, the same line or (with --json) the
+same JSON document, so both can be put side by side:
 
     python tools/gym-reference/eval_policy.py policy.safetensors
     stride eval --checkpoint runs/NAME --episodes 100
@@ -13,16 +13,19 @@ document, so both can be put side by side:
 As with `stride eval`, episode i is reset with seed S + i (modulo 2^64), S being --seed or by
 default TEST_SEED = 0x5EED7E5700000000 (learner/src/eval.rs), the standard test episodes.
 Stride's env reset with seed s and Gymnasium's `env.reset(seed=s)` build the same terrain
-and initial push, so the episodes are the same ones; the returns differ because the
-simulators differ (rapier2d against Box2D). The observation normalisation is frozen, as in
-the export. An episode is "fell" when it terminated with the hull short of the finish line
-(hull contact or hull x < 0: reward -100), "finished" when it terminated with hull x beyond
-the finish line ((TERRAIN_LENGTH - TERRAIN_GRASS) * TERRAIN_STEP, about 88.67 m) and
-"time_limit" when the TimeLimit wrapper truncated it (1600 steps, 2000 in hardcore).
+and initial push, so the episodes are the same ones; the returns differ only as far as the
+two simulators' arithmetic does (docs/env-fidelity.md, docs/lunar-lander.md). The
+observation normalisation is frozen, as in the export. The walker's episode is "fell" when
+it terminated with the hull short of the finish line (hull contact or hull x < 0: reward
+-100), "finished" when it terminated with hull x beyond the finish line ((TERRAIN_LENGTH -
+TERRAIN_GRASS) * TERRAIN_STEP, about 88.67 m); the lander's is "finished" when it
+terminated at rest (Box2D put the lander to sleep: +100) and "fell" when it terminated
+otherwise (a crash or leaving the screen). "time_limit": the TimeLimit wrapper truncated it
+(1600 steps, 2000 in hardcore, 1000 for the lander).
 
 Usage:
     python tools/gym-reference/eval_policy.py POLICY.safetensors [--episodes N] [--seed S]
-        [--hardcore] [--json]
+        [--env ID | --hardcore] [--json]
 
 Requires the pinned requirements.txt beside this file (numpy, gymnasium[box2d],
 safetensors). Sampled actions (`stride eval --stochastic`) are not offered: stride's
@@ -46,8 +49,8 @@ from safetensors.numpy import load_file
 EXPORT_FORMAT = "stride-policy-1"
 # learner/src/eval.rs: TEST_SEED, the first seed of the standard test episodes.
 TEST_SEED = 0x5EED7E5700000000
-# learner/src/eval.rs: SOLVED_RETURN (Gymnasium's reward threshold).
-SOLVED_RETURN = 300.0
+# common/src/env/registry.rs: the registered envs.
+ENV_IDS = ["BipedalWalker-v3", "BipedalWalkerHardcore-v3", "LunarLanderContinuous-v3"]
 # src/eval_cmd.rs: --episodes accepts 1..=1_000_000.
 MAX_EPISODES = 1_000_000
 # The x the env itself compares the hull with to end an episode as finished.
@@ -86,6 +89,8 @@ class Policy:
         except (KeyError, ValueError):
             raise PolicyError(f"{path}: metadata obs_dim / act_dim missing or not integers")
         self.version = meta.get("version", "?")
+        # Exports written before the env was recorded are walker policies.
+        self.env_id = meta.get("env_id", "BipedalWalker-v3")
 
         def get(name):
             if name not in tensors:
@@ -148,17 +153,20 @@ def run_episode(env, policy, seed):
         length += 1
         if terminated or truncated:
             break
-    # As stride's Outcome::of_end: the time limit unless terminated, then by the hull's x.
+    # As stride's Env::outcome: the time limit unless terminated, then the goal or not.
+    u = env.unwrapped
     if not terminated:
         outcome = "time_limit"
-    elif env.unwrapped.hull.position[0] > FINISH_X:
+    elif hasattr(u, "lander"):
+        outcome = "fell" if u.lander.awake else "finished"
+    elif u.hull.position[0] > FINISH_X:
         outcome = "finished"
     else:
         outcome = "fell"
     return total, length, outcome
 
 
-def report_of(results):
+def report_of(results, threshold):
     """learner/src/eval.rs EvalReport::of (population std)."""
     returns = [r["return"] for r in results]
     n = max(len(results), 1)
@@ -175,16 +183,17 @@ def report_of(results):
         "fell": count("fell"),
         "finished": count("finished"),
         "time_limit": count("time_limit"),
-        "solved": bool(results) and mean >= SOLVED_RETURN,
+        "threshold": threshold,
+        "solved": bool(results) and mean >= threshold,
     }
 
 
 def report_line(r):
     """EvalReport's Display (Rust's {:.1} rounds half to even on the exact value, as Python)."""
     solved = (
-        f"solved (mean \u2265 {SOLVED_RETURN:g})"
+        f"solved (mean \u2265 {r['threshold']:g})"
         if r["solved"]
-        else f"not solved (mean < {SOLVED_RETURN:g})"
+        else f"not solved (mean < {r['threshold']:g})"
     )
     return (
         f"{r['episodes']} episodes: mean {r['mean']:.1f} \u00b1 {r['std']:.1f}, "
@@ -263,10 +272,9 @@ def episodes_arg(text):
 def main(argv=None):
     parser = argparse.ArgumentParser(
         description="Run a `stride export` policy (mean action, clipped to [-1, 1]) in "
-        "Gymnasium's BipedalWalker-v3 and print the summary `stride eval` prints.",
+        "Gymnasium (the env its metadata names) and print the summary `stride eval` prints.",
         epilog="Episode i is reset with seed SEED + i, as `stride eval` does; the default "
-        "SEED is stride's standard test episodes. The returns differ from stride's, the "
-        "simulators being different (Box2D here, rapier2d there).",
+        "SEED is stride's standard test episodes.",
     )
     parser.add_argument("policy", metavar="POLICY.safetensors", help="file written by `stride export`")
     parser.add_argument("--episodes", type=episodes_arg, default=100, help="episodes to run (default: 100)")
@@ -277,14 +285,18 @@ def main(argv=None):
         help=f"seed of the first episode, decimal or 0x hex (episode i uses SEED + i); "
         f"default: {TEST_SEED}, stride eval's standard test episodes",
     )
-    parser.add_argument("--hardcore", action="store_true", help="BipedalWalkerHardcore-v3 instead of BipedalWalker-v3")
+    parser.add_argument("--env", choices=ENV_IDS, help="the Gymnasium env (default: the export's env_id)")
+    parser.add_argument("--hardcore", action="store_true", help="shorthand for --env BipedalWalkerHardcore-v3")
     parser.add_argument("--json", action="store_true", help="print the report and every episode as JSON, as `stride eval --json`")
     args = parser.parse_args(argv)
 
-    env_id = "BipedalWalkerHardcore-v3" if args.hardcore else "BipedalWalker-v3"
+    if args.env and args.hardcore:
+        parser.error("--env and --hardcore exclude each other")
     try:
         policy = Policy(args.policy)
+        env_id = args.env or ("BipedalWalkerHardcore-v3" if args.hardcore else policy.env_id)
         env = gym.make(env_id)
+        threshold = float(env.spec.reward_threshold)
         obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
         if (policy.obs_dim, policy.act_dim) != (obs_dim, act_dim):
             raise PolicyError(
@@ -300,7 +312,7 @@ def main(argv=None):
         print(f"{parser.prog}: error: {e}", file=sys.stderr)
         return 1
 
-    report = report_of(results)
+    report = report_of(results, threshold)
     what = f"policy version {policy.version}, mean action"
     try:
         sys.stdout.reconfigure(encoding="utf-8")  # "±" and "≥", as stride writes them

@@ -1,5 +1,6 @@
-//! Gymnasium's BipedalWalker-v3 and BipedalWalkerHardcore-v3, stepped as Box2D 2.3 steps them
-//! (docs/env-fidelity.md describes what is reproduced, how, and how closely).
+//! stride's environments: Gymnasium's BipedalWalker-v3, BipedalWalkerHardcore-v3 and
+//! LunarLanderContinuous-v3, stepped as Box2D 2.3 steps them (docs/env-fidelity.md and
+//! docs/lunar-lander.md describe what is reproduced, how, and how closely).
 //!
 //! Layout:
 //! - [`constants`]: every constant of the original, in metres.
@@ -12,7 +13,9 @@
 //! - [`lidar`]: the ten terrain-only rays, cast against the terrain geometry.
 //! - [`walker`]: [`BipedalWalker`]: observation, reward, termination, time limit.
 //! - [`view`]: the renderer's snapshot of a walker (camera, colours).
-//! - [`vec_env`]: [`VecEnv`], N copies with auto-reset and per-episode records.
+//! - [`vec_env`]: [`VecEnv`], N copies of any env with auto-reset and per-episode records.
+//! - [`lander`]: [`LunarLander`], Gymnasium's LunarLanderContinuous-v3 on the same solver.
+//! - [`registry`]: [`EnvId`] and [`EnvConfig`], the registered envs by Gymnasium id.
 
 pub mod constants;
 pub mod lander;
@@ -20,6 +23,7 @@ pub mod lidar;
 pub mod np_random;
 mod physics;
 pub mod reference;
+pub mod registry;
 pub mod scene;
 pub mod terrain;
 pub mod vec_env;
@@ -28,6 +32,7 @@ pub mod walker;
 
 pub use constants::{ACT_DIM, OBS_DIM};
 pub use lander::{LanderConfig, LunarLander};
+pub use registry::{EnvConfig, EnvId, UnknownEnv};
 pub use scene::PhysicsSettings;
 pub use terrain::{FeatureKind, Obstacle, Terrain};
 pub use vec_env::{EnvCopies, EpisodeRecord, MakeEnv, Outcome, SeedStream, VecEnv, VecStep};

@@ -18,7 +18,7 @@ use chart::{Figure, HLine, Layer, Mark, Panel, Rgb, alpha, rgb};
 use series::{Band, EpisodeRow, Series, UpdateRow, band, moving_average};
 use tiny_skia::Color;
 
-use crate::eval::SOLVED_RETURN;
+use stride_common::config::TrainConfig;
 
 /// Episodes in the moving average of the return plot.
 pub const RETURN_WINDOW: usize = 50;
@@ -84,6 +84,8 @@ struct Run {
     name: String,
     updates: Vec<UpdateRow>,
     episodes: Vec<EpisodeRow>,
+    /// The env's solved threshold, from the run's `config.toml` (none if it is unreadable).
+    solved: Option<f64>,
 }
 
 fn load_run(dir: &Path) -> Result<Run, PlotError> {
@@ -107,10 +109,15 @@ fn load_run(dir: &Path) -> Result<Run, PlotError> {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| dir.display().to_string());
+    let solved = std::fs::read_to_string(dir.join("config.toml"))
+        .ok()
+        .and_then(|text| TrainConfig::from_toml_str(&text).ok())
+        .map(|cfg| f64::from(cfg.env_id.reward_threshold()));
     Ok(Run {
         name,
         updates,
         episodes,
+        solved,
     })
 }
 
@@ -320,14 +327,25 @@ fn return_figure(runs: &[Run]) -> Figure {
         panels: vec![Panel {
             y_label: "episodic return".to_string(),
             layers,
-            hlines: vec![HLine {
-                y: SOLVED_RETURN,
-                color: rgb(SOLVED),
-                label: format!("solved {SOLVED_RETURN}"),
-            }],
+            hlines: solved_lines(runs),
         }],
         legend,
     }
+}
+
+/// A "solved" line at each distinct threshold of the runs' envs.
+fn solved_lines(runs: &[Run]) -> Vec<HLine> {
+    let mut thresholds: Vec<f64> = runs.iter().filter_map(|r| r.solved).collect();
+    thresholds.sort_by(f64::total_cmp);
+    thresholds.dedup();
+    thresholds
+        .into_iter()
+        .map(|y| HLine {
+            y,
+            color: rgb(SOLVED),
+            label: format!("solved {y}"),
+        })
+        .collect()
 }
 
 /// One series per run of an `updates.csv` column against env steps.
@@ -520,6 +538,7 @@ mod tests {
         let (a, b) = (root.join("a"), root.join("b"));
         fake_run(&a, 20, 0.0);
         fake_run(&b, 20, 3.0);
+        std::fs::write(a.join("config.toml"), "env_id = \"BipedalWalker-v3\"\n").expect("config");
         let runs = [load_run(&a).expect("a"), load_run(&b).expect("b")];
         let figure = return_figure(&runs);
         let layers = &figure.panels[0].layers;
@@ -528,7 +547,27 @@ mod tests {
         assert_eq!(layers.len(), 4);
         let labels: Vec<&str> = figure.legend.iter().map(|(l, _)| l.as_str()).collect();
         assert_eq!(labels, ["a", "b", "mean of 2 runs", "+/- 1 std"]);
-        assert_eq!(figure.panels[0].hlines[0].label, "solved 300");
+        // Run b has no config.toml: only a's env draws its threshold.
+        let lines: Vec<&str> = figure.panels[0]
+            .hlines
+            .iter()
+            .map(|h| h.label.as_str())
+            .collect();
+        assert_eq!(lines, ["solved 300"]);
+        // Runs of two envs draw both thresholds.
+        std::fs::write(
+            b.join("config.toml"),
+            "env_id = \"LunarLanderContinuous-v3\"\n",
+        )
+        .expect("config");
+        let runs = [load_run(&a).expect("a"), load_run(&b).expect("b")];
+        let figure = return_figure(&runs);
+        let lines: Vec<&str> = figure.panels[0]
+            .hlines
+            .iter()
+            .map(|h| h.label.as_str())
+            .collect();
+        assert_eq!(lines, ["solved 200", "solved 300"]);
         std::fs::remove_dir_all(&root).ok();
     }
 

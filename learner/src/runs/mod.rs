@@ -88,6 +88,21 @@ impl RunDir {
         Ok(TrainConfig::from_toml_str(&text)?)
     }
 
+    /// The run directory a checkpoint, policy bundle or run directory at `path` belongs to:
+    /// `path` itself, its folder, or the folder above (`RUN/checkpoints/x.ckpt`), whichever
+    /// first holds a `config.toml`.
+    pub fn containing(path: &Path) -> Option<RunDir> {
+        let start = if path.is_dir() {
+            Some(path)
+        } else {
+            path.parent()
+        };
+        std::iter::successors(start, |p| p.parent())
+            .take(3)
+            .map(RunDir::new)
+            .find(|run| run.config_path().is_file())
+    }
+
     /// The newest checkpoint that reads back whole: `last`, else the periodic ones from the
     /// newest down. Each unreadable one is logged with its reason; `Ok(None)` if there are
     /// none at all, an error if there are some but none is good.

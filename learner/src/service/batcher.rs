@@ -418,7 +418,7 @@ pub(crate) mod tests {
     /// normalisation on.
     pub(crate) fn config() -> TrainConfig {
         TrainConfig {
-            env_id: "BipedalWalker-v3".into(),
+            env_id: stride_common::env::EnvId::BipedalWalker,
             seed: 5,
             total_timesteps: 1000,
             num_envs: 2,

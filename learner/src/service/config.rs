@@ -1,13 +1,12 @@
 //! The learner service's configuration ([`LearnerConfig`]), the env it derives from the
-//! training config ([`EnvSpec`]), and the seed ranges it hands out; validated in one place.
+//! training config ([`LearnerConfig::env`]), and the seed ranges it hands out; validated in one place.
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
 use stride_common::config::TrainConfig;
-use stride_common::env::constants::{MAX_STEPS_HARDCORE, MAX_STEPS_NORMAL};
-use stride_common::env::{ACT_DIM, OBS_DIM};
+use stride_common::env::EnvConfig;
 
 use super::board::RateLimit;
 use crate::error::Error;
@@ -122,7 +121,6 @@ impl LearnerConfig {
     /// Checks every field; the error names the first offending one.
     pub fn validate(&self) -> Result<(), Error> {
         self.train.validate()?;
-        EnvSpec::from_env_id(&self.train.env_id)?;
         if self.token.trim().is_empty() {
             return Err(invalid("token", "must not be empty".into()));
         }
@@ -208,9 +206,9 @@ impl LearnerConfig {
         }
     }
 
-    /// The environment actors step.
-    pub fn env_spec(&self) -> Result<EnvSpec, Error> {
-        EnvSpec::from_env_id(&self.train.env_id)
+    /// The environment actors step: the config's env with its own time limit.
+    pub fn env(&self) -> EnvConfig {
+        EnvConfig::new(self.train.env_id)
     }
 }
 
@@ -219,50 +217,6 @@ fn invalid(field: &str, reason: String) -> Error {
         field: field.into(),
         reason,
     })
-}
-
-/// The environment the learner trains, as actors are told at registration.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct EnvSpec {
-    /// `BipedalWalker-v3` or `BipedalWalkerHardcore-v3`.
-    pub env_id: String,
-    /// Hardcore terrain.
-    pub hardcore: bool,
-    /// Time limit in steps.
-    pub max_episode_steps: u32,
-    /// Observation width.
-    pub obs_dim: usize,
-    /// Action width.
-    pub act_dim: usize,
-}
-
-impl EnvSpec {
-    /// The spec of a known env id; other ids are a configuration error.
-    pub fn from_env_id(env_id: &str) -> Result<Self, Error> {
-        let hardcore = match env_id {
-            "BipedalWalker-v3" => false,
-            "BipedalWalkerHardcore-v3" => true,
-            other => {
-                return Err(invalid(
-                    "env_id",
-                    format!(
-                        "the learner service trains BipedalWalker-v3 or BipedalWalkerHardcore-v3, got {other:?}"
-                    ),
-                ));
-            }
-        };
-        Ok(Self {
-            env_id: env_id.into(),
-            hardcore,
-            max_episode_steps: if hardcore {
-                MAX_STEPS_HARDCORE
-            } else {
-                MAX_STEPS_NORMAL
-            },
-            obs_dim: OBS_DIM,
-            act_dim: ACT_DIM,
-        })
-    }
 }
 
 /// The first episode seed of an actor's range. Ranges are blocks of [`SEED_RANGE`] seeds at
@@ -311,10 +265,6 @@ mod tests {
         c.token = "two words".into();
         assert!(c.validate().is_err());
         let mut c = config();
-        c.train.env_id = "CartPole-v1".into();
-        let err = c.validate().expect_err("unknown env").to_string();
-        assert!(err.contains("env_id") && err.contains("CartPole"), "{err}");
-        let mut c = config();
         c.weights_chunk_bytes = c.max_message_bytes;
         assert!(c.validate().is_err());
         let mut c = config();
@@ -333,12 +283,17 @@ mod tests {
     }
 
     #[test]
-    fn env_spec_follows_the_env_id() {
-        let normal = EnvSpec::from_env_id("BipedalWalker-v3").expect("known");
-        assert_eq!((normal.hardcore, normal.max_episode_steps), (false, 1600));
-        assert_eq!((normal.obs_dim, normal.act_dim), (24, 4));
-        let hard = EnvSpec::from_env_id("BipedalWalkerHardcore-v3").expect("known");
-        assert_eq!((hard.hardcore, hard.max_episode_steps), (true, 2000));
+    fn the_env_follows_the_env_id() {
+        use stride_common::env::EnvId;
+        let mut c = config();
+        assert_eq!(
+            (c.env().id, c.env().time_limit()),
+            (EnvId::BipedalWalker, 1600)
+        );
+        c.train.env_id = EnvId::BipedalWalkerHardcore;
+        assert_eq!(c.env().time_limit(), 2000);
+        c.train.env_id = EnvId::LunarLanderContinuous;
+        assert_eq!(c.env().time_limit(), 1000);
     }
 
     #[test]

@@ -25,11 +25,11 @@ use tonic::{Code, Status};
 
 use super::LearnerConfig;
 use super::board::{Admission, Board, RateLimit, UpdateReport};
-use super::config::EnvSpec;
 use super::reject::Rejection;
 use super::rpc::decode_fragment;
 use super::tests::{self, Client, ENVS, STEPS, TOKEN, client, start};
 use crate::ppo::UpdateStats;
+use stride_common::env::{EnvConfig, EnvId};
 
 const OBS: usize = 24;
 const ACT: usize = 4;
@@ -341,8 +341,8 @@ fn damage_message(m: &mut pb::RolloutFragment, d: &Damage) -> Expected {
     }
 }
 
-fn env_spec() -> EnvSpec {
-    EnvSpec::from_env_id("BipedalWalker-v3").expect("known env")
+fn env_spec() -> EnvConfig {
+    EnvConfig::new(EnvId::BipedalWalker)
 }
 
 proptest! {

@@ -51,9 +51,7 @@ mod rpc;
 mod state;
 mod worker;
 
-pub use config::{
-    DEFAULT_FRAGMENT_STEPS, DEFAULT_MAX_POLICY_LAG, EnvSpec, LearnerConfig, TlsPaths,
-};
+pub use config::{DEFAULT_FRAGMENT_STEPS, DEFAULT_MAX_POLICY_LAG, LearnerConfig, TlsPaths};
 pub use reject::Rejection;
 
 use auth::TokenCheck;
@@ -83,7 +81,7 @@ pub async fn serve(
     shutdown: CancellationToken,
 ) -> anyhow::Result<()> {
     config.validate().context("invalid learner configuration")?;
-    let env = config.env_spec()?;
+    let env = config.env();
     let addr = listener.local_addr().context("reading the bound address")?;
     let run_dir = config.run_dir.as_ref().map(RunDir::new);
     let resumed = match &run_dir {
@@ -95,16 +93,16 @@ pub async fn serve(
     let assembler = match &resumed {
         Some(c) => BatchAssembler::resume(
             &config.train,
-            env.obs_dim,
-            env.act_dim,
+            env.id.obs_dim(),
+            env.id.act_dim(),
             config.max_policy_lag,
             c.state.clone(),
         )
         .context("restoring the checkpoint")?,
         None => BatchAssembler::new(
             &config.train,
-            env.obs_dim,
-            env.act_dim,
+            env.id.obs_dim(),
+            env.id.act_dim(),
             config.max_policy_lag,
         )?,
     };
@@ -123,8 +121,8 @@ pub async fn serve(
         round::Round::new(
             config.train.num_envs,
             config.train.num_steps,
-            env.obs_dim,
-            env.act_dim,
+            env.id.obs_dim(),
+            env.id.act_dim(),
         )
         .starting_at(version)
     });
@@ -139,7 +137,7 @@ pub async fn serve(
         0
     };
     let mut board = Board::new(
-        &env.env_id,
+        env.id.name(),
         config.train.total_timesteps,
         config.max_policy_lag,
         config.fragment_steps,

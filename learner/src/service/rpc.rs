@@ -16,10 +16,11 @@ use tonic::{Request, Response, Status, Streaming};
 use tracing::{debug, info};
 
 use super::board::Admission;
-use super::config::{EnvSpec, MAX_ENVS_PER_ACTOR, SEED_RANGE, sampling_seed, seed_start};
+use super::config::{MAX_ENVS_PER_ACTOR, SEED_RANGE, sampling_seed, seed_start};
 use super::reject::Rejection;
 use super::state::Shared;
 use super::worker::Work;
+use stride_common::env::EnvConfig;
 
 /// Longest actor name kept; longer names are cut (they are only shown in status).
 const MAX_NAME_CHARS: usize = 200;
@@ -58,12 +59,12 @@ impl LearnerService {
 /// Converts and validates one uploaded fragment against the env's widths.
 pub fn decode_fragment(
     m: pb::RolloutFragment,
-    env: &EnvSpec,
+    env: &EnvConfig,
     fragment_steps: u32,
 ) -> Result<Fragment, Rejection> {
     let f = fragment_from_pb(m)?;
     let max_steps = fragment_steps as usize * MAX_ENVS_PER_ACTOR as usize;
-    f.validate(env.obs_dim, env.act_dim, max_steps)?;
+    f.validate(env.id.obs_dim(), env.id.act_dim(), max_steps)?;
     Ok(f)
 }
 
@@ -99,7 +100,7 @@ impl pb::learner_server::Learner for LearnerService {
     ) -> Result<Response<pb::InfoReply>, Status> {
         Ok(Response::new(pb::InfoReply {
             protocol_version: PROTOCOL_VERSION,
-            env_id: self.shared.settings.env.env_id.clone(),
+            env_id: self.shared.settings.env.id.name().to_owned(),
         }))
     }
 
@@ -161,13 +162,7 @@ impl pb::learner_server::Learner for LearnerService {
         info!(actor = id, name, peer, num_envs, ?slots, "actor registered");
         Ok(Response::new(pb::RegisterReply {
             actor_id: id,
-            env: Some(pb::EnvSpec {
-                env_id: s.env.env_id.clone(),
-                hardcore: s.env.hardcore,
-                max_episode_steps: s.env.max_episode_steps,
-                obs_dim: s.env.obs_dim as u32,
-                act_dim: s.env.act_dim as u32,
-            }),
+            env: Some(pb::EnvSpec::from(&s.env)),
             rollout: Some(pb::RolloutSettings {
                 fragment_steps: s.fragment_steps,
                 max_policy_lag: s.max_policy_lag,
@@ -360,7 +355,7 @@ mod tests {
 
     #[test]
     fn decoding_sorts_damage_into_shape_and_value() {
-        let env = EnvSpec::from_env_id("BipedalWalker-v3").expect("known");
+        let env = EnvConfig::new(stride_common::env::EnvId::BipedalWalker);
         let f = valid(2, 3);
         assert_eq!(decode_fragment(fragment_to_pb(&f), &env, 8), Ok(f.clone()));
         let mut short = fragment_to_pb(&f);

@@ -8,8 +8,8 @@ use tonic::Status;
 use tracing::warn;
 
 use super::board::Board;
-use super::config::EnvSpec;
 use super::reject::Rejection;
+use stride_common::env::EnvConfig;
 
 /// A published policy version: the encoded bundle, shared by every subscriber.
 #[derive(Clone, Debug)]
@@ -24,7 +24,7 @@ pub struct Published {
 #[derive(Clone, Debug)]
 pub struct Settings {
     /// The env actors step.
-    pub env: EnvSpec,
+    pub env: EnvConfig,
     /// The run's master seed (seed ranges, sampling seeds).
     pub seed: u64,
     /// Steps per env in one fragment.

@@ -32,7 +32,7 @@ const DEADLINE: Duration = Duration::from_secs(10);
 
 fn train_config(total_timesteps: u64) -> TrainConfig {
     TrainConfig {
-        env_id: "BipedalWalker-v3".into(),
+        env_id: stride_common::env::EnvId::BipedalWalker,
         seed: 3,
         total_timesteps,
         num_envs: 2,
@@ -130,7 +130,7 @@ pub(super) async fn client(addr: SocketAddr) -> Client {
 
 pub(super) async fn register(c: &mut Client, name: &str) -> pb::RegisterReply {
     c.register(pb::RegisterRequest {
-        protocol_version: 1,
+        protocol_version: stride_proto::PROTOCOL_VERSION,
         name: name.into(),
         num_envs: ENVS,
     })
@@ -286,13 +286,8 @@ async fn register_hands_out_ids_disjoint_seed_ranges_and_the_env() {
     let env = r.env.clone().expect("env spec");
     assert_eq!(env.env_id, "BipedalWalker-v3");
     assert_eq!(
-        (
-            env.hardcore,
-            env.max_episode_steps,
-            env.obs_dim,
-            env.act_dim
-        ),
-        (false, 1600, 24, 4)
+        (env.max_episode_steps, env.obs_dim, env.act_dim),
+        (1600, 24, 4)
     );
     let rollout = r.rollout.expect("rollout settings");
     assert_eq!((rollout.fragment_steps, rollout.max_policy_lag), (STEPS, 1));
@@ -304,20 +299,20 @@ async fn register_hands_out_ids_disjoint_seed_ranges_and_the_env() {
         .into_inner();
     assert_eq!(
         (info.protocol_version, info.env_id.as_str()),
-        (1, "BipedalWalker-v3")
+        (stride_proto::PROTOCOL_VERSION, "BipedalWalker-v3")
     );
     let wrong = c
         .register(pb::RegisterRequest {
-            protocol_version: 2,
+            protocol_version: stride_proto::PROTOCOL_VERSION + 1,
             name: "future".into(),
             num_envs: 1,
         })
         .await
-        .expect_err("protocol 2");
+        .expect_err("a newer protocol");
     assert_eq!(wrong.code(), Code::FailedPrecondition);
     let none = c
         .register(pb::RegisterRequest {
-            protocol_version: 1,
+            protocol_version: stride_proto::PROTOCOL_VERSION,
             name: "empty".into(),
             num_envs: 0,
         })
@@ -774,7 +769,10 @@ async fn tls_serves_with_the_configured_certificate() {
     let bearer = format!("Bearer {TOKEN}").parse().expect("ascii");
     let mut c = LearnerClient::with_interceptor(ch, Bearer(Some(bearer)));
     let info = c.get_info(pb::InfoRequest {}).await.expect("info over TLS");
-    assert_eq!(info.into_inner().protocol_version, 1);
+    assert_eq!(
+        info.into_inner().protocol_version,
+        stride_proto::PROTOCOL_VERSION
+    );
     server.stop().await;
 }
 

@@ -1,26 +1,26 @@
-//! [`WalkerVecEnv`]: the BipedalWalker [`VecEnv`] behind the trainer's [`VecEnvLike`], so the
-//! serial trainer and [`evaluate`](crate::trainer::evaluate) run on the real walker.
+//! [`TrainerVecEnv`]: a registered env's [`VecEnv`] behind the trainer's [`VecEnvLike`], so the
+//! serial trainer and [`evaluate`](crate::trainer::evaluate) run on the real env.
 //!
 //! A thin wrapper rather than an `impl` on [`VecEnv`] itself: the trainer only sees generic
 //! episode statistics, so the wrapper keeps the env's own [`EpisodeRecord`]s (with how each
-//! episode ended) until the caller drains them with [`WalkerVecEnv::take_episodes`].
+//! episode ended) until the caller drains them with [`TrainerVecEnv::take_episodes`].
 
-use stride_common::env::{ACT_DIM, EpisodeRecord, OBS_DIM, VecEnv, WalkerConfig};
+use stride_common::env::{EnvConfig, EpisodeRecord, VecEnv};
 
 use crate::error::Error;
 use crate::trainer::{VecEnvLike, VecStep};
 
-/// `num_envs` BipedalWalker copies with auto-reset, as a [`VecEnvLike`].
-pub struct WalkerVecEnv {
-    config: WalkerConfig,
+/// `num_envs` copies of one env with auto-reset, as a [`VecEnvLike`].
+pub struct TrainerVecEnv {
+    config: EnvConfig,
     inner: VecEnv,
     episodes: Vec<EpisodeRecord>,
 }
 
-impl WalkerVecEnv {
-    /// `num_envs` copies of the walker described by `config`. Each copy is reset again by
+impl TrainerVecEnv {
+    /// `num_envs` copies of the env described by `config`. Each copy is reset again by
     /// [`VecEnvLike::reset_all`], which picks the seeds.
-    pub fn new(config: WalkerConfig, num_envs: usize) -> Self {
+    pub fn new(config: EnvConfig, num_envs: usize) -> Self {
         Self {
             config,
             inner: VecEnv::new(config, num_envs, 0),
@@ -28,8 +28,8 @@ impl WalkerVecEnv {
         }
     }
 
-    /// The walker configuration every copy uses.
-    pub fn config(&self) -> &WalkerConfig {
+    /// The env every copy runs.
+    pub fn config(&self) -> &EnvConfig {
         &self.config
     }
 
@@ -44,17 +44,17 @@ impl WalkerVecEnv {
     }
 }
 
-impl VecEnvLike for WalkerVecEnv {
+impl VecEnvLike for TrainerVecEnv {
     fn num_envs(&self) -> usize {
         self.inner.num_envs()
     }
 
     fn obs_dim(&self) -> usize {
-        OBS_DIM
+        self.inner.obs_dim()
     }
 
     fn act_dim(&self) -> usize {
-        ACT_DIM
+        self.inner.act_dim()
     }
 
     /// Rebuilds the copies with base seed `seed`: episode `j` of copy `k` uses seed
@@ -71,9 +71,10 @@ impl VecEnvLike for WalkerVecEnv {
         out.rewards.copy_from_slice(&step.rewards);
         out.terminated.copy_from_slice(&step.terminated);
         out.truncated.copy_from_slice(&step.truncated);
+        let d = self.inner.obs_dim();
         for (k, final_obs) in step.final_obs.iter().enumerate() {
             if let Some(o) = final_obs {
-                out.final_obs[k * OBS_DIM..(k + 1) * OBS_DIM].copy_from_slice(o);
+                out.final_obs[k * d..(k + 1) * d].copy_from_slice(o);
             }
         }
         self.episodes.extend(step.episodes);
@@ -85,16 +86,17 @@ impl VecEnvLike for WalkerVecEnv {
 mod tests {
     use super::*;
     use stride_common::config::{NormalizeConfig, PpoConfig, TrainConfig};
-    use stride_common::env::{EnvError, Outcome};
+    use stride_common::env::constants::{ACT_DIM, OBS_DIM};
+    use stride_common::env::{EnvError, EnvId, Outcome};
 
     use crate::trainer::{EpisodeStats, IterationReport, SerialTrainer, evaluate};
 
     /// A 50-step time limit, so that a 128-step rollout is sure to finish episodes (by
     /// truncation if the walker does not fall first) and the time-limit bootstrap runs.
-    fn short_walker() -> WalkerConfig {
-        WalkerConfig {
+    fn short_walker() -> EnvConfig {
+        EnvConfig {
+            id: EnvId::BipedalWalker,
             max_episode_steps: Some(50),
-            ..WalkerConfig::normal()
         }
     }
 
@@ -122,7 +124,7 @@ mod tests {
     type Run = (Vec<f32>, Vec<IterationReport>, Vec<EpisodeRecord>);
 
     fn run(seed: u64) -> Run {
-        let env = WalkerVecEnv::new(short_walker(), 2);
+        let env = TrainerVecEnv::new(short_walker(), 2);
         let mut trainer = SerialTrainer::new(env, config(seed)).expect("valid config");
         let mut reports = Vec::new();
         let mut records = Vec::new();
@@ -173,9 +175,9 @@ mod tests {
     #[test]
     fn evaluation_runs_the_requested_episodes() {
         let trainer =
-            SerialTrainer::new(WalkerVecEnv::new(short_walker(), 2), config(1)).expect("config");
+            SerialTrainer::new(TrainerVecEnv::new(short_walker(), 2), config(1)).expect("config");
         let bundle = trainer.bundle();
-        let mut env = WalkerVecEnv::new(short_walker(), 3);
+        let mut env = TrainerVecEnv::new(short_walker(), 3);
         let eps = evaluate(&bundle, &mut env, 5, 1000).expect("eval");
         assert_eq!(eps.len(), 5);
         assert!(eps.iter().all(|e| e.episodic_length <= 50));
@@ -185,7 +187,7 @@ mod tests {
 
     #[test]
     fn reset_all_seeds_the_copies_and_non_finite_actions_are_refused() {
-        let mut env = WalkerVecEnv::new(short_walker(), 2);
+        let mut env = TrainerVecEnv::new(short_walker(), 2);
         let mut a = vec![0.0; 2 * OBS_DIM];
         let mut b = vec![0.0; 2 * OBS_DIM];
         env.reset_all(3, &mut a);
