@@ -340,6 +340,30 @@ mod tests {
     }
 
     #[test]
+    fn lander_preset_parses_with_the_zoo_settings() {
+        let c = TrainConfig::from_toml_str(include_str!(
+            "../../deploy/configs/lunar-lander-continuous.toml"
+        ))
+        .expect("preset is valid");
+        assert_eq!(c.env_id, EnvId::LunarLanderContinuous);
+        assert_eq!(
+            (c.num_envs, c.num_steps, c.total_timesteps),
+            (16, 1024, 2_000_000)
+        );
+        assert_eq!(
+            (
+                c.ppo.n_epochs,
+                c.ppo.minibatch_size,
+                c.ppo.gamma,
+                c.ppo.gae_lambda,
+                c.ppo.ent_coef
+            ),
+            (4, 64, 0.999, 0.98, 0.01)
+        );
+        assert!(!c.normalize.obs && !c.normalize.reward);
+    }
+
+    #[test]
     fn hardcore_preset_parses() {
         let c = TrainConfig::from_toml_str(HARDCORE).expect("preset is valid");
         assert_eq!(c.env_id, EnvId::BipedalWalkerHardcore);

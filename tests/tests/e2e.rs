@@ -346,6 +346,97 @@ fn stride_train_runs_a_small_job_to_completion() {
     assert!(started.elapsed() < std::time::Duration::from_secs(60));
 }
 
+#[test]
+fn stride_train_runs_the_lander_and_eval_export_and_render_take_its_env_from_the_run() {
+    let dir = Scratch::new("lander");
+    let lander = stride_e2e::TINY_CONFIG
+        .replace(
+            "env_id = \"BipedalWalker-v3\"",
+            "env_id = \"LunarLanderContinuous-v3\"",
+        )
+        .replace("total_timesteps = 1_000_000_000", "total_timesteps = 2048");
+    let config = dir.write("lander.toml", &lander);
+    let out = dir.path().join("run");
+    let output = run_stride(
+        STRIDE,
+        &[
+            "train",
+            "--config",
+            &config,
+            "--actors",
+            "2",
+            "--eval-episodes",
+            "2",
+            "--run-dir",
+            out.to_str().expect("utf-8"),
+        ],
+    );
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    // The closing evaluation runs the lander and judges it by the lander's threshold.
+    assert!(stdout.contains("eval final (version 8)"), "{stdout}");
+    assert!(
+        stdout.contains("(mean < 200)") || stdout.contains("(mean ≥ 200)"),
+        "{stdout}"
+    );
+
+    let last = out.join("checkpoints/last.ckpt");
+    let last = last.to_str().expect("utf-8");
+    let output = run_stride(
+        STRIDE,
+        &["eval", "--checkpoint", last, "--episodes", "2", "--json"],
+    );
+    let report: serde_json::Value = serde_json::from_slice(&output.stdout).expect("json");
+    assert_eq!(report["env"], "LunarLanderContinuous-v3", "{report}");
+    assert_eq!(report["report"]["threshold"], 200.0);
+    // Asked for the walker, the 8 x 2 policy is refused by name.
+    let walker = std::process::Command::new(STRIDE)
+        .args([
+            "eval",
+            "--checkpoint",
+            last,
+            "--env",
+            "BipedalWalker-v3",
+            "--episodes",
+            "1",
+        ])
+        .output()
+        .expect("runs");
+    let stderr = String::from_utf8_lossy(&walker.stderr);
+    assert!(
+        !walker.status.success() && stderr.contains("8x2"),
+        "{stderr}"
+    );
+
+    let exported = dir.path().join("lander.safetensors");
+    run_stride(
+        STRIDE,
+        &[
+            "export",
+            "--checkpoint",
+            last,
+            "--out",
+            exported.to_str().expect("utf-8"),
+        ],
+    );
+    let bytes = std::fs::read(&exported).expect("exported");
+    let header = String::from_utf8_lossy(&bytes[8..bytes.len().min(4096)]).into_owned();
+    assert!(
+        header.contains("\"env_id\":\"LunarLanderContinuous-v3\""),
+        "{header}"
+    );
+
+    let render = std::process::Command::new(STRIDE)
+        .args(["render", "--checkpoint", last, "--out"])
+        .arg(dir.path().join("gifs"))
+        .output()
+        .expect("runs");
+    let stderr = String::from_utf8_lossy(&render.stderr);
+    assert!(
+        !render.status.success() && stderr.contains("walker's envs only"),
+        "{stderr}"
+    );
+}
+
 /// The 6-slot config of [`reproducible_run`]: 6 envs x 32 steps per round, 4 rounds.
 fn six_slot_config() -> String {
     stride_e2e::TINY_CONFIG
