@@ -1,5 +1,6 @@
 //! The environments stride trains on, by Gymnasium id: the one place an env id is matched.
-//! Adding an env means a module under `env/`, a variant here and its arms below.
+//! Adding an env means its module under `env/`, a variant of [`EnvId`] and its row of
+//! [`REGISTRY`].
 
 use std::fmt;
 use std::str::FromStr;
@@ -21,6 +22,80 @@ pub enum EnvId {
     LunarLanderContinuous,
 }
 
+/// What the registry knows of one env.
+struct Entry {
+    id: EnvId,
+    name: &'static str,
+    obs_dim: usize,
+    act_dim: usize,
+    time_limit: u32,
+    reward_threshold: f32,
+    /// The walker's settings, for walker envs.
+    walker: Option<fn() -> WalkerConfig>,
+    /// `n` copies with a time limit (`None`: the env's own).
+    copies: fn(Option<u32>, usize) -> Box<dyn EnvCopies>,
+    /// One env with a time limit.
+    make: fn(Option<u32>) -> Box<dyn Env + Send>,
+}
+
+/// Every registered env, in [`EnvId`]'s order.
+const REGISTRY: [Entry; 3] = [
+    Entry {
+        id: EnvId::BipedalWalker,
+        name: "BipedalWalker-v3",
+        obs_dim: walker::OBS_DIM,
+        act_dim: walker::ACT_DIM,
+        time_limit: walker::MAX_STEPS_NORMAL,
+        reward_threshold: walker::REWARD_THRESHOLD,
+        walker: Some(WalkerConfig::normal),
+        copies: |limit, n| walker_with(WalkerConfig::normal(), limit).copies(n),
+        make: |limit| {
+            Box::new(BipedalWalker::new(walker_with(
+                WalkerConfig::normal(),
+                limit,
+            )))
+        },
+    },
+    Entry {
+        id: EnvId::BipedalWalkerHardcore,
+        name: "BipedalWalkerHardcore-v3",
+        obs_dim: walker::OBS_DIM,
+        act_dim: walker::ACT_DIM,
+        time_limit: walker::MAX_STEPS_HARDCORE,
+        reward_threshold: walker::REWARD_THRESHOLD,
+        walker: Some(WalkerConfig::hardcore),
+        copies: |limit, n| walker_with(WalkerConfig::hardcore(), limit).copies(n),
+        make: |limit| {
+            Box::new(BipedalWalker::new(walker_with(
+                WalkerConfig::hardcore(),
+                limit,
+            )))
+        },
+    },
+    Entry {
+        id: EnvId::LunarLanderContinuous,
+        name: "LunarLanderContinuous-v3",
+        obs_dim: lander::constants::OBS_DIM,
+        act_dim: lander::constants::ACT_DIM,
+        time_limit: lander::constants::MAX_EPISODE_STEPS,
+        reward_threshold: lander::constants::REWARD_THRESHOLD,
+        walker: None,
+        copies: |limit, n| lander_with(limit).copies(n),
+        make: |limit| Box::new(LunarLander::new(lander_with(limit))),
+    },
+];
+
+fn walker_with(config: WalkerConfig, max_episode_steps: Option<u32>) -> WalkerConfig {
+    WalkerConfig {
+        max_episode_steps,
+        ..config
+    }
+}
+
+fn lander_with(max_episode_steps: Option<u32>) -> LanderConfig {
+    LanderConfig { max_episode_steps }
+}
+
 /// An env id that is not registered.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("unknown env {0:?}: stride has {known}", known = EnvId::known())]
@@ -34,56 +109,39 @@ impl EnvId {
         EnvId::LunarLanderContinuous,
     ];
 
+    fn entry(self) -> &'static Entry {
+        &REGISTRY[self as usize]
+    }
+
     /// The Gymnasium id.
     pub fn name(self) -> &'static str {
-        match self {
-            EnvId::BipedalWalker => "BipedalWalker-v3",
-            EnvId::BipedalWalkerHardcore => "BipedalWalkerHardcore-v3",
-            EnvId::LunarLanderContinuous => "LunarLanderContinuous-v3",
-        }
+        self.entry().name
     }
 
     /// Values per observation.
     pub fn obs_dim(self) -> usize {
-        match self {
-            EnvId::BipedalWalker | EnvId::BipedalWalkerHardcore => walker::OBS_DIM,
-            EnvId::LunarLanderContinuous => lander::constants::OBS_DIM,
-        }
+        self.entry().obs_dim
     }
 
     /// Values per action.
     pub fn act_dim(self) -> usize {
-        match self {
-            EnvId::BipedalWalker | EnvId::BipedalWalkerHardcore => walker::ACT_DIM,
-            EnvId::LunarLanderContinuous => lander::constants::ACT_DIM,
-        }
+        self.entry().act_dim
     }
 
     /// Gymnasium's episode length in steps.
     pub fn time_limit(self) -> u32 {
-        match self {
-            EnvId::BipedalWalker => walker::MAX_STEPS_NORMAL,
-            EnvId::BipedalWalkerHardcore => walker::MAX_STEPS_HARDCORE,
-            EnvId::LunarLanderContinuous => lander::constants::MAX_EPISODE_STEPS,
-        }
+        self.entry().time_limit
     }
 
     /// Gymnasium's `reward_threshold`: the mean return at which the env counts as solved.
     pub fn reward_threshold(self) -> f32 {
-        match self {
-            EnvId::BipedalWalker | EnvId::BipedalWalkerHardcore => walker::REWARD_THRESHOLD,
-            EnvId::LunarLanderContinuous => lander::constants::REWARD_THRESHOLD,
-        }
+        self.entry().reward_threshold
     }
 
     /// The walker's settings for a walker id, `None` for other envs (for what only the
     /// walker has: its terrain, lidar and renderer).
     pub fn walker(self) -> Option<WalkerConfig> {
-        match self {
-            EnvId::BipedalWalker => Some(WalkerConfig::normal()),
-            EnvId::BipedalWalkerHardcore => Some(WalkerConfig::hardcore()),
-            EnvId::LunarLanderContinuous => None,
-        }
+        self.entry().walker.map(|config| config())
     }
 
     /// The walker id of a walker config (its terrain decides which).
@@ -103,9 +161,10 @@ impl EnvId {
 impl FromStr for EnvId {
     type Err = UnknownEnv;
     fn from_str(s: &str) -> Result<EnvId, UnknownEnv> {
-        EnvId::ALL
-            .into_iter()
-            .find(|id| id.name() == s)
+        REGISTRY
+            .iter()
+            .find(|e| e.name == s)
+            .map(|e| e.id)
             .ok_or_else(|| UnknownEnv(s.to_owned()))
     }
 }
@@ -154,23 +213,7 @@ impl EnvConfig {
 
     /// A fresh env, reset with seed 0.
     pub fn make(&self) -> Box<dyn Env + Send> {
-        match self.lander() {
-            Some(config) => Box::new(LunarLander::new(config)),
-            None => Box::new(BipedalWalker::new(self.walker_config())),
-        }
-    }
-
-    fn walker_config(&self) -> WalkerConfig {
-        WalkerConfig {
-            max_episode_steps: self.max_episode_steps,
-            ..self.id.walker().unwrap_or_default()
-        }
-    }
-
-    fn lander(&self) -> Option<LanderConfig> {
-        (self.id == EnvId::LunarLanderContinuous).then_some(LanderConfig {
-            max_episode_steps: self.max_episode_steps,
-        })
+        (self.id.entry().make)(self.max_episode_steps)
     }
 }
 
@@ -182,16 +225,20 @@ impl From<EnvId> for EnvConfig {
 
 impl MakeEnv for EnvConfig {
     fn copies(&self, n: usize) -> Box<dyn EnvCopies> {
-        match self.lander() {
-            Some(config) => config.copies(n),
-            None => self.walker_config().copies(n),
-        }
+        (self.id.entry().copies)(self.max_episode_steps, n)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_registry_lists_every_id_in_order() {
+        for (k, id) in EnvId::ALL.into_iter().enumerate() {
+            assert_eq!((REGISTRY[k].id, id as usize), (id, k));
+        }
+    }
 
     #[test]
     fn ids_round_trip_and_unknown_ids_name_the_known_ones() {
