@@ -99,8 +99,6 @@ struct Body {
     force: Vec2,
     fat: Aabb,
     moved: bool,
-    /// How long the body has moved slower than the sleep tolerances, s.
-    sleep_time: f32,
 }
 
 impl Body {
@@ -187,6 +185,8 @@ pub(crate) struct World {
     events: Vec<ContactEvent>,
     /// `false` once the world has fallen asleep (only with `allow_sleep`).
     awake: bool,
+    /// How long each body has moved slower than the sleep tolerances, s.
+    sleep_times: Vec<f32>,
     // Reused buffers.
     solver_bodies: Vec<SolverBody>,
     masses: Vec<BodyMass>,
@@ -208,6 +208,7 @@ impl World {
             inv_dt0: 0.0,
             events: Vec::new(),
             awake: true,
+            sleep_times: Vec::new(),
             solver_bodies: Vec::new(),
             masses: Vec::new(),
             constraints: Vec::new(),
@@ -277,8 +278,8 @@ impl World {
             force: Vec2::ZERO,
             fat,
             moved: true,
-            sleep_time: 0.0,
         });
+        self.sleep_times.push(0.0);
         self.new_fixtures = true;
         self.bodies.len() - 1
     }
@@ -330,9 +331,7 @@ impl World {
     fn wake(&mut self) {
         if !self.awake {
             self.awake = true;
-            for b in &mut self.bodies {
-                b.sleep_time = 0.0;
-            }
+            self.sleep_times.fill(0.0);
         }
     }
 
@@ -652,19 +651,19 @@ impl World {
         let lin_tol_sqr = LINEAR_SLEEP_TOLERANCE * LINEAR_SLEEP_TOLERANCE;
         let ang_tol_sqr = ANGULAR_SLEEP_TOLERANCE * ANGULAR_SLEEP_TOLERANCE;
         let mut min_sleep_time = f32::MAX;
-        for b in &mut self.bodies {
+        for (b, t) in self.bodies.iter().zip(&mut self.sleep_times) {
             if b.w * b.w > ang_tol_sqr || super::math::dot(b.v, b.v) > lin_tol_sqr {
-                b.sleep_time = 0.0;
+                *t = 0.0;
                 min_sleep_time = 0.0;
             } else {
-                b.sleep_time += h;
-                min_sleep_time = min_sleep_time.min(b.sleep_time);
+                *t += h;
+                min_sleep_time = min_sleep_time.min(*t);
             }
         }
         if min_sleep_time >= TIME_TO_SLEEP && position_solved {
             self.awake = false;
+            self.sleep_times.fill(0.0);
             for b in &mut self.bodies {
-                b.sleep_time = 0.0;
                 b.v = Vec2::ZERO;
                 b.w = 0.0;
                 b.force = Vec2::ZERO;

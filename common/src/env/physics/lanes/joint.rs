@@ -132,7 +132,13 @@ impl JointLanes {
                 m.select2(limited.2, free.2),
                 m.select(limited.3, free.3),
             );
-            let impulse = std::array::from_fn(|i| m.select(limited_impulse[i], free_impulse[i]));
+            // Written out: as `array::from_fn` the selection is not always inlined.
+            let (l, f) = (limited_impulse, free_impulse);
+            let impulse = [
+                m.select(l[0], f[0]),
+                m.select(l[1], f[1]),
+                m.select(l[2], f[2]),
+            ];
             (velocities, impulse)
         };
         self.impulse = impulse;
