@@ -5,7 +5,7 @@ use std::time::Instant;
 use clap::Args;
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
-use stride_common::env::{ACT_DIM, PhysicsSettings, VecEnv, WalkerConfig};
+use stride_common::env::{EnvConfig, EnvId, PhysicsSettings, VecEnv};
 
 /// Options of `stride bench env`.
 #[derive(Args)]
@@ -21,7 +21,7 @@ pub struct EnvBenchArgs {
     envs: usize,
 }
 
-/// Runs the benchmark for normal and hardcore terrain and prints steps per second.
+/// Runs the benchmark for every registered env and prints steps per second.
 pub fn env(args: &EnvBenchArgs) {
     let settings = PhysicsSettings::default();
     println!(
@@ -31,12 +31,10 @@ pub fn env(args: &EnvBenchArgs) {
         settings.position_iterations,
         if settings.continuous { "on" } else { "off" }
     );
-    for (name, config) in [
-        ("BipedalWalker-v3", WalkerConfig::normal()),
-        ("BipedalWalkerHardcore-v3", WalkerConfig::hardcore()),
-    ] {
+    for id in EnvId::ALL {
+        let name = id.name();
         let mut rates: Vec<f64> = (0..args.runs.max(1))
-            .map(|run| steps_per_second(config, args, run as u64))
+            .map(|run| steps_per_second(id, args, run as u64))
             .collect();
         rates.sort_by(f64::total_cmp);
         let runs: Vec<String> = rates.iter().map(|r| format!("{r:.0}")).collect();
@@ -48,10 +46,10 @@ pub fn env(args: &EnvBenchArgs) {
     }
 }
 
-fn steps_per_second(config: WalkerConfig, args: &EnvBenchArgs, seed: u64) -> f64 {
-    let mut envs = VecEnv::new(config, args.envs, seed * 1_000_000);
+fn steps_per_second(id: EnvId, args: &EnvBenchArgs, seed: u64) -> f64 {
+    let mut envs = VecEnv::new(EnvConfig::new(id), args.envs, seed * 1_000_000);
     let mut rng = Pcg64::seed_from_u64(seed);
-    let mut actions = vec![0.0f32; args.envs * ACT_DIM];
+    let mut actions = vec![0.0f32; args.envs * id.act_dim()];
     let rounds = args.steps.div_ceil(args.envs as u64);
     let start = Instant::now();
     for _ in 0..rounds {
