@@ -22,8 +22,9 @@ COPY common/Cargo.toml common/
 COPY proto/Cargo.toml proto/
 COPY actor/Cargo.toml actor/
 COPY learner/Cargo.toml learner/
+COPY tools/Cargo.toml tools/
 COPY tests/Cargo.toml tests/
-RUN for member in common proto actor learner tests; do \
+RUN for member in common proto actor learner tools tests; do \
         mkdir -p "$member/src" && touch "$member/src/lib.rs"; \
     done \
     && cargo fetch --locked

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use stride_common::env::EnvConfig;
-use stride_learner::eval::{Actor, EvalReport, TEST_SEED, evaluate_episodes};
+use stride_tools::eval::{Actor, EvalReport, TEST_SEED, evaluate_episodes};
 
 use crate::env_choice::EnvChoice;
 use stride_learner::runs::load_policy;

@@ -1,12 +1,12 @@
 //! `stride export`: a trained policy's actor and observation normalisation as a safetensors
-//! file (format in `stride_learner::export`).
+//! file (format in `stride_tools::export`).
 
 use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Args;
-use stride_learner::export::export_safetensors;
 use stride_learner::runs::load_policy;
+use stride_tools::export::export_safetensors;
 
 use crate::env_choice::EnvChoice;
 

@@ -13,9 +13,9 @@ use clap::Args;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use stride_common::env::EnvConfig;
-use stride_learner::eval::{Actor, EvalReport, TEST_SEED, evaluate_episodes};
 use stride_learner::runs::{RunDir, load_policy};
 use stride_proto::pb;
+use stride_tools::eval::{Actor, EvalReport, TEST_SEED, evaluate_episodes};
 use tokio::process::{Child, Command};
 use tokio_util::sync::CancellationToken;
 

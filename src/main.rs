@@ -18,7 +18,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use stride_common::env::{WalkerConfig, play_random};
-use stride_common::render::render;
+use stride_tools::render::render;
 
 /// Distributed PPO that teaches a 2-D bipedal robot (Gymnasium's BipedalWalker) to walk.
 #[derive(Parser)]
@@ -143,7 +143,7 @@ fn render_env(args: &RenderEnvArgs) -> anyhow::Result<()> {
         WalkerConfig::normal()
     };
     let env = play_random(config, args.seed, args.steps);
-    render(&env.scene_view(env.steps()))
+    render(&stride_tools::view::scene_view(&env, env.steps()))
         .write_png(&args.out)
         .with_context(|| format!("writing {}", args.out.display()))?;
     let ended = if env.is_done() {

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Args;
-use stride_learner::plot::plot_runs;
+use stride_tools::plot::plot_runs;
 
 /// Arguments of `stride plot`.
 #[derive(Args, Debug)]

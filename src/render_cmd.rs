@@ -12,8 +12,8 @@ use stride_common::env::WalkerConfig;
 use stride_common::policy::PolicyBundle;
 
 use crate::env_choice::EnvChoice;
-use stride_learner::replay::{ReplayOptions, record_episode, write_gif};
 use stride_learner::runs::load_policy;
+use stride_tools::recording::{RecordingOptions, record_episode, write_gif};
 
 /// Arguments of `stride render`.
 #[derive(Args, Debug)]
@@ -71,7 +71,7 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
             seeds.push(s);
         }
     }
-    let opts = ReplayOptions {
+    let opts = RecordingOptions {
         frame_skip: args.frame_skip,
         stochastic: args.stochastic,
         max_steps: args.max_steps,
@@ -92,12 +92,12 @@ fn render_all(
     bundle: &PolicyBundle,
     walker: WalkerConfig,
     seeds: &[u64],
-    opts: &ReplayOptions,
+    opts: &RecordingOptions,
     out: &Path,
 ) -> anyhow::Result<Vec<Written>> {
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
     let threads = cores.min(seeds.len()).max(1);
-    let opts = &ReplayOptions {
+    let opts = &RecordingOptions {
         render_threads: (cores / threads).max(1),
         ..opts.clone()
     };
@@ -128,7 +128,7 @@ fn render_one(
     bundle: &PolicyBundle,
     walker: WalkerConfig,
     seed: u64,
-    opts: &ReplayOptions,
+    opts: &RecordingOptions,
     out: &Path,
 ) -> anyhow::Result<Written> {
     let start = Instant::now();
@@ -199,9 +199,9 @@ mod tests {
             obs_norm: None,
             return_stats: None,
         };
-        let opts = ReplayOptions {
+        let opts = RecordingOptions {
             max_steps: Some(6),
-            ..ReplayOptions::default()
+            ..RecordingOptions::default()
         };
         let written =
             render_all(&bundle, WalkerConfig::normal(), &[5, 1, 3], &opts, &dir).expect("render");

@@ -812,7 +812,7 @@ mod tests {
         let mean = |r: &Vec<&str>| -> f64 { r[3].parse().expect("mean_return") };
         let (v2, v3) = (mean(&rows[0]), mean(&rows[1]));
         // `stride plot` reads the run like a learner's.
-        let plots = stride_learner::plot::plot_runs(std::slice::from_ref(&out), &dir.join("plots"))
+        let plots = stride_tools::plot::plot_runs(std::slice::from_ref(&out), &dir.join("plots"))
             .expect("the run plots");
         assert!(!plots.is_empty());
         let fin = PolicyBundle::from_bytes(&fs::read(out.join("final.bundle")).expect("final"))

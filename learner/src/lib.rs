@@ -14,23 +14,14 @@
 //!   checkpoints), [`runs::Checkpoint`] (checksummed, atomic), resume, [`runs::load_policy`].
 //! - [`tfevents`]: TensorBoard event files: [`tfevents::EventWriter`] of scalar summaries
 //!   (TFRecord framing, masked CRC-32C, hand-encoded `Event` protobufs) and a checking reader.
-//! - [`plot`]: learning-curve PNGs of one or several run directories ([`plot::plot_runs`]).
-//! - [`eval`]: [`eval::evaluate_episodes`], episodes of a policy (mean action, a sample, or
-//!   the random baseline) spread over threads, and [`eval::EvalReport`].
-//! - [`replay`]: [`replay::record_episode`], one episode of a policy rendered as an animated
-//!   GIF ([`replay::write_gif`]) with the seed, step and return drawn on every frame.
-//! - [`export`]: [`export::export_safetensors`], the actor, log-std and observation
-//!   normalisation as documented f32 tensors for use outside stride (e.g. numpy, PyTorch).
 //! - [`error`]: [`Error`], the crate's one error type.
 //!
-//! The crate depends on `stride-common` and `stride-proto`, never on the actor.
+//! The crate depends on `stride-common` and `stride-proto`, never on the actor; evaluation,
+//! plots, recordings and export live in `stride-tools`, which reads this crate's run
+//! directories.
 
 pub mod error;
-pub mod eval;
-pub mod export;
-pub mod plot;
 pub mod ppo;
-pub mod replay;
 pub mod runs;
 pub mod service;
 pub mod tfevents;

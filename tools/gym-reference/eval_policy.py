@@ -2,7 +2,7 @@
 """Runs an exported stride policy in Gymnasium: a transfer check.
 
 Loads a policy written by `stride export` (safetensors, format "stride-policy-1", see
-learner/src/export.rs), plays its deterministic mean action, clipped to [-1, 1], in the
+tools/src/export.rs), plays its deterministic mean action, clipped to [-1, 1], in the
 Gymnasium env the export names (metadata `env_id`; --env or --hardcore override it) for N
 episodes, and prints the summary `stride eval` prints, the same line or (with --json) the
 same JSON document, so both can be put side by side:
@@ -11,7 +11,7 @@ same JSON document, so both can be put side by side:
     stride eval --checkpoint runs/NAME --episodes 100
 
 As with `stride eval`, episode i is reset with seed S + i (modulo 2^64), S being --seed or by
-default TEST_SEED = 0x5EED7E5700000000 (learner/src/eval.rs), the standard test episodes.
+default TEST_SEED = 0x5EED7E5700000000 (tools/src/eval.rs), the standard test episodes.
 Stride's env reset with seed s and Gymnasium's `env.reset(seed=s)` build the same terrain
 and initial push, so the episodes are the same ones; the returns differ only as far as the
 two simulators' arithmetic does (docs/env-fidelity.md, docs/lunar-lander.md). The
@@ -45,9 +45,9 @@ from gymnasium.envs.box2d import bipedal_walker
 from safetensors import safe_open
 from safetensors.numpy import load_file
 
-# learner/src/export.rs: EXPORT_FORMAT.
+# tools/src/export.rs: EXPORT_FORMAT.
 EXPORT_FORMAT = "stride-policy-1"
-# learner/src/eval.rs: TEST_SEED, the first seed of the standard test episodes.
+# tools/src/eval.rs: TEST_SEED, the first seed of the standard test episodes.
 TEST_SEED = 0x5EED7E5700000000
 # common/src/env/registry.rs: the registered envs.
 ENV_IDS = ["BipedalWalker-v3", "BipedalWalkerHardcore-v3", "LunarLanderContinuous-v3"]
@@ -167,7 +167,7 @@ def run_episode(env, policy, seed):
 
 
 def report_of(results, threshold):
-    """learner/src/eval.rs EvalReport::of (population std)."""
+    """tools/src/eval.rs EvalReport::of (population std)."""
     returns = [r["return"] for r in results]
     n = max(len(results), 1)
     mean = sum(returns) / n

@@ -297,17 +297,37 @@ def start_states(seeds):
     return out
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default=DEFAULT_OUT, help="output folder")
-    args = parser.parse_args()
-    os.makedirs(args.out, exist_ok=True)
-    versions = {
+def library_versions():
+    """The versions the recording was made with, stored beside the data."""
+    return {
         "gymnasium": gym.__version__,
         "numpy": np.__version__,
         "Box2D": __import__("Box2D").__version__,
         "python": sys.version.split()[0],
     }
+
+
+def write_traces(out, versions, columns, runs):
+    """Writes traces.f32 (every row, little-endian float32) and traces.json (the columns and,
+    per run, its seed, script, row count and offset) from (seed, script, rows) triples."""
+    meta_runs, blob, offset = [], [], 0
+    for seed, name, rows in runs:
+        meta_runs.append({"seed": seed, "script": name, "rows": len(rows), "offset": offset})
+        offset += len(rows)
+        blob.extend(rows)
+    np.asarray(blob, dtype="<f4").tofile(os.path.join(out, "traces.f32"))
+    meta = {"versions": versions, "columns": columns, "runs": meta_runs}
+    with open(os.path.join(out, "traces.json"), "w") as f:
+        json.dump(meta, f, indent=1)
+    print(f"traces: {len(meta_runs)} runs, {offset} rows")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=DEFAULT_OUT, help="output folder")
+    args = parser.parse_args()
+    os.makedirs(args.out, exist_ok=True)
+    versions = library_versions()
 
     vectors = []
     for seed in [0, 1, 42, 2**32 - 1, 2**32 + 5, 0x5EED7E5700000000, 2**64 - 1]:
@@ -331,18 +351,16 @@ def main():
         json.dump({"versions": versions, "terrains": terrains}, f, separators=(",", ":"))
     print(f"terrains: {len(terrains)}")
 
-    runs, blob, offset = [], [], 0
-    for seed in TRACE_SEEDS:
-        for name, script, steps in scripts_for(seed):
-            rows = record_trace(seed, script, steps)
-            runs.append({"seed": seed, "script": name, "rows": len(rows), "offset": offset})
-            offset += len(rows)
-            blob.extend(rows)
-    np.asarray(blob, dtype="<f4").tofile(os.path.join(args.out, "traces.f32"))
-    meta = {"versions": versions, "columns": TRACE_COLUMNS, "runs": runs}
-    with open(os.path.join(args.out, "traces.json"), "w") as f:
-        json.dump(meta, f, indent=1)
-    print(f"traces: {len(runs)} runs, {offset} rows")
+    write_traces(
+        args.out,
+        versions,
+        TRACE_COLUMNS,
+        (
+            (seed, name, record_trace(seed, script, steps))
+            for seed in TRACE_SEEDS
+            for name, script, steps in scripts_for(seed)
+        ),
+    )
 
     result = {
         "versions": versions,

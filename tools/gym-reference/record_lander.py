@@ -25,7 +25,6 @@ import argparse
 import json
 import math
 import os
-import sys
 
 import numpy as np
 
@@ -33,7 +32,7 @@ import gymnasium as gym
 import gymnasium.utils.seeding as seeding
 from gymnasium.envs.box2d.lunar_lander import heuristic
 
-from record import _np_random, logged_np_random
+from record import _np_random, library_versions, logged_np_random, write_traces
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_OUT = os.path.join(HERE, "..", "..", "common", "data", "gym-reference", "lander")
@@ -159,29 +158,22 @@ def main():
     parser.add_argument("--out", default=DEFAULT_OUT, help="output folder")
     args = parser.parse_args()
     os.makedirs(args.out, exist_ok=True)
-    versions = {
-        "gymnasium": gym.__version__,
-        "numpy": np.__version__,
-        "Box2D": __import__("Box2D").__version__,
-        "python": sys.version.split()[0],
-    }
+    versions = library_versions()
     moons = [record_moon(s) for s in MOON_SEEDS]
     with open(os.path.join(args.out, "moons.json"), "w") as f:
         json.dump({"versions": versions, "moons": moons}, f, separators=(",", ":"))
     print(f"moons: {len(moons)}")
 
-    runs, blob, offset = [], [], 0
-    for seed in SEEDS:
-        for name, script, steps in scripts_for(seed):
-            rows = record_trace(seed, script, steps)
-            runs.append({"seed": seed, "script": name, "rows": len(rows), "offset": offset})
-            offset += len(rows)
-            blob.extend(rows)
-    np.asarray(blob, dtype="<f4").tofile(os.path.join(args.out, "traces.f32"))
-    meta = {"versions": versions, "columns": TRACE_COLUMNS, "runs": runs}
-    with open(os.path.join(args.out, "traces.json"), "w") as f:
-        json.dump(meta, f, indent=1)
-    print(f"traces: {len(runs)} runs, {offset} rows")
+    write_traces(
+        args.out,
+        versions,
+        TRACE_COLUMNS,
+        (
+            (seed, name, record_trace(seed, script, steps))
+            for seed in SEEDS
+            for name, script, steps in scripts_for(seed)
+        ),
+    )
 
     with open(os.path.join(args.out, "random_policy.json"), "w") as f:
         json.dump({"versions": versions, "episodes": random_policy()}, f, indent=1)

@@ -12,7 +12,6 @@
 //! - [`reference`]: Gymnasium's recorded traces and their replay on stride's walker.
 //! - [`lidar`]: the ten terrain-only rays, cast against the terrain geometry.
 //! - [`walker`]: [`BipedalWalker`]: observation, reward, termination, time limit.
-//! - [`view`]: the renderer's snapshot of a walker (camera, colours).
 //! - [`vec_env`]: [`VecEnv`], N copies of any env with auto-reset and per-episode records.
 //! - [`lander`]: [`LunarLander`], Gymnasium's LunarLanderContinuous-v3 on the same solver.
 //! - [`registry`]: [`EnvId`] and [`EnvConfig`], the registered envs by Gymnasium id.
@@ -27,7 +26,6 @@ pub mod registry;
 pub mod scene;
 pub mod terrain;
 pub mod vec_env;
-pub mod view;
 pub mod walker;
 
 pub use constants::{ACT_DIM, OBS_DIM};

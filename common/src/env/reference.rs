@@ -45,33 +45,76 @@ pub struct Trace {
     pub rows: Vec<TraceRow>,
 }
 
+/// The runs of a recording: `traces.json` (column names, and each run's seed, script, row
+/// count and offset) with `traces.f32` (the rows, little-endian f32), as `record.py` and
+/// `record_lander.py` write them.
+pub(crate) struct RecordedRuns {
+    /// Column names, in row order.
+    pub columns: Vec<String>,
+    /// `(seed, script, rows)` per run, each row `columns.len()` values.
+    pub runs: Vec<(u64, String, Vec<Vec<f32>>)>,
+}
+
+impl RecordedRuns {
+    /// Reads the recording in `dir`.
+    pub fn read(dir: &Path) -> Result<RecordedRuns, Error> {
+        let bad = |why: String| Error::BadReference(format!("traces in {}: {why}", dir.display()));
+        let meta_text = std::fs::read_to_string(dir.join("traces.json"))
+            .map_err(|e| bad(format!("traces.json: {e}")))?;
+        let meta: serde_json::Value =
+            serde_json::from_str(&meta_text).map_err(|e| bad(format!("traces.json: {e}")))?;
+        let columns: Vec<String> = meta["columns"]
+            .as_array()
+            .ok_or_else(|| bad("no column list".into()))?
+            .iter()
+            .filter_map(|c| c.as_str().map(str::to_owned))
+            .collect();
+        let bytes =
+            std::fs::read(dir.join("traces.f32")).map_err(|e| bad(format!("traces.f32: {e}")))?;
+        let values: Vec<f32> = bytes
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        let width = columns.len();
+        let runs = meta["runs"]
+            .as_array()
+            .ok_or_else(|| bad("no run list".into()))?
+            .iter()
+            .map(|run| {
+                let field = |k: &str| {
+                    run[k]
+                        .as_u64()
+                        .ok_or_else(|| bad(format!("run without {k}")))
+                };
+                let (offset, count) = (field("offset")? as usize, field("rows")? as usize);
+                let end = (offset + count) * width;
+                if end > values.len() {
+                    return Err(bad("traces.f32 is shorter than traces.json says".into()));
+                }
+                let rows = values[offset * width..end]
+                    .chunks_exact(width)
+                    .map(<[f32]>::to_vec)
+                    .collect();
+                let script = run["script"].as_str().unwrap_or("?").to_owned();
+                Ok((field("seed")?, script, rows))
+            })
+            .collect::<Result<_, Error>>()?;
+        Ok(RecordedRuns { columns, runs })
+    }
+
+    /// The position of column `name`.
+    pub fn column(&self, name: &str) -> Result<usize, Error> {
+        self.columns
+            .iter()
+            .position(|c| c == name)
+            .ok_or_else(|| Error::BadReference(format!("traces have no column {name}")))
+    }
+}
+
 /// Reads `traces.json` and `traces.f32` from `dir`.
 pub fn load_traces(dir: &Path) -> Result<Vec<Trace>, Error> {
-    let bad = |why: String| Error::BadReference(format!("traces in {}: {why}", dir.display()));
-    let meta_text = std::fs::read_to_string(dir.join("traces.json"))
-        .map_err(|e| bad(format!("traces.json: {e}")))?;
-    let meta: serde_json::Value =
-        serde_json::from_str(&meta_text).map_err(|e| bad(format!("traces.json: {e}")))?;
-    let columns: Vec<&str> = meta["columns"]
-        .as_array()
-        .ok_or_else(|| bad("no column list".into()))?
-        .iter()
-        .filter_map(|c| c.as_str())
-        .collect();
-    let col = |name: &str| {
-        columns
-            .iter()
-            .position(|c| *c == name)
-            .ok_or_else(|| bad(format!("no column {name}")))
-    };
-    let bytes =
-        std::fs::read(dir.join("traces.f32")).map_err(|e| bad(format!("traces.f32: {e}")))?;
-    let values: Vec<f32> = bytes
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect();
-    let width = columns.len();
-
+    let recorded = RecordedRuns::read(dir)?;
+    let col = |name: &str| recorded.column(name);
     let action: Vec<usize> = (0..ACT_DIM)
         .map(|k| col(&format!("a{k}")))
         .collect::<Result<_, _>>()?;
@@ -92,24 +135,14 @@ pub fn load_traces(dir: &Path) -> Result<Vec<Trace>, Error> {
         .map(|i| col(&format!("obs{i}")))
         .collect::<Result<_, _>>()?;
     let (reward, terminated) = (col("reward")?, col("terminated")?);
-
-    let runs = meta["runs"]
-        .as_array()
-        .ok_or_else(|| bad("no run list".into()))?;
-    runs.iter()
-        .map(|run| {
-            let field = |k: &str| {
-                run[k]
-                    .as_u64()
-                    .ok_or_else(|| bad(format!("run without {k}")))
-            };
-            let (offset, count) = (field("offset")? as usize, field("rows")? as usize);
-            let end = (offset + count) * width;
-            if end > values.len() {
-                return Err(bad("traces.f32 is shorter than traces.json says".into()));
-            }
-            let rows = values[offset * width..end]
-                .chunks_exact(width)
+    Ok(recorded
+        .runs
+        .into_iter()
+        .map(|(seed, script, rows)| Trace {
+            seed,
+            script,
+            rows: rows
+                .iter()
                 .map(|r| TraceRow {
                     action: std::array::from_fn(|k| r[action[k]]),
                     bodies: std::array::from_fn(|b| {
@@ -120,14 +153,9 @@ pub fn load_traces(dir: &Path) -> Result<Vec<Trace>, Error> {
                     reward: r[reward],
                     terminated: r[terminated] != 0.0,
                 })
-                .collect();
-            Ok(Trace {
-                seed: field("seed")?,
-                script: run["script"].as_str().unwrap_or("?").to_owned(),
-                rows,
-            })
+                .collect(),
         })
-        .collect()
+        .collect())
 }
 
 /// The same row read off stride's walker.

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use super::{LanderConfig, LunarLander};
 use crate::Error;
 use crate::env::Env;
+use crate::env::reference::RecordedRuns;
 
 /// The folder of the recorded lander data inside this repository.
 pub fn data_dir() -> PathBuf {
@@ -67,55 +68,24 @@ fn row_of(v: &[f32]) -> LanderRow {
 
 /// Reads `traces.json` and `traces.f32` from `dir`.
 pub fn load_traces(dir: &Path) -> Result<Vec<LanderTrace>, Error> {
-    let bad = |why: String| Error::BadReference(format!("traces in {}: {why}", dir.display()));
-    let text = std::fs::read_to_string(dir.join("traces.json"))
-        .map_err(|e| bad(format!("traces.json: {e}")))?;
-    let meta: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| bad(format!("traces.json: {e}")))?;
-    let recorded: Vec<&str> = meta["columns"]
-        .as_array()
-        .ok_or_else(|| bad("no column list".into()))?
-        .iter()
-        .filter_map(|c| c.as_str())
-        .collect();
-    if recorded != columns() {
-        return Err(bad(format!(
-            "columns {recorded:?}, expected {:?}",
+    let recorded = RecordedRuns::read(dir)?;
+    if recorded.columns != columns() {
+        return Err(Error::BadReference(format!(
+            "lander traces in {}: columns {:?}, expected {:?}",
+            dir.display(),
+            recorded.columns,
             columns()
         )));
     }
-    let width = recorded.len();
-    let bytes =
-        std::fs::read(dir.join("traces.f32")).map_err(|e| bad(format!("traces.f32: {e}")))?;
-    let values: Vec<f32> = bytes
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect();
-    let runs = meta["runs"]
-        .as_array()
-        .ok_or_else(|| bad("no run list".into()))?;
-    runs.iter()
-        .map(|run| {
-            let field = |k: &str| {
-                run[k]
-                    .as_u64()
-                    .ok_or_else(|| bad(format!("run without {k}")))
-            };
-            let (offset, count) = (field("offset")? as usize, field("rows")? as usize);
-            let end = (offset + count) * width;
-            if end > values.len() {
-                return Err(bad("traces.f32 is shorter than traces.json says".into()));
-            }
-            Ok(LanderTrace {
-                seed: field("seed")?,
-                script: run["script"].as_str().unwrap_or("?").to_owned(),
-                rows: values[offset * width..end]
-                    .chunks_exact(width)
-                    .map(row_of)
-                    .collect(),
-            })
+    Ok(recorded
+        .runs
+        .into_iter()
+        .map(|(seed, script, rows)| LanderTrace {
+            seed,
+            script,
+            rows: rows.iter().map(|r| row_of(r)).collect(),
         })
-        .collect()
+        .collect())
 }
 
 /// The same row read off stride's lander.

@@ -9,7 +9,7 @@ use rand::RngExt;
 use stride_common::env::{EnvConfig, EnvId, Outcome};
 use stride_common::policy::{ActOutput, PolicyBundle, PolicyCache, PolicyRng, rng_from_seed};
 
-use crate::error::Error;
+use crate::Error;
 
 /// First seed of the standard test episodes (`stride eval`'s default, and the final
 /// evaluation of `stride train`): one fixed set, so runs and seeds are compared on the same

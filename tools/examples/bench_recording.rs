@@ -1,7 +1,7 @@
 //! Benchmark (not a test): how long recording and encoding one episode's GIF takes.
 //!
 //! ```sh
-//! cargo run --release -p stride-learner --example bench_replay -- POLICY [SEED] [FRAME_SKIP] [RENDER_THREADS] [hardcore]
+//! cargo run --release -p stride-tools --example bench_recording -- POLICY [SEED] [FRAME_SKIP] [RENDER_THREADS] [hardcore]
 //! ```
 //!
 //! `POLICY` is anything `stride render --checkpoint` takes; `RENDER_THREADS` (default 1) draw
@@ -14,14 +14,14 @@ use std::time::Instant;
 
 use anyhow::Context;
 use stride_common::env::WalkerConfig;
-use stride_learner::replay::{ReplayOptions, record_episode};
 use stride_learner::runs::load_policy;
+use stride_tools::recording::{RecordingOptions, record_episode};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let policy = PathBuf::from(
         args.first()
-            .context("usage: bench_replay POLICY [SEED] [SKIP] [THREADS] [hardcore]")?,
+            .context("usage: bench_recording POLICY [SEED] [SKIP] [THREADS] [hardcore]")?,
     );
     let seed: u64 = args.get(1).map_or(Ok(0), |s| s.parse()).context("SEED")?;
     let frame_skip: u32 = args
@@ -38,25 +38,25 @@ fn main() -> anyhow::Result<()> {
         WalkerConfig::normal()
     };
     let bundle = load_policy(&policy).with_context(|| format!("loading {}", policy.display()))?;
-    let opts = ReplayOptions {
+    let opts = RecordingOptions {
         frame_skip,
         render_threads,
-        ..ReplayOptions::default()
+        ..RecordingOptions::default()
     };
     let start = Instant::now();
-    let replay = record_episode(&bundle, walker, seed, &opts)?;
+    let recording = record_episode(&bundle, walker, seed, &opts)?;
     let recorded = start.elapsed().as_secs_f64();
     let start = Instant::now();
-    let gif = replay.to_gif()?;
+    let gif = recording.to_gif()?;
     let assembled = start.elapsed().as_secs_f64();
-    let frames = replay.frame_count();
+    let frames = recording.frame_count();
     println!(
         "seed {seed}: {} steps, return {:.1}, {}; {frames} frames of {:?}, GIF {:.2} MB; \
          record {recorded:.2} s ({:.2} ms/frame), assemble {assembled:.3} s",
-        replay.length,
-        replay.episode_return,
-        replay.outcome_label(),
-        replay.size(),
+        recording.length,
+        recording.episode_return,
+        recording.outcome_label(),
+        recording.size(),
         gif.len() as f64 / 1e6,
         1e3 * recorded / frames as f64,
     );

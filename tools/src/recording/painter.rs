@@ -3,8 +3,8 @@
 
 use std::borrow::Cow;
 
-use stride_common::render::{self, Frame, SceneView};
-use stride_common::text::{draw_text, text_height, text_width};
+use crate::render::{self, Frame, SceneView};
+use crate::text::{draw_text, text_height, text_width};
 use tiny_skia::{Color, Pixmap};
 
 /// Scale of the overlay's 8 × 8 glyphs.

@@ -4,7 +4,7 @@
 //!
 //! Text is stride-common's 8 × 8 bitmap font, so labels are ASCII.
 
-use stride_common::text::{draw_text, draw_text_up, text_height, text_width};
+use crate::text::{draw_text, draw_text_up, text_height, text_width};
 use tiny_skia::{
     Color, FillRule, LineCap, LineJoin, Mask, Paint, Path, PathBuilder, Pixmap, Rect, Stroke,
     StrokeDash, Transform,

@@ -1,7 +1,7 @@
 //! Reference actions for checking a consumer of `stride export` files.
 //!
 //! ```sh
-//! cargo run --release -p stride-learner --example export_check -- POLICY OUT.safetensors
+//! cargo run --release -p stride-tools --example export_check -- POLICY OUT.safetensors
 //! ```
 //!
 //! Exports `POLICY` (anything `stride export --checkpoint` takes) to `OUT.safetensors`, then
@@ -17,8 +17,8 @@ use anyhow::Context;
 use serde_json::json;
 use stride_common::env::{BipedalWalker, Env, EnvId, WalkerConfig};
 use stride_common::policy::{PolicyBundle, PolicyCache, rng::fill_standard_normal, rng_from_seed};
-use stride_learner::export::export_safetensors;
 use stride_learner::runs::load_policy;
+use stride_tools::export::export_safetensors;
 
 /// Stride's mean action for one raw observation.
 fn act(bundle: &PolicyBundle, raw: &[f32], cache: &mut PolicyCache) -> anyhow::Result<Vec<f32>> {

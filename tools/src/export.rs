@@ -80,7 +80,7 @@ use stride_common::env::EnvId;
 use stride_common::policy::PolicyBundle;
 
 use crate::Error;
-use crate::runs::checkpoint::write_atomically;
+use stride_learner::runs::checkpoint::write_atomically;
 
 /// The `format` metadata value of files written by this module.
 pub const EXPORT_FORMAT: &str = "stride-policy-1";

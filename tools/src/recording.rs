@@ -1,10 +1,10 @@
-//! Replays: one episode of a policy rendered as a looping animated GIF, with the seed, the
+//! Recordings: one episode of a policy rendered as a looping animated GIF, with the seed, the
 //! step and the return so far drawn on every frame and the outcome on the last.
 //!
-//! The policy acts through [`crate::eval::Chooser`], exactly as [`crate::trainer::evaluate`]
+//! The policy acts through [`crate::eval::Chooser`], exactly as [`stride_learner::trainer::evaluate`]
 //! and `stride eval` have it act: observations normalised with the bundle's frozen
-//! statistics, then the mean action (or, with [`ReplayOptions::stochastic`], a sample of the
-//! Gaussian from the seed's own stream), clipped to [-1, 1] by the env. A replay of a seed
+//! statistics, then the mean action (or, with [`RecordingOptions::stochastic`], a sample of the
+//! Gaussian from the seed's own stream), clipped to [-1, 1] by the env. A recording of a seed
 //! therefore shows the episode that evaluation scored for it.
 //!
 //! The env runs at 50 steps per second. Every `frame_skip`-th step is drawn (and always the
@@ -17,26 +17,26 @@
 //! colours, a 6 × 6 × 6 colour cube and half-way blends of the scene colours, for the
 //! anti-aliased edges. Each pixel maps to its nearest palette entry (RGB distance) through a
 //! lookup table filled on first use. The episode runs on the calling thread while
-//! [`ReplayOptions::render_threads`] workers draw and LZW-compress its frames, so a recording
+//! [`RecordingOptions::render_threads`] workers draw and LZW-compress its frames, so a recording
 //! holds compressed frames only (a few megabytes), and the bytes do not depend on the number
 //! of workers. Measured on the 2-core development machine (release, busy): 921 frames (a
 //! 920-step episode at skip 1; a 1600-step one at skip 2 has 801) took 5.1 CPU-seconds, 6.1 s
 //! with one worker and 2.2 s with two, for a 3.6 MB GIF; drawing (tiny-skia) and LZW take
 //! about 45 % and 30 % of the time, so downscaling to 300 × 200 would save less than half
 //! of it; the frames stay full size.
-//! `cargo run --release -p stride-learner --example bench_replay` measures it.
+//! `cargo run --release -p stride-learner --example bench_recording` measures it.
 
 use std::path::Path;
 use std::sync::Mutex;
 use std::sync::mpsc::{self, SyncSender};
 
+use crate::render;
 use stride_common::env::{BipedalWalker, Env, EnvId, Outcome, WalkerConfig};
 use stride_common::policy::PolicyBundle;
-use stride_common::render;
 
 use crate::Error;
 use crate::eval::{Actor, Chooser};
-use crate::runs::checkpoint::write_atomically;
+use stride_learner::runs::checkpoint::write_atomically;
 
 mod painter;
 
@@ -45,12 +45,12 @@ use painter::{FrameJob, Painter, palette};
 /// How long the last frame stays up, in centiseconds, before the GIF loops.
 pub const FINAL_HOLD_CS: u16 = 100;
 
-/// Largest accepted [`ReplayOptions::frame_skip`] (one frame every two seconds).
+/// Largest accepted [`RecordingOptions::frame_skip`] (one frame every two seconds).
 pub const MAX_FRAME_SKIP: u32 = 100;
 
 /// What to record.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct ReplayOptions {
+pub struct RecordingOptions {
     /// Draw every `frame_skip`-th env step (1 ..= [`MAX_FRAME_SKIP`]; default 2, 25 FPS).
     pub frame_skip: u32,
     /// Sample actions from the policy's Gaussian instead of taking its mean.
@@ -63,7 +63,7 @@ pub struct ReplayOptions {
     pub render_threads: usize,
 }
 
-impl Default for ReplayOptions {
+impl Default for RecordingOptions {
     fn default() -> Self {
         Self {
             frame_skip: 2,
@@ -76,14 +76,14 @@ impl Default for ReplayOptions {
 
 /// A recorded episode: its statistics and its frames, already compressed for the GIF.
 #[derive(Clone, Debug)]
-pub struct Replay {
+pub struct Recording {
     /// The episode's seed.
     pub seed: u64,
     /// Undiscounted return of the steps taken.
     pub episode_return: f64,
     /// Steps taken.
     pub length: u32,
-    /// How the episode ended; `None` if [`ReplayOptions::max_steps`] stopped it first.
+    /// How the episode ended; `None` if [`RecordingOptions::max_steps`] stopped it first.
     pub outcome: Option<Outcome>,
     width: u16,
     height: u16,
@@ -93,7 +93,7 @@ pub struct Replay {
     frames: Vec<gif::Frame<'static>>,
 }
 
-impl Replay {
+impl Recording {
     /// Number of frames.
     pub fn frame_count(&self) -> usize {
         self.frames.len()
@@ -132,19 +132,19 @@ impl Replay {
     }
 }
 
-/// Writes `replay` to `path` as an animated GIF, atomically.
-pub fn write_gif(replay: &Replay, path: &Path) -> Result<(), Error> {
-    write_atomically(path, &replay.to_gif()?)
+/// Writes `recording` to `path` as an animated GIF, atomically.
+pub fn write_gif(recording: &Recording, path: &Path) -> Result<(), Error> {
+    write_atomically(path, &recording.to_gif()?)
 }
 
 /// Runs one episode of `bundle` on `walker` terrain from `seed` and records it (see the
-/// module docs). The same arguments give the same replay, byte for byte.
+/// module docs). The same arguments give the same recording, byte for byte.
 pub fn record_episode(
     bundle: &PolicyBundle,
     walker: WalkerConfig,
     seed: u64,
-    opts: &ReplayOptions,
-) -> Result<Replay, Error> {
+    opts: &RecordingOptions,
+) -> Result<Recording, Error> {
     if !(1..=MAX_FRAME_SKIP).contains(&opts.frame_skip) {
         return Err(stride_common::Error::InvalidConfig {
             field: "frame_skip".into(),
@@ -178,7 +178,7 @@ pub fn record_episode(
     drop(frame_tx);
     let mut frames: Vec<(usize, gif::Frame<'static>)> = frame_rx.into_iter().collect();
     frames.sort_by_key(|(i, _)| *i);
-    Ok(Replay {
+    Ok(Recording {
         seed,
         episode_return: episode.episode_return,
         length: episode.length,
@@ -203,7 +203,7 @@ fn simulate(
     bundle: &PolicyBundle,
     walker: WalkerConfig,
     seed: u64,
-    opts: &ReplayOptions,
+    opts: &RecordingOptions,
     jobs: SyncSender<FrameJob>,
 ) -> Result<Episode, Error> {
     let skip = opts.frame_skip;
@@ -242,7 +242,7 @@ fn simulate(
                 // At most 2 · MAX_FRAME_SKIP = 200, so the cast cannot truncate.
                 (2 * skip) as u16
             };
-            let scene = env.scene_view(env.steps());
+            let scene = crate::view::scene_view(&env, env.steps());
             let job = FrameJob {
                 index,
                 scene,
@@ -301,11 +301,11 @@ mod tests {
         }
     }
 
-    fn short(max_steps: u32, frame_skip: u32) -> ReplayOptions {
-        ReplayOptions {
+    fn short(max_steps: u32, frame_skip: u32) -> RecordingOptions {
+        RecordingOptions {
             frame_skip,
             max_steps: Some(max_steps),
-            ..ReplayOptions::default()
+            ..RecordingOptions::default()
         }
     }
 
@@ -341,16 +341,16 @@ mod tests {
 
     #[test]
     fn a_short_episode_decodes_with_frames_size_and_delays() {
-        let replay =
+        let recording =
             record_episode(&policy(), WalkerConfig::normal(), 4, &short(20, 2)).expect("record");
-        assert_eq!(replay.length, 20);
-        assert_eq!(replay.outcome, None);
-        assert_eq!(replay.outcome_label(), "stopped at max steps");
-        let gif = decode(&replay.to_gif().expect("encode"));
+        assert_eq!(recording.length, 20);
+        assert_eq!(recording.outcome, None);
+        assert_eq!(recording.outcome_label(), "stopped at max steps");
+        let gif = decode(&recording.to_gif().expect("encode"));
         assert_eq!((gif.width, gif.height), (600, 400));
         // Steps 0, 2, ..., 20.
         assert_eq!(gif.delays.len(), 11);
-        assert_eq!(replay.frame_count(), 11);
+        assert_eq!(recording.frame_count(), 11);
         assert!(gif.delays[..10].iter().all(|&d| d == 4), "{:?}", gif.delays);
         assert_eq!(gif.delays[10], FINAL_HOLD_CS);
         assert_eq!(gif.repeat, gif::Repeat::Infinite);
@@ -364,12 +364,12 @@ mod tests {
 
     #[test]
     fn the_first_frame_is_the_rendered_scene_with_the_overlay() {
-        let replay =
+        let recording =
             record_episode(&policy(), WalkerConfig::hardcore(), 2, &short(0, 2)).expect("record");
-        let gif = decode(&replay.to_gif().expect("encode"));
+        let gif = decode(&recording.to_gif().expect("encode"));
         let mut env = BipedalWalker::new(WalkerConfig::hardcore());
         env.reset(2);
-        let want = render::render(&env.scene_view(0));
+        let want = render::render(&crate::view::scene_view(&env, 0));
         let (mut diff, mut text) = (0u64, 0usize);
         for (i, (g, w)) in gif
             .first_rgba
@@ -399,7 +399,7 @@ mod tests {
         let c = record_episode(&policy(), WalkerConfig::normal(), 10, &opts).expect("record");
         let bytes = a.to_gif().expect("encode");
         assert_eq!(bytes, b.to_gif().expect("encode"));
-        let threaded = ReplayOptions {
+        let threaded = RecordingOptions {
             render_threads: 3,
             ..opts.clone()
         };
@@ -410,7 +410,7 @@ mod tests {
             "independent of the workers"
         );
         assert_ne!(bytes, c.to_gif().expect("encode"));
-        let stochastic = ReplayOptions {
+        let stochastic = RecordingOptions {
             stochastic: true,
             ..opts.clone()
         };
@@ -425,21 +425,22 @@ mod tests {
         // A zero-action-like policy falls well within the time limit; the full episode's
         // return must equal the evaluator's for the same seed.
         let bundle = policy();
-        let replay = record_episode(
+        let recording = record_episode(
             &bundle,
             WalkerConfig::normal(),
             0,
-            &ReplayOptions {
+            &RecordingOptions {
                 frame_skip: 10,
-                ..ReplayOptions::default()
+                ..RecordingOptions::default()
             },
         )
         .expect("record");
-        let mut env = crate::trainer_env::TrainerVecEnv::new(EnvId::BipedalWalker.into(), 1);
-        let eval = crate::trainer::evaluate(&bundle, &mut env, 1, 0).expect("evaluate");
-        assert_eq!(eval[0].episodic_length, u64::from(replay.length));
-        assert_eq!(eval[0].episodic_return, replay.episode_return);
-        assert_eq!(replay.outcome, Some(Outcome::Fell));
+        let mut env =
+            stride_learner::trainer_env::TrainerVecEnv::new(EnvId::BipedalWalker.into(), 1);
+        let eval = stride_learner::trainer::evaluate(&bundle, &mut env, 1, 0).expect("evaluate");
+        assert_eq!(eval[0].episodic_length, u64::from(recording.length));
+        assert_eq!(eval[0].episodic_return, recording.episode_return);
+        assert_eq!(recording.outcome, Some(Outcome::Fell));
     }
 
     #[test]
@@ -447,12 +448,12 @@ mod tests {
         let err =
             record_episode(&policy(), WalkerConfig::normal(), 0, &short(4, 0)).expect_err("skip 0");
         assert!(err.to_string().contains("frame_skip"), "{err}");
-        let replay =
+        let recording =
             record_episode(&policy(), WalkerConfig::normal(), 0, &short(2, 1)).expect("rec");
         let bad = std::env::temp_dir()
             .join("stride-no-such-dir")
             .join("x.gif");
-        let err = write_gif(&replay, &bad).expect_err("missing directory");
+        let err = write_gif(&recording, &bad).expect_err("missing directory");
         assert!(err.to_string().contains("stride-no-such-dir"), "{err}");
     }
 }
