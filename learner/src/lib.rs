@@ -10,6 +10,8 @@
 //! - [`service`]: the gRPC learner service ([`service::run`], [`service::serve`],
 //!   [`service::LearnerConfig`]): registration, weights broadcast, rollout upload and
 //!   validation, batching on a dedicated update thread, status, auth, health and reflection.
+//! - [`training_state`]: what a checkpoint holds of training ([`training_state::AssemblerState`],
+//!   [`training_state::Books`]), shared by the service and `runs`.
 //! - [`runs`]: run directories: [`runs::RunDir`] (config, metric CSVs, TensorBoard events,
 //!   checkpoints), [`runs::Checkpoint`] (checksummed, atomic), resume, [`runs::load_policy`].
 //! - [`tfevents`]: TensorBoard event files: [`tfevents::EventWriter`] of scalar summaries
@@ -27,5 +29,6 @@ pub mod service;
 pub mod tfevents;
 pub mod trainer;
 pub mod trainer_env;
+pub mod training_state;
 
 pub use error::Error;

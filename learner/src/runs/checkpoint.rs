@@ -30,8 +30,8 @@ use stride_common::policy::{ObsNormalizer, PolicyBundle, PolicyRng, RunningMeanS
 
 use crate::error::Error;
 use crate::ppo::OptimizerState;
-use crate::service::batcher::AssemblerState;
-use crate::service::board::Books;
+use crate::training_state::AssemblerState;
+use crate::training_state::Books;
 
 /// The checkpoint's magic bytes.
 pub const CHECKPOINT_MAGIC: &[u8; 8] = b"STRIDECK";

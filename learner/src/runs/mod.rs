@@ -33,9 +33,9 @@ pub mod metrics;
 pub use checkpoint::{Checkpoint, Progress, load_policy};
 
 use crate::error::Error;
-use crate::service::batcher::AssemblerState;
-use crate::service::board::Books;
 use crate::tfevents::EventWriter;
+use crate::training_state::AssemblerState;
+use crate::training_state::Books;
 use metrics::{CsvLog, EPISODES_HEADER, UPDATES_HEADER, UpdateRow, field_u64};
 
 /// A run directory's paths.

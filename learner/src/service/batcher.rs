@@ -12,7 +12,8 @@ use stride_common::policy::{
 use stride_common::rollout::Fragment;
 
 use crate::error::Error;
-use crate::ppo::{Batch, GaeInputs, OptimizerState, PpoLearner, UpdateStats, compute_gae};
+use crate::ppo::{Batch, GaeInputs, PpoLearner, UpdateStats, compute_gae};
+use crate::training_state::AssemblerState;
 
 /// Reward scaling as SB3's `VecNormalize` (and [`stride_common::policy::RewardScaler`]) does
 /// it, with one discounted-return stream per (actor, env column) and one set of return
@@ -112,21 +113,6 @@ pub enum Verdict {
         /// Learner version minus the fragment's.
         lag: u64,
     },
-}
-
-/// What a checkpoint keeps of a [`BatchAssembler`] between updates (when no batch is being
-/// filled): enough to continue training exactly where it stopped.
-#[derive(Clone, Debug, PartialEq)]
-pub struct AssemblerState {
-    /// Policy, version and normalisation statistics.
-    pub bundle: PolicyBundle,
-    /// Adam, the shuffling generator and the update count.
-    pub optimizer: OptimizerState,
-    /// Env steps trained on.
-    pub env_steps: u64,
-    /// Reward scaling's discounted-return streams, by actor (reproducible rounds keep one
-    /// per env slot under the round's actor id).
-    pub return_streams: BTreeMap<u64, Vec<f64>>,
 }
 
 /// The learner's training state between fragments: policy and optimiser, observation

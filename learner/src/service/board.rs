@@ -10,6 +10,7 @@ use stride_proto::pb;
 
 use super::reject::{Rejection, RejectionCounts};
 use crate::ppo::UpdateStats;
+use crate::training_state::Books;
 
 /// Episodes in the status window.
 pub const EPISODE_WINDOW: usize = 100;
@@ -210,25 +211,6 @@ pub struct UpdateReport {
     pub stats: UpdateStats,
     /// Seconds it took.
     pub seconds: f64,
-}
-
-/// The counters a checkpoint keeps so that a resumed learner reports the run as a whole:
-/// steps, updates, the recent episodes, update time, and the next actor id (so actors that
-/// join after a resume get fresh seed ranges).
-#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Books {
-    /// Env steps trained on.
-    pub env_steps: u64,
-    /// Updates done.
-    pub updates: u64,
-    /// Episodes finished in the whole run.
-    pub episodes_total: u64,
-    /// The last [`EPISODE_WINDOW`] episodes' (return, length), oldest first.
-    pub recent_episodes: Vec<(f64, u32)>,
-    /// Seconds spent in updates.
-    pub update_seconds_total: f64,
-    /// The id the next actor to register gets.
-    pub next_actor_id: u64,
 }
 
 /// Everything status reports, and the per-actor state admission needs.
