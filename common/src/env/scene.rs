@@ -175,7 +175,7 @@ impl Scene {
             position_iterations: settings.position_iterations,
             continuous: settings.continuous,
             // Gymnasium's walker can fall asleep at rest, but its next action wakes it (setting
-            // a motor wakes both bodies); stride's never sleeps (docs/env-fidelity.md §5).
+            // a motor wakes both bodies); stride's never sleeps (docs/env-fidelity.md §2).
             allow_sleep: false,
         });
         // Gymnasium creates the obstacles while it generates the terrain, and the edges after.
