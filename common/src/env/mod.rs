@@ -130,7 +130,7 @@ pub trait Env {
     fn obs_dim(&self) -> usize;
     /// Values per action.
     fn act_dim(&self) -> usize;
-    /// Starts a new episode whose terrain and initial push are determined by `seed`.
+    /// Starts a new episode whose start (terrain, initial push or force) `seed` determines.
     fn reset(&mut self, seed: u64) -> Observation;
     /// Applies `action` for one step.
     fn step(&mut self, action: &[f32]) -> Result<Step, EnvError>;
