@@ -16,6 +16,7 @@ use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
 use crate::config::ActorConfig;
 use crate::error::ActorError;
 use crate::stepper::StepperSettings;
+use stride_common::sampler::SamplerSettings;
 
 /// The generated client over a channel that carries the token on every call.
 pub(crate) type Client = LearnerClient<InterceptedService<Channel, BearerToken>>;
@@ -195,19 +196,21 @@ impl Registration {
             env_id: env.id.name().to_owned(),
             reproducible: reply.reproducible,
             stepper: StepperSettings {
-                actor_id: reply.actor_id,
                 env,
-                num_envs,
-                fragment_steps,
-                seed_start: reply.seed_start,
-                seed_count: reply.seed_count,
-                sampling_seed: reply.sampling_seed,
-                slots: if reply.reproducible {
-                    reply.slots
-                } else {
-                    Vec::new()
+                sampler: SamplerSettings {
+                    actor_id: reply.actor_id,
+                    num_envs,
+                    fragment_steps,
+                    seed_start: reply.seed_start,
+                    seed_count: reply.seed_count,
+                    sampling_seed: reply.sampling_seed,
+                    slots: if reply.reproducible {
+                        reply.slots
+                    } else {
+                        Vec::new()
+                    },
+                    slot_count: u64::from(reply.slot_count),
                 },
-                slot_count: u64::from(reply.slot_count),
             },
         })
     }
@@ -243,11 +246,11 @@ mod tests {
     #[test]
     fn a_reply_becomes_stepper_settings() {
         let r = Registration::from_reply(reply()).expect("supported");
-        let s = &r.stepper;
+        let (env, s) = (&r.stepper.env, &r.stepper.sampler);
         assert_eq!((s.actor_id, s.num_envs, s.fragment_steps), (4, 3, 64));
         assert_eq!((s.seed_start, s.sampling_seed), (1 << 32, 99));
-        assert_eq!(s.env.id, stride_common::env::EnvId::BipedalWalkerHardcore);
-        assert_eq!(s.env.time_limit(), 2000);
+        assert_eq!(env.id, stride_common::env::EnvId::BipedalWalkerHardcore);
+        assert_eq!(env.time_limit(), 2000);
         assert!(!r.reproducible && s.slots.is_empty());
     }
 

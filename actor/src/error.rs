@@ -70,7 +70,7 @@ pub enum ActorError {
     IncompatiblePolicy(String),
     /// The policy maths refused its input (a shape mismatch).
     #[error("policy: {0}")]
-    Policy(#[from] stride_common::Error),
+    Policy(stride_common::Error),
     /// The environment refused a step (e.g. the policy produced a non-finite action).
     #[error("environment: {0}")]
     Env(#[from] EnvError),
@@ -96,6 +96,23 @@ pub enum ActorError {
         /// The last error seen.
         last: String,
     },
+}
+
+impl From<stride_common::Error> for ActorError {
+    /// The sampler's errors keep their meaning: a policy that does not fit, a used-up seed
+    /// range, settings the registration should not have held, a refused step, a malformed
+    /// fragment; anything else is the policy maths refusing its input.
+    fn from(e: stride_common::Error) -> Self {
+        use stride_common::Error as E;
+        match e {
+            E::IncompatiblePolicy(m) => ActorError::IncompatiblePolicy(m),
+            E::SeedsExhausted { start, end } => ActorError::SeedsExhausted { start, end },
+            E::BadSettings(m) => ActorError::UnsupportedRegistration(m),
+            E::Env(e) => ActorError::Env(e),
+            E::Fragment(e) => ActorError::Fragment(e),
+            other => ActorError::Policy(other),
+        }
+    }
 }
 
 impl ActorError {

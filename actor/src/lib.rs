@@ -4,8 +4,8 @@
 //! Layout:
 //! - [`config`]: [`ActorConfig`], how to find and authenticate to the learner, validated.
 //! - [`backoff`]: capped exponential backoff with seeded jitter between reconnections.
-//! - [`fragment`]: [`FragmentBuilder`], env steps into valid, numbered fragments.
-//! - [`stepper`]: [`Stepper`], the env copies and the acting policy on a dedicated thread.
+//! - [`stepper`]: [`Stepper`], the sampler (`stride_common::sampler`: env copies, the acting
+//!   policy, fragments) on a dedicated thread, following the policy versions received.
 //! - [`weights`]: the weight stream, reassembled and decoded into policy versions.
 //! - `client`: the channel, the token interceptor, deadlines, registration replies.
 //! - `session`: [`run`], the reconnect loop, and one registration's lifetime.
@@ -19,7 +19,6 @@ pub mod backoff;
 mod client;
 pub mod config;
 pub mod error;
-pub mod fragment;
 mod session;
 pub mod stepper;
 pub mod weights;
@@ -27,7 +26,6 @@ pub mod weights;
 pub use backoff::BackoffConfig;
 pub use config::ActorConfig;
 pub use error::ActorError;
-pub use fragment::FragmentBuilder;
 pub use session::{ActorExit, run};
 pub use stepper::Stepper;
 pub use tokio_util::sync::CancellationToken;

@@ -143,14 +143,14 @@ async fn session(
         _ = shutdown.cancelled() => return Ok(Ended::Shutdown),
     };
     exit.registrations += 1;
-    let actor_id = registration.stepper.actor_id;
+    let actor_id = registration.stepper.sampler.actor_id;
     let s = &registration.stepper;
     info!(
         actor_id,
         env_id = %registration.env_id,
-        num_envs = s.num_envs,
-        fragment_steps = s.fragment_steps,
-        seed_start = s.seed_start,
+        num_envs = s.sampler.num_envs,
+        fragment_steps = s.sampler.fragment_steps,
+        seed_start = s.sampler.seed_start,
         reproducible = registration.reproducible,
         "registered"
     );
@@ -225,7 +225,7 @@ async fn follow(
         error,
         progressed: false,
     };
-    let actor_id = registration.stepper.actor_id;
+    let actor_id = registration.stepper.sampler.actor_id;
     // No grpc-timeout on the stream itself: it lasts as long as the registration. The
     // deadline bounds only the wait for the learner to start answering.
     let request = pb::SubscribeWeightsRequest {

@@ -1,13 +1,15 @@
-//! [`Stepper`]: the env copies and the acting policy, stepped on a dedicated thread. It adopts
-//! a newer policy only between fragments, so every fragment is acted by one version.
+//! [`Stepper`]: the actor's [`Sampler`] on a dedicated thread, following the policy versions
+//! the weight stream delivers. It adopts a newer policy only between fragments, so every
+//! fragment is acted by one version.
 
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use stride_common::env::{EnvConfig, EnvId, SeedStream, VecEnv};
-use stride_common::policy::{PolicyBundle, PolicyCache, PolicyRng, gaussian, rng_from_seed};
+use stride_common::env::{EnvConfig, EnvId};
+use stride_common::policy::PolicyBundle;
 use stride_common::rollout::Fragment;
+use stride_common::sampler::{Sampler, SamplerSettings};
 use stride_proto::convert::fragment_to_pb;
 use stride_proto::pb;
 use tokio::runtime::Handle;
@@ -15,7 +17,6 @@ use tokio::sync::{mpsc, oneshot, watch};
 use tokio_util::sync::CancellationToken;
 
 use crate::error::ActorError;
-use crate::fragment::{FragmentBuilder, StepRecord};
 
 /// A decoded policy version, shared between the weight follower and the stepping thread.
 #[derive(Debug, Clone)]
@@ -32,47 +33,17 @@ pub type PolicyWatch = watch::Receiver<Option<PolicyUpdate>>;
 /// Checks that a policy acts on `env`: its observations in, its actions out, and
 /// observation statistics (if any) of the observation width.
 pub fn check_policy(bundle: &PolicyBundle, env: EnvId) -> Result<(), ActorError> {
-    let spec = bundle.policy.spec();
-    let (obs_dim, act_dim) = (env.obs_dim(), env.act_dim());
-    if (spec.obs_dim, spec.act_dim) != (obs_dim, act_dim) {
-        return Err(ActorError::IncompatiblePolicy(format!(
-            "policy maps {} observations to {} actions, {env} has {obs_dim} and {act_dim}",
-            spec.obs_dim, spec.act_dim
-        )));
-    }
-    if let Some(n) = &bundle.obs_norm
-        && n.stats().dim() != obs_dim
-    {
-        return Err(ActorError::IncompatiblePolicy(format!(
-            "observation statistics have width {}, expected {obs_dim}",
-            n.stats().dim()
-        )));
-    }
-    Ok(())
+    stride_common::sampler::check_policy(bundle, env.obs_dim(), env.act_dim())
+        .map_err(|e| ActorError::IncompatiblePolicy(format!("{env}: {e}")))
 }
 
 /// What one registration tells the stepper.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StepperSettings {
-    /// The registered actor id, stamped on every fragment.
-    pub actor_id: u64,
     /// The environment.
     pub env: EnvConfig,
-    /// Env copies.
-    pub num_envs: usize,
-    /// Steps per copy in one fragment.
-    pub fragment_steps: usize,
-    /// First assigned episode seed; copy k's episode j uses `seed_start + j·num_envs + k`.
-    pub seed_start: u64,
-    /// Size of the assigned seed range.
-    pub seed_count: u64,
-    /// Seed of the action-sampling generators.
-    pub sampling_seed: u64,
-    /// Reproducible mode: the env slot of each column (else empty).
-    pub slots: Vec<u32>,
-    /// Reproducible mode: the run's number of slots; slot `s`'s episode `j` uses seed
-    /// `seed_start + j·slot_count + s`. Unused otherwise.
-    pub slot_count: u64,
+    /// The seeds, sampling streams and fragment shape assigned.
+    pub sampler: SamplerSettings,
 }
 
 /// Time spent in the two halves of stepping, for throughput reports.
@@ -86,27 +57,12 @@ pub struct StepperStats {
     pub inference_time: Duration,
 }
 
-/// The env copies, the acting policy and the fragment being built.
+/// The sampler and the policy versions it acts with.
 pub struct Stepper {
-    env: VecEnv,
+    sampler: Sampler,
     env_id: EnvId,
-    builder: FragmentBuilder,
     policy_rx: PolicyWatch,
     policy: PolicyUpdate,
-    rngs: Vec<PolicyRng>,
-    cache: PolicyCache,
-    seed_start: u64,
-    seed_end: u128,
-    /// Distance between consecutive episode seeds of one copy.
-    seed_stride: u64,
-    /// Reproducible mode: act one row at a time, so a slot's actions do not depend on which
-    /// other slots share this actor (batched gemm rounds differently from a single row).
-    row_by_row: bool,
-    means: Vec<f32>,
-    obs: Vec<f32>,
-    normalized: Vec<f32>,
-    actions: Vec<f32>,
-    log_probs: Vec<f32>,
     stats: StepperStats,
     step_delay: Duration,
 }
@@ -115,82 +71,17 @@ impl Stepper {
     /// Resets the env copies from the assigned seeds and takes the current policy from
     /// `policy_rx`, which must already hold one.
     pub fn new(settings: StepperSettings, mut policy_rx: PolicyWatch) -> Result<Self, ActorError> {
-        let n = settings.num_envs;
         let policy = policy_rx
             .borrow_and_update()
             .clone()
             .ok_or_else(|| ActorError::Stepper("started before the first policy arrived".into()))?;
         let env_id = settings.env.id;
-        let (obs_dim, act_dim) = (env_id.obs_dim(), env_id.act_dim());
         check_policy(&policy.bundle, env_id)?;
-        let seed_end = u128::from(settings.seed_start) + u128::from(settings.seed_count);
-        let reproducible = !settings.slots.is_empty();
-        // Reproducible mode: slot s's seeds are seed_start + j·slot_count + s.
-        let streams: Vec<SeedStream> = if reproducible {
-            let stride = settings.slot_count;
-            if settings.slots.iter().any(|&s| u64::from(s) >= stride) {
-                return Err(ActorError::UnsupportedRegistration(format!(
-                    "slots {:?} out of range for {stride} slots",
-                    settings.slots
-                )));
-            }
-            settings
-                .slots
-                .iter()
-                .map(|&s| SeedStream {
-                    first: settings.seed_start.wrapping_add(u64::from(s)),
-                    stride,
-                })
-                .collect()
-        } else {
-            (0..n as u64)
-                .map(|k| SeedStream {
-                    first: settings.seed_start.wrapping_add(k),
-                    stride: n as u64,
-                })
-                .collect()
-        };
-        // Every copy's first seed must lie in the range.
-        let first_end = streams.iter().map(|s| u128::from(s.first) + 1).max();
-        if first_end.unwrap_or(0) > seed_end {
-            return Err(ActorError::SeedsExhausted {
-                start: settings.seed_start,
-                end: seed_end,
-            });
-        }
-        let builder = FragmentBuilder::new(
-            settings.actor_id,
-            n,
-            settings.fragment_steps,
-            obs_dim,
-            act_dim,
-            settings.slots.clone(),
-        )?;
-        // One sampling stream per env column (per slot in reproducible mode), so an env's
-        // actions do not depend on how many copies share the batch.
-        let rngs = (0..n)
-            .map(|k| {
-                let stream = settings.slots.get(k).map_or(k as u64, |&s| u64::from(s));
-                rng_from_seed(settings.sampling_seed, stream)
-            })
-            .collect();
         Ok(Self {
-            seed_stride: streams.first().map_or(n as u64, |s| s.stride),
-            env: VecEnv::with_seeds(settings.env, streams),
+            sampler: Sampler::new(settings.env, settings.sampler)?,
             env_id,
-            row_by_row: reproducible,
-            means: vec![0.0; n * act_dim],
-            builder,
             policy_rx,
             policy,
-            rngs,
-            cache: PolicyCache::default(),
-            seed_start: settings.seed_start,
-            seed_end,
-            obs: vec![0.0; n * obs_dim],
-            normalized: vec![0.0; n * obs_dim],
-            actions: vec![0.0; n * act_dim],
-            log_probs: vec![0.0; n],
             stats: StepperStats::default(),
             step_delay: Duration::ZERO,
         })
@@ -215,7 +106,7 @@ impl Stepper {
 
     /// Current observations of the copies (what the next step acts on).
     pub fn observations(&self) -> &[f32] {
-        self.env.observations()
+        self.sampler.observations()
     }
 
     /// Steps one fragment with the newest policy, adopted before the first step and kept to
@@ -226,40 +117,25 @@ impl Stepper {
         keep_going: &mut dyn FnMut() -> bool,
     ) -> Result<Option<Fragment>, ActorError> {
         self.adopt_newest_policy()?;
-        self.builder.begin(self.policy.version);
-        while !self.builder.is_full() {
+        self.sampler.begin(self.policy.version);
+        while !self.sampler.is_full() {
             if !keep_going() {
-                self.builder.begin(self.policy.version);
+                self.sampler.begin(self.policy.version);
                 return Ok(None);
             }
-            self.act()?;
             let started = Instant::now();
-            let result = self.env.step(&self.actions)?;
-            self.stats.env_time += started.elapsed();
-            self.stats.env_steps += self.rngs.len() as u64;
+            self.sampler.act(&self.policy.bundle)?;
+            let acted = Instant::now();
+            let stepped = self.sampler.step_env();
+            self.stats.inference_time += acted - started;
+            self.stats.env_time += acted.elapsed();
+            self.stats.env_steps = self.sampler.env_steps();
+            stepped?;
             if !self.step_delay.is_zero() {
                 std::thread::sleep(self.step_delay);
             }
-            let stride = u128::from(self.seed_stride);
-            if result
-                .episodes
-                .iter()
-                .any(|r| u128::from(r.seed) + stride >= self.seed_end)
-            {
-                // The copy was just reset with the next seed, which lies outside the range.
-                return Err(ActorError::SeedsExhausted {
-                    start: self.seed_start,
-                    end: self.seed_end,
-                });
-            }
-            self.builder.push(StepRecord {
-                observations: &self.obs,
-                actions: &self.actions,
-                log_probs: &self.log_probs,
-                result: &result,
-            })?;
         }
-        Ok(Some(self.builder.finish(self.env.observations())?))
+        Ok(Some(self.sampler.finish()?))
     }
 
     /// Blocks the calling (non-runtime) thread until a version newer than `version` arrives;
@@ -286,45 +162,6 @@ impl Stepper {
             check_policy(&update.bundle, self.env_id)?;
             self.policy = update;
         }
-        Ok(())
-    }
-
-    fn act(&mut self) -> Result<(), ActorError> {
-        let started = Instant::now();
-        self.obs.copy_from_slice(self.env.observations());
-        let bundle = &self.policy.bundle;
-        let input = match &bundle.obs_norm {
-            Some(norm) => {
-                norm.normalize(&self.obs, &mut self.normalized)?;
-                &self.normalized
-            }
-            None => &self.obs,
-        };
-        let (obs_dim, act_dim) = (self.env_id.obs_dim(), self.env_id.act_dim());
-        if self.row_by_row {
-            for (row, out) in input
-                .chunks_exact(obs_dim)
-                .zip(self.means.chunks_exact_mut(act_dim))
-            {
-                bundle.policy.forward_actor(row, &mut self.cache)?;
-                out.copy_from_slice(self.cache.means());
-            }
-        } else {
-            bundle.policy.forward_actor(input, &mut self.cache)?;
-            self.means.copy_from_slice(self.cache.means());
-        }
-        let means = &self.means;
-        let log_std = bundle.policy.log_std();
-        for ((rng, mean), out) in self
-            .rngs
-            .iter_mut()
-            .zip(means.chunks_exact(act_dim))
-            .zip(self.actions.chunks_exact_mut(act_dim))
-        {
-            gaussian::sample(mean, log_std, rng, out);
-        }
-        gaussian::log_probs(means, log_std, &self.actions, &mut self.log_probs);
-        self.stats.inference_time += started.elapsed();
         Ok(())
     }
 }
@@ -387,8 +224,11 @@ fn step_until_stopped(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use stride_common::env::VecEnv;
     use stride_common::env::constants::{ACT_DIM, OBS_DIM};
-    use stride_common::policy::{ActorCritic, ObsNormalizer, PolicySpec};
+    use stride_common::policy::{
+        ActorCritic, ObsNormalizer, PolicyCache, PolicySpec, gaussian,
+    };
 
     pub(crate) fn bundle(version: u64, seed: u64, log_std: f32) -> PolicyBundle {
         let mut policy = ActorCritic::new(PolicySpec::new(OBS_DIM, ACT_DIM, vec![16, 16]), seed)
@@ -414,18 +254,20 @@ mod tests {
 
     fn settings(steps: usize) -> StepperSettings {
         StepperSettings {
-            actor_id: 3,
             env: EnvConfig {
                 id: EnvId::BipedalWalker,
                 max_episode_steps: Some(6),
             },
-            num_envs: 2,
-            fragment_steps: steps,
-            seed_start: 1000,
-            seed_count: 1 << 20,
-            sampling_seed: 11,
-            slots: vec![],
-            slot_count: 0,
+            sampler: SamplerSettings {
+                actor_id: 3,
+                num_envs: 2,
+                fragment_steps: steps,
+                seed_start: 1000,
+                seed_count: 1 << 20,
+                sampling_seed: 11,
+                slots: vec![],
+                slot_count: 0,
+            },
         }
     }
 
@@ -539,10 +381,13 @@ mod tests {
         // Twelve slots in one actor (a batch big enough for gemm), or slots 4 and 1 alone:
         // the columns of slots 4 and 1 must match bit for bit, episodes and seeds included.
         let reproducible = |slots: Vec<u32>| StepperSettings {
-            num_envs: slots.len(),
-            slots,
-            slot_count: 12,
-            seed_start: 5000,
+            sampler: SamplerSettings {
+                num_envs: slots.len(),
+                slots,
+                slot_count: 12,
+                seed_start: 5000,
+                ..settings(4).sampler
+            },
             ..settings(4)
         };
         let column = |f: &Fragment, k: usize| {
@@ -609,7 +454,10 @@ mod tests {
         // A range of 4 seeds covers two episodes per copy; the third reset runs out.
         let (_tx, rx) = watch::channel(update(bundle(1, 5, 0.0)));
         let tight = StepperSettings {
-            seed_count: 4,
+            sampler: SamplerSettings {
+                seed_count: 4,
+                ..settings(4).sampler
+            },
             ..settings(4)
         };
         let mut s = Stepper::new(tight, rx).expect("stepper");
@@ -648,7 +496,7 @@ mod tests {
             .expect_err("24 x 4 on an 8 x 2 env")
             .to_string();
         assert!(
-            err.contains("LunarLanderContinuous-v3 has 8 and 2"),
+            err.contains("LunarLanderContinuous-v3: ") && err.contains("the env has 8 and 2"),
             "{err}"
         );
     }

@@ -35,6 +35,28 @@ pub enum Error {
     /// Recorded reference data (Gymnasium traces) is missing or malformed.
     #[error("bad reference data: {0}")]
     BadReference(String),
+    /// A policy does not fit the env it is to act on (observation or action width, or the
+    /// width of its observation statistics).
+    #[error("the policy does not fit the environment: {0}")]
+    IncompatiblePolicy(String),
+    /// A sampler's settings are unusable (slots out of range, a first seed outside the
+    /// assigned range).
+    #[error("invalid sampler settings: {0}")]
+    BadSettings(String),
+    /// Every episode seed of a sampler's range has been used.
+    #[error("the assigned seed range [{start}, {end}) is used up")]
+    SeedsExhausted {
+        /// First seed of the range.
+        start: u64,
+        /// One past the last seed.
+        end: u128,
+    },
+    /// The environment refused a step (e.g. a non-finite action from a diverged policy).
+    #[error("environment: {0}")]
+    Env(#[from] crate::env::EnvError),
+    /// A fragment being built is malformed.
+    #[error("fragment: {0}")]
+    Fragment(#[from] crate::rollout::FragmentError),
 }
 
 /// Checks that a buffer has the length its shapes imply.

@@ -1,10 +1,8 @@
 //! [`FragmentBuilder`]: turns a run of vectorised env steps into a [`Fragment`] that passes
 //! [`Fragment::validate`], numbering fragments 0, 1, 2, ... per registration.
 
-use stride_common::env::VecStep;
-use stride_common::rollout::{EpisodeSummary, FinalObservation, Fragment, FragmentError};
-
-use crate::error::ActorError;
+use crate::env::VecStep;
+use crate::rollout::{EpisodeSummary, FinalObservation, Fragment, FragmentError};
 
 /// The inputs of one step of all env copies: what the policy saw and did, and what the env
 /// answered.
@@ -35,8 +33,8 @@ pub struct FragmentBuilder {
     current: Fragment,
 }
 
-fn shape(msg: String) -> ActorError {
-    ActorError::Fragment(FragmentError::BadShape(msg))
+fn shape(msg: String) -> FragmentError {
+    FragmentError::BadShape(msg)
 }
 
 impl FragmentBuilder {
@@ -49,7 +47,7 @@ impl FragmentBuilder {
         obs_dim: usize,
         act_dim: usize,
         slots: Vec<u32>,
-    ) -> Result<Self, ActorError> {
+    ) -> Result<Self, FragmentError> {
         if num_envs == 0 || num_steps == 0 || obs_dim == 0 || act_dim == 0 {
             return Err(shape(format!(
                 "num_envs {num_envs}, num_steps {num_steps}, obs_dim {obs_dim} and act_dim \
@@ -128,7 +126,7 @@ impl FragmentBuilder {
 
     /// Records one step of every copy. A truncated (and not terminated) copy must come with
     /// its true final observation; it becomes a [`FinalObservation`] of this step.
-    pub fn push(&mut self, step: StepRecord<'_>) -> Result<(), ActorError> {
+    pub fn push(&mut self, step: StepRecord<'_>) -> Result<(), FragmentError> {
         let (n, r) = (self.num_envs, step.result);
         if self.is_full() {
             return Err(shape(format!(
@@ -182,7 +180,7 @@ impl FragmentBuilder {
     /// Completes the full fragment with the observations after its last step (`num_envs ×
     /// obs_dim`), checks it, numbers it and starts an empty one for the same policy version.
     /// An invalid fragment (e.g. a non-finite observation) is an error and uses no number.
-    pub fn finish(&mut self, bootstrap_observations: &[f32]) -> Result<Fragment, ActorError> {
+    pub fn finish(&mut self, bootstrap_observations: &[f32]) -> Result<Fragment, FragmentError> {
         if !self.is_full() {
             return Err(shape(format!(
                 "fragment has {} of its {} steps",
@@ -204,7 +202,7 @@ impl FragmentBuilder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use stride_common::env::{ACT_DIM, EpisodeRecord, OBS_DIM, Observation, Outcome};
+    use crate::env::{ACT_DIM, EpisodeRecord, OBS_DIM, Observation, Outcome};
 
     /// A synthetic step of two envs whose flags are given; every truncated copy gets a
     /// final observation filled with `100 + env`.
@@ -337,10 +335,7 @@ mod tests {
         assert!(b.finish(&[0.0; 2 * OBS_DIM]).is_err(), "not full yet");
         push(&mut b, &quiet, f32::NAN);
         let err = b.finish(&[0.0; 2 * OBS_DIM]).expect_err("NaN observation");
-        assert!(matches!(
-            err,
-            ActorError::Fragment(FragmentError::NonFinite(_))
-        ));
+        assert!(matches!(err, FragmentError::NonFinite(_)));
         push(&mut b, &quiet, 0.0);
         assert_eq!(b.finish(&[0.0; 2 * OBS_DIM]).expect("valid").sequence, 0);
         assert!(FragmentBuilder::new(1, 2, 1, OBS_DIM, ACT_DIM, vec![3]).is_err());
