@@ -4,7 +4,6 @@
 //! reached or on ctrl-c / SIGTERM; then evaluates the final policy.
 
 use std::io::Read;
-use std::path::PathBuf;
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
@@ -12,14 +11,13 @@ use anyhow::{Context, bail};
 use clap::Args;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
-use stride_common::env::EnvConfig;
-use stride_learner::runs::{RunDir, load_policy};
+use stride_learner::runs::RunDir;
 use stride_proto::pb;
-use stride_tools::eval::{Actor, EvalReport, TEST_SEED, evaluate_episodes};
 use tokio::process::{Child, Command};
 use tokio_util::sync::CancellationToken;
 
-use crate::learner_cmd::RunArgs;
+use crate::closing_eval;
+use crate::learner_cmd::{RunArgs, ServiceArgs};
 use crate::status_cmd;
 
 /// Options of `stride train`.
@@ -27,6 +25,8 @@ use crate::status_cmd;
 pub struct TrainArgs {
     #[command(flatten)]
     pub run: RunArgs,
+    #[command(flatten)]
+    pub service: ServiceArgs,
     /// Actor processes to start (default: the number of CPU cores).
     #[arg(long)]
     pub actors: Option<usize>,
@@ -61,7 +61,7 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
     let envs = args
         .envs_per_actor
         .unwrap_or_else(|| train.num_envs.div_ceil(actors).max(1));
-    if let Some(steps) = args.run.fragment_steps
+    if let Some(steps) = args.service.fragment_steps
         && !args.asynchronous
         && steps as usize != train.num_steps
     {
@@ -72,22 +72,8 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
             train.num_steps
         );
     }
+    let out = args.run.run_dir_or_named(args.name.as_deref(), &train)?;
     let mut run = args.run.clone();
-    let out = match run.run_dir()? {
-        Some(dir) => dir,
-        None => {
-            let name = args.name.clone().unwrap_or_else(|| {
-                let secs = std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .map_or(0, |d| d.as_secs());
-                format!("{}-seed{}-{secs}", train.env_id, train.seed)
-            });
-            if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
-                bail!("--name must be a plain folder name, got {name:?}");
-            }
-            PathBuf::from("runs").join(name)
-        }
-    };
     if let Some(dir) = run.resume.take() {
         // The learner's config below must be the one resolved above: the saved one.
         run.config
@@ -101,12 +87,13 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
 
     let token = random_token()?;
     let listen = "127.0.0.1:0".parse().context("loopback address")?;
+    let mut service = args.service.clone();
     if !args.asynchronous {
         // Synchronous rounds: one fragment of a whole rollout per env and version (the
         // fragment length reproducible mode defaults to).
-        run.reproducible = true;
+        service.reproducible = true;
     }
-    let config = run.learner_config(listen, token.clone())?;
+    let config = service.learner_config(&run, listen, token.clone())?;
     let listener = tokio::net::TcpListener::bind(listen)
         .await
         .context("binding a loopback port for the learner")?;
@@ -186,30 +173,7 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
     }
 
     println!("run directory: {}", out.display());
-    let dir = RunDir::new(&out);
-    if args.eval_episodes > 0 && dir.last_path().exists() {
-        let env = EnvConfig::new(train.env_id);
-        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let last = load_policy(&dir.last_path()).context("reading the last checkpoint")?;
-        let best = load_policy(&dir.best_path()).ok();
-        let best = best.filter(|b| b.version != last.version);
-        for (label, bundle) in
-            std::iter::once(("final", &last)).chain(best.iter().map(|b| ("best", b)))
-        {
-            let actor = Actor::Policy {
-                bundle,
-                stochastic: false,
-            };
-            let results = evaluate_episodes(actor, &env, args.eval_episodes, TEST_SEED, threads)
-                .with_context(|| format!("evaluating the {label} checkpoint"))?;
-            println!(
-                "eval {label} (version {}): {}",
-                bundle.version,
-                EvalReport::of(&results, train.env_id)
-            );
-        }
-    }
-    Ok(())
+    closing_eval::print(&RunDir::new(&out), train.env_id, args.eval_episodes)
 }
 
 /// Connects to the learner this process started and returns the client and the learner's

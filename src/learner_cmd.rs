@@ -26,6 +26,8 @@ pub struct LearnerArgs {
     #[command(flatten)]
     pub run: RunArgs,
     #[command(flatten)]
+    pub service: ServiceArgs,
+    #[command(flatten)]
     pub token: TokenArgs,
     /// PEM certificate chain for TLS (with --tls-key); without it the learner speaks plain
     /// HTTP/2.
@@ -36,7 +38,8 @@ pub struct LearnerArgs {
     pub tls_key: Option<PathBuf>,
 }
 
-/// Training options shared by `stride learner` and `stride train`.
+/// What a command trains and where it keeps the run: shared by `stride learner`,
+/// `stride train` and `stride train-serial`.
 #[derive(Args, Clone, Debug)]
 pub struct RunArgs {
     /// TOML training config; default: the embedded deploy/configs/bipedal-walker.toml.
@@ -48,18 +51,6 @@ pub struct RunArgs {
     /// Run seed (overrides the config's seed).
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Fragments from a policy more than this many versions old are dropped. 0 keeps PPO
-    /// on-policy (work the actors do during an update is discarded); 1 keeps that work but
-    /// learned much more slowly in our BipedalWalker runs (final return 128 instead of 290
-    /// after 5M steps).
-    #[arg(long, default_value_t = DEFAULT_MAX_POLICY_LAG)]
-    pub max_policy_lag: u64,
-    /// Steps per env in one rollout fragment [default: 256, or the config's num_steps with
-    /// --reproducible]. `stride train` uses it only with --asynchronous: its synchronous
-    /// rounds step whole num_steps rollouts, and it refuses another value without
-    /// --asynchronous.
-    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
-    pub fragment_steps: Option<u32>,
     /// Run directory for the config, metrics (updates.csv, episodes.csv, TensorBoard events)
     /// and checkpoints. If it already holds a checkpoint of this config, the run resumes
     /// from it (so a restarted learner never loses a run).
@@ -72,6 +63,23 @@ pub struct RunArgs {
     /// Keep a checkpoint every this many updates, besides `last` (every update) and `best`.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     pub checkpoint_every: u64,
+}
+
+/// How the learner service trains: options of `stride learner` and `stride train`.
+#[derive(Args, Clone, Debug)]
+pub struct ServiceArgs {
+    /// Fragments from a policy more than this many versions old are dropped. 0 keeps PPO
+    /// on-policy (work the actors do during an update is discarded); 1 keeps that work but
+    /// learned much more slowly in our BipedalWalker runs (final return 128 instead of 290
+    /// after 5M steps).
+    #[arg(long, default_value_t = DEFAULT_MAX_POLICY_LAG)]
+    pub max_policy_lag: u64,
+    /// Steps per env in one rollout fragment [default: 256, or the config's num_steps with
+    /// --reproducible]. `stride train` uses it only with --asynchronous: its synchronous
+    /// rounds step whole num_steps rollouts, and it refuses another value without
+    /// --asynchronous.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    pub fragment_steps: Option<u32>,
     /// Synchronous, reproducible rounds: the learner hands each actor env slots (the config's
     /// num_envs in all), waits for every slot's fragment and trains on them in slot order,
     /// so the same config and seed give bit-identical weights however many actors run it.
@@ -114,14 +122,17 @@ impl RunArgs {
         config.validate().context("invalid training config")?;
         Ok(config)
     }
+}
 
-    /// The learner configuration for `listen` and `token`.
+impl ServiceArgs {
+    /// The learner configuration of `run` for `listen` and `token`.
     pub fn learner_config(
         &self,
+        run: &RunArgs,
         listen: SocketAddr,
         token: String,
     ) -> anyhow::Result<LearnerConfig> {
-        let train = self.train_config()?;
+        let train = run.train_config()?;
         let fragment_steps = match self.fragment_steps {
             Some(steps) => steps,
             // A reproducible round is one PPO batch: whole num_steps rollouts.
@@ -133,8 +144,8 @@ impl RunArgs {
         let mut config = LearnerConfig::new(listen, train, token);
         config.max_policy_lag = self.max_policy_lag;
         config.fragment_steps = fragment_steps;
-        config.run_dir = self.run_dir()?;
-        config.checkpoint_every = self.checkpoint_every;
+        config.run_dir = run.run_dir()?;
+        config.checkpoint_every = run.checkpoint_every;
         config.reproducible = self.reproducible;
         config.validate().context("invalid learner options")?;
         Ok(config)
@@ -157,13 +168,38 @@ impl RunArgs {
         }
         Ok(self.run_dir.clone())
     }
+
+    /// The run directory of `stride train` and `stride train-serial`: --resume's or
+    /// --run-dir's, else `runs/<name>` (default name `<env>-seed<S>-<unix time>`).
+    pub fn run_dir_or_named(
+        &self,
+        name: Option<&str>,
+        train: &TrainConfig,
+    ) -> anyhow::Result<PathBuf> {
+        if let Some(dir) = self.run_dir()? {
+            return Ok(dir);
+        }
+        let name = name.map_or_else(
+            || {
+                let secs = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_secs());
+                format!("{}-seed{}-{secs}", train.env_id, train.seed)
+            },
+            str::to_owned,
+        );
+        if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
+            bail!("--name must be a plain folder name, got {name:?}");
+        }
+        Ok(PathBuf::from("runs").join(name))
+    }
 }
 
 /// Runs the learner until ctrl-c, SIGTERM, or the update thread fails.
 pub async fn run(args: &LearnerArgs, shutdown: CancellationToken) -> anyhow::Result<()> {
     let mut config = args
-        .run
-        .learner_config(args.listen, args.token.resolve()?)?;
+        .service
+        .learner_config(&args.run, args.listen, args.token.resolve()?)?;
     if let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) {
         config.tls = Some(TlsPaths {
             cert: cert.clone(),
@@ -194,8 +230,8 @@ mod tests {
         let cli = Cli::try_parse_from(std::iter::once("learner").chain(args.iter().copied()))
             .expect("arguments parse");
         cli.learner
-            .run
-            .learner_config(cli.learner.listen, "t".into())
+            .service
+            .learner_config(&cli.learner.run, cli.learner.listen, "t".into())
             .expect("a valid config")
     }
 

@@ -2,6 +2,7 @@
 
 mod actor_cmd;
 mod bench;
+mod closing_eval;
 mod env_choice;
 mod eval_cmd;
 mod export_cmd;
@@ -9,9 +10,9 @@ mod launch;
 mod learner_cmd;
 mod plot_cmd;
 mod render_cmd;
+mod serial_cmd;
 mod service_cli;
 mod status_cmd;
-mod train;
 
 use std::path::PathBuf;
 
@@ -49,9 +50,9 @@ enum Command {
     Eval(eval_cmd::EvalArgs),
     /// Plot a run's learning curves (or several runs' mean ± std) as PNG files.
     Plot(plot_cmd::PlotArgs),
-    /// Train PPO serially in this process (no service), then evaluate the best and final
-    /// policies; for debugging and comparison.
-    TrainSerial(train::TrainArgs),
+    /// Train in this one process (no service, no actor processes): the weights `stride
+    /// train` gives with the same config and seed, in the same run directory; then evaluate.
+    TrainSerial(serial_cmd::SerialArgs),
     /// Render episodes of a trained policy as animated GIFs.
     Render(render_cmd::RenderArgs),
     /// Export a trained policy's actor and normalisation as safetensors.
@@ -95,7 +96,7 @@ fn main() -> anyhow::Result<()> {
         .init();
     match cli.command {
         Command::RenderEnv(args) => render_env(&args),
-        Command::TrainSerial(args) => train::run(&args),
+        Command::TrainSerial(args) => serial_cmd::run(&args),
         Command::Train(args) => {
             service(|shutdown| async move { launch::run(&args, shutdown).await })
         }

@@ -226,9 +226,7 @@ mod tests {
     use super::*;
     use stride_common::env::VecEnv;
     use stride_common::env::constants::{ACT_DIM, OBS_DIM};
-    use stride_common::policy::{
-        ActorCritic, ObsNormalizer, PolicyCache, PolicySpec, gaussian,
-    };
+    use stride_common::policy::{ActorCritic, ObsNormalizer, PolicyCache, PolicySpec, gaussian};
 
     pub(crate) fn bundle(version: u64, seed: u64, log_std: f32) -> PolicyBundle {
         let mut policy = ActorCritic::new(PolicySpec::new(OBS_DIM, ACT_DIM, vec![16, 16]), seed)

@@ -1,12 +1,13 @@
 //! stride's learner: receives rollouts, runs PPO updates and broadcasts new weights.
 //!
 //! Layout:
-//! - [`ppo`]: rollouts, GAE, the PPO loss and [`ppo::PpoLearner::update`], the one update
-//!   function that the service, the serial trainer and the tests all call.
-//! - [`trainer`]: [`trainer::SerialTrainer`] over any [`trainer::VecEnvLike`], and
-//!   [`trainer::evaluate`].
-//! - [`trainer_env`]: [`trainer_env::TrainerVecEnv`], a registered env's `VecEnv` as a
-//!   [`trainer::VecEnvLike`], keeping each finished episode's record (return, length, outcome).
+//! - [`ppo`]: [`ppo::BatchAssembler`] (fragments to batches: normalisation, reward scaling,
+//!   values, GAE), the PPO loss and [`ppo::PpoLearner::update`]: the one training path that
+//!   the service's update thread and the serial trainer both drive.
+//! - [`trainer`]: [`trainer::SerialTrainer`], the sampler and the assembler in one process,
+//!   and [`trainer::train_run`], a serial run in a run directory.
+//! - [`seeds`]: the episode and sampling seeds the learner assigns (actors' ranges,
+//!   reproducible rounds' slots).
 //! - [`service`]: the gRPC learner service ([`service::run`], [`service::serve`],
 //!   [`service::LearnerConfig`]): registration, weights broadcast, rollout upload and
 //!   validation, batching on a dedicated update thread, status, auth, health and reflection.
@@ -25,10 +26,10 @@
 pub mod error;
 pub mod ppo;
 pub mod runs;
+pub mod seeds;
 pub mod service;
 pub mod tfevents;
 pub mod trainer;
-pub mod trainer_env;
 pub mod training_state;
 
 pub use error::Error;

@@ -1,330 +1,245 @@
-//! A serial trainer: steps any vectorised env in-process with the current policy, fills a
-//! rollout and calls [`PpoLearner::update`]; plus deterministic evaluation. For tests,
-//! debugging and single-machine runs; the distributed service calls the same update.
+//! In-process training: [`SerialTrainer`] is the service's pipeline without the service, a
+//! [`Sampler`] holding every env slot of a reproducible round and the [`BatchAssembler`]
+//! that trains on it, so a serial run and a synchronous service run of the same config and
+//! seed give bit-identical weights. [`train_run`] drives it in a run directory, with the
+//! service's recorder: the same metric files and checkpoints, and resume.
+
+use std::time::Instant;
 
 use stride_common::config::TrainConfig;
-use stride_common::policy::{
-    ActOutput, ActorCritic, ObsNormalizer, PolicyBundle, PolicyCache, PolicyRng, RewardScaler,
-    rng_from_seed,
-};
+use stride_common::env::{EnvConfig, MakeEnv};
+use stride_common::policy::PolicyBundle;
+use stride_common::rollout::EpisodeSummary;
+use stride_common::sampler::Sampler;
+use tracing::warn;
 
 use crate::error::Error;
-use crate::ppo::{PpoLearner, Rollout, RolloutStep, UpdateStats};
+use crate::ppo::{BatchAssembler, UpdateStats, Verdict};
+use crate::runs::{Recorder, RunDir, UpdateRecord};
+use crate::seeds::{ROUND_ACTOR, round_sampler};
+use crate::training_state::{AssemblerState, Books};
 
-/// What one vectorised step reports, one entry (or row) per env. Envs that finished an
-/// episode have already been reset: `obs` holds their first observation of the next
-/// episode and `final_obs` the last one of the finished episode.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct VecStep {
-    /// Observation to act on next, `num_envs × obs_dim`.
-    pub obs: Vec<f32>,
-    /// Reward for the step.
-    pub rewards: Vec<f32>,
-    /// The episode reached a terminal state (e.g. the walker fell).
-    pub terminated: Vec<bool>,
-    /// The episode hit its time limit.
-    pub truncated: Vec<bool>,
-    /// The true final observation where `terminated || truncated`, `num_envs × obs_dim`
-    /// (rows of other envs are unspecified).
-    pub final_obs: Vec<f32>,
-}
-
-impl VecStep {
-    /// Buffers sized for `num_envs` envs with `obs_dim`-wide observations.
-    pub fn new(num_envs: usize, obs_dim: usize) -> Self {
-        Self {
-            obs: vec![0.0; num_envs * obs_dim],
-            rewards: vec![0.0; num_envs],
-            terminated: vec![false; num_envs],
-            truncated: vec![false; num_envs],
-            final_obs: vec![0.0; num_envs * obs_dim],
-        }
-    }
-}
-
-/// The little a trainer needs from a vectorised environment. Actions are the policy's raw
-/// Gaussian samples; clipping them to the action bounds is the env's business.
-pub trait VecEnvLike {
-    /// Number of env copies.
-    fn num_envs(&self) -> usize;
-    /// Observation width.
-    fn obs_dim(&self) -> usize;
-    /// Action width.
-    fn act_dim(&self) -> usize;
-    /// Resets every copy (copy `i` from a seed derived from `seed` and `i`) and writes the
-    /// first observations, `num_envs × obs_dim`, into `obs`.
-    fn reset_all(&mut self, seed: u64, obs: &mut [f32]);
-    /// Steps every copy with its row of `actions` (`num_envs × act_dim`), auto-resetting
-    /// finished ones, and fills `out` (sized by [`VecStep::new`]). An env may refuse actions
-    /// (e.g. NaN from a diverged policy); the trainer then stops with the error.
-    fn step(&mut self, actions: &[f32], out: &mut VecStep) -> Result<(), Error>;
-}
-
-/// One finished episode, in raw (unscaled) reward.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct EpisodeStats {
-    /// Sum of raw rewards.
-    pub episodic_return: f64,
-    /// Steps.
-    pub episodic_length: u64,
-}
-
-/// The outcome of one collect-and-update iteration.
+/// What one collect-and-update iteration did.
 #[derive(Clone, Debug, PartialEq)]
 pub struct IterationReport {
-    /// Env steps taken so far, all envs together.
-    pub global_step: u64,
+    /// Env steps trained on so far, all copies together.
+    pub env_steps: u64,
+    /// The policy version after the update.
+    pub version: u64,
     /// The update's statistics.
     pub update: UpdateStats,
-    /// Episodes that finished during this rollout.
-    pub episodes: Vec<EpisodeStats>,
+    /// Episodes that finished in the rollout.
+    pub episodes: Vec<EpisodeSummary>,
 }
 
-/// Collects rollouts from a [`VecEnvLike`] and trains on them, all on the calling thread.
-pub struct SerialTrainer<E: VecEnvLike> {
-    env: E,
-    cfg: TrainConfig,
-    learner: PpoLearner,
-    obs_norm: Option<ObsNormalizer>,
-    reward_scaler: Option<RewardScaler>,
-    rollout: Rollout,
-    step: VecStep,
-    act: ActOutput,
-    cache: PolicyCache,
-    /// The observation to act on next, normalised.
-    obs: Vec<f32>,
-    /// Scratch for normalising final observations.
-    final_obs: Vec<f32>,
-    final_values: Vec<f32>,
-    rewards: Vec<f32>,
-    done: Vec<bool>,
-    rng: PolicyRng,
-    global_step: u64,
-    ep_return: Vec<f64>,
-    ep_len: Vec<u64>,
+/// Rollouts of all `num_envs` env slots acted by the current policy, and PPO updates on
+/// them, on the calling thread.
+pub struct SerialTrainer {
+    sampler: Sampler,
+    assembler: BatchAssembler,
+    /// The current policy as actors decode it from the broadcast (its normalisation
+    /// statistics in the bundle's form), so acting here matches acting in an actor.
+    acting: PolicyBundle,
 }
 
-impl<E: VecEnvLike> SerialTrainer<E> {
-    /// A trainer with a fresh policy; validates `cfg` and checks it against the env.
-    pub fn new(mut env: E, cfg: TrainConfig) -> Result<Self, Error> {
+impl SerialTrainer {
+    /// A trainer with a fresh policy for `env`; validates `cfg`.
+    pub fn new(env: impl MakeEnv, cfg: &TrainConfig) -> Result<Self, Error> {
+        Self::start(env, cfg, None, 0)
+    }
+
+    /// A trainer that continues from a checkpoint's training state, in session
+    /// `generation` of the run (which picks fresh episode seeds, as a resumed service run
+    /// does).
+    pub fn resume(
+        env: impl MakeEnv,
+        cfg: &TrainConfig,
+        state: AssemblerState,
+        generation: u64,
+    ) -> Result<Self, Error> {
+        Self::start(env, cfg, Some(state), generation)
+    }
+
+    fn start(
+        env: impl MakeEnv,
+        cfg: &TrainConfig,
+        state: Option<AssemblerState>,
+        generation: u64,
+    ) -> Result<Self, Error> {
         cfg.validate()?;
-        let (n, od, ad) = (env.num_envs(), env.obs_dim(), env.act_dim());
-        if n != cfg.num_envs {
-            return Err(Error::EnvMismatch(format!(
-                "env has {n} copies, num_envs is {}",
-                cfg.num_envs
-            )));
-        }
-        let mut policy = ActorCritic::new(cfg.policy_spec(od, ad), cfg.seed)?;
-        policy.fill_log_std(cfg.policy.log_std_init);
-        let learner = PpoLearner::new(policy, cfg.ppo.clone(), cfg.seed)?;
-        let nc = &cfg.normalize;
-        let mut obs_norm = nc
-            .obs
-            .then(|| ObsNormalizer::new(od, nc.clip_obs, nc.epsilon));
-        let reward_scaler = nc
-            .reward
-            .then(|| RewardScaler::new(n, cfg.ppo.gamma, nc.clip_reward, nc.epsilon));
-        let mut raw = vec![0.0; n * od];
-        env.reset_all(cfg.seed, &mut raw);
-        let mut obs = raw.clone();
-        if let Some(norm) = obs_norm.as_mut() {
-            norm.update(&raw)?;
-            norm.normalize(&raw, &mut obs)?;
-        }
+        let sampler = Sampler::new(env, round_sampler(cfg, generation))?;
+        let (od, ad) = (sampler.obs_dim(), sampler.act_dim());
+        let assembler = match state {
+            None => BatchAssembler::new(cfg, od, ad, 0)?,
+            Some(state) => BatchAssembler::resume(cfg, od, ad, 0, state)?,
+        };
+        let acting = published(&assembler.bundle())?;
         Ok(Self {
-            rollout: Rollout::new(n, cfg.num_steps, od, ad),
-            step: VecStep::new(n, od),
-            act: ActOutput::default(),
-            cache: PolicyCache::default(),
-            obs,
-            final_obs: vec![0.0; od],
-            final_values: vec![0.0; n],
-            rewards: vec![0.0; n],
-            done: vec![false; n],
-            rng: rng_from_seed(cfg.seed, 0xAC7),
-            global_step: 0,
-            ep_return: vec![0.0; n],
-            ep_len: vec![0; n],
-            env,
-            cfg,
-            learner,
-            obs_norm,
-            reward_scaler,
+            sampler,
+            assembler,
+            acting,
         })
     }
 
-    /// Env steps taken so far, all envs together.
-    pub fn global_step(&self) -> u64 {
-        self.global_step
+    /// Env steps trained on so far.
+    pub fn env_steps(&self) -> u64 {
+        self.assembler.env_steps()
     }
 
-    /// Whether `total_timesteps` has been reached.
+    /// Whether the step budget is used up.
     pub fn is_done(&self) -> bool {
-        self.global_step >= self.cfg.total_timesteps
-    }
-
-    /// The current policy.
-    pub fn policy(&self) -> &ActorCritic {
-        self.learner.policy()
-    }
-
-    /// The PPO learner (policy, optimiser state, update count).
-    pub fn learner(&self) -> &PpoLearner {
-        &self.learner
-    }
-
-    /// The environment, e.g. to drain env-specific episode records.
-    pub fn env_mut(&mut self) -> &mut E {
-        &mut self.env
+        self.assembler.finished()
     }
 
     /// The current policy with its normalisation statistics, versioned by the update count.
     pub fn bundle(&self) -> PolicyBundle {
-        PolicyBundle {
-            version: self.learner.num_updates(),
-            policy: self.learner.policy().clone(),
-            obs_norm: self.obs_norm.clone(),
-            return_stats: self.reward_scaler.as_ref().map(|s| s.stats().clone()),
+        self.assembler.bundle()
+    }
+
+    /// The training state a checkpoint keeps.
+    pub fn state(&self) -> AssemblerState {
+        self.assembler.state()
+    }
+
+    /// Steps one rollout of every slot with the current policy and adds it to the batch;
+    /// returns the episodes that finished in it.
+    pub fn collect(&mut self) -> Result<Vec<EpisodeSummary>, Error> {
+        let fragment = self.sampler.next_fragment(&self.acting)?;
+        match self.assembler.add(&fragment)? {
+            Verdict::Accepted { .. } => Ok(fragment.episodes),
+            Verdict::Stale { lag } => Err(Error::BadBatch(format!(
+                "a rollout of the current policy was judged {lag} versions old"
+            ))),
         }
     }
 
-    /// Collects `num_steps` steps from every env and runs one PPO update on them.
+    /// Runs one PPO update on the collected batch and moves to the next version.
+    pub fn update(&mut self) -> Result<UpdateStats, Error> {
+        let stats = self.assembler.update()?;
+        self.acting = published(&self.assembler.bundle())?;
+        Ok(stats)
+    }
+
+    /// [`collect`](Self::collect), then [`update`](Self::update).
     pub fn train_iteration(&mut self) -> Result<IterationReport, Error> {
         let episodes = self.collect()?;
-        self.learner
-            .policy()
-            .forward_critic(&self.obs, &mut self.cache)?;
-        let last_values = self.cache.values().to_vec();
-        let p = &self.cfg.ppo;
-        let batch = self.rollout.finish(&last_values, p.gamma, p.gae_lambda)?;
-        let remaining = 1.0 - (self.global_step as f64 / self.cfg.total_timesteps as f64);
-        let update = self.learner.update(&batch, remaining.max(0.0) as f32)?;
+        let update = self.update()?;
         Ok(IterationReport {
-            global_step: self.global_step,
+            env_steps: self.env_steps(),
+            version: self.assembler.version(),
             update,
             episodes,
         })
     }
-
-    fn collect(&mut self) -> Result<Vec<EpisodeStats>, Error> {
-        let n = self.cfg.num_envs;
-        let od = self.env.obs_dim();
-        let mut episodes = Vec::new();
-        self.rollout.clear();
-        for _ in 0..self.cfg.num_steps {
-            let policy = self.learner.policy();
-            policy.act(&self.obs, &mut self.rng, &mut self.cache, &mut self.act)?;
-            self.env.step(&self.act.actions, &mut self.step)?;
-            let st = &self.step;
-            for e in 0..n {
-                self.done[e] = st.terminated[e] || st.truncated[e];
-                self.ep_return[e] += f64::from(st.rewards[e]);
-                self.ep_len[e] += 1;
-                if self.done[e] {
-                    episodes.push(EpisodeStats {
-                        episodic_return: self.ep_return[e],
-                        episodic_length: self.ep_len[e],
-                    });
-                    self.ep_return[e] = 0.0;
-                    self.ep_len[e] = 0;
-                }
-                // Only a time limit needs the final observation's value (see GAE).
-                self.final_values[e] = 0.0;
-                if st.truncated[e] && !st.terminated[e] {
-                    let raw = &st.final_obs[e * od..(e + 1) * od];
-                    match &self.obs_norm {
-                        Some(norm) => norm.normalize(raw, &mut self.final_obs)?,
-                        None => self.final_obs.copy_from_slice(raw),
-                    }
-                    policy.forward_critic(&self.final_obs, &mut self.cache)?;
-                    self.final_values[e] = self.cache.values()[0];
-                }
-            }
-            self.rewards.copy_from_slice(&st.rewards);
-            if let Some(scaler) = self.reward_scaler.as_mut() {
-                scaler.scale(&mut self.rewards, &self.done)?;
-            }
-            self.rollout.push(&RolloutStep {
-                obs: &self.obs,
-                actions: &self.act.actions,
-                log_probs: &self.act.log_probs,
-                values: &self.act.values,
-                rewards: &self.rewards,
-                terminated: &st.terminated,
-                truncated: &st.truncated,
-                final_values: &self.final_values,
-            })?;
-            match self.obs_norm.as_mut() {
-                Some(norm) => {
-                    norm.update(&st.obs)?;
-                    norm.normalize(&st.obs, &mut self.obs)?;
-                }
-                None => self.obs.copy_from_slice(&st.obs),
-            }
-            self.global_step += n as u64;
-        }
-        Ok(episodes)
-    }
 }
 
-/// Runs `episodes` episodes with the bundle's mean action and frozen observation
-/// normalisation, and returns their raw returns. Episodes are spread evenly over the env
-/// copies (as SB3's `evaluate_policy`), so short episodes are not over-represented.
-pub fn evaluate<E: VecEnvLike>(
-    bundle: &PolicyBundle,
-    env: &mut E,
-    episodes: usize,
-    seed: u64,
-) -> Result<Vec<EpisodeStats>, Error> {
-    let (n, od) = (env.num_envs(), env.obs_dim());
-    let spec = bundle.policy.spec();
-    if (od, env.act_dim()) != (spec.obs_dim, spec.act_dim) {
-        return Err(Error::EnvMismatch(format!(
-            "env is {}x{}, the policy {}x{}",
-            od,
-            env.act_dim(),
-            spec.obs_dim,
-            spec.act_dim
-        )));
-    }
-    let targets: Vec<usize> = (0..n).map(|i| (episodes + i) / n).collect();
-    let mut counts = vec![0usize; n];
-    let (mut ret, mut len) = (vec![0.0f64; n], vec![0u64; n]);
-    let mut raw = vec![0.0; n * od];
-    env.reset_all(seed, &mut raw);
-    let mut obs = raw.clone();
-    let (mut cache, mut actions, mut step) =
-        (PolicyCache::default(), Vec::new(), VecStep::new(n, od));
-    let mut out = Vec::with_capacity(episodes);
-    while counts.iter().zip(&targets).any(|(c, t)| c < t) {
-        if let Some(norm) = &bundle.obs_norm {
-            norm.normalize(&raw, &mut obs)?;
-        } else {
-            obs.copy_from_slice(&raw);
+/// `bundle` as an actor holds it after the broadcast: encoded and decoded.
+fn published(bundle: &PolicyBundle) -> Result<PolicyBundle, Error> {
+    Ok(PolicyBundle::from_bytes(&bundle.to_bytes())?)
+}
+
+/// What [`train_run`] tells its caller after each update.
+#[derive(Clone, Debug)]
+pub struct UpdateProgress {
+    /// The iteration.
+    pub report: IterationReport,
+    /// The run's step budget.
+    pub total_timesteps: u64,
+    /// Mean return and length of the recent episodes.
+    pub recent: Option<(f64, f64)>,
+    /// Seconds since this session started.
+    pub elapsed: f64,
+}
+
+/// What one session of [`train_run`] did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SessionSummary {
+    /// Env steps trained on in this session.
+    pub env_steps: u64,
+    /// Env steps of the whole run.
+    pub run_env_steps: u64,
+    /// The policy version at the end.
+    pub version: u64,
+    /// The session's wall time, seconds.
+    pub seconds: f64,
+    /// Of which in PPO updates.
+    pub update_seconds: f64,
+    /// Whether the run was resumed from a checkpoint.
+    pub resumed: bool,
+}
+
+/// Trains `cfg` serially in the run directory `dir` until the step budget is used up: a
+/// fresh run, or (if `dir` holds a checkpoint of this config) the run resumed from it. After
+/// every update the recorder writes the metric rows and checkpoints exactly as the service's
+/// update thread does (`last` always, `best` on a better recent mean return, a periodic one
+/// every `checkpoint_every` updates); `on_update` hears of each update.
+pub fn train_run(
+    cfg: &TrainConfig,
+    dir: &RunDir,
+    checkpoint_every: u64,
+    on_update: &mut dyn FnMut(&UpdateProgress),
+) -> Result<SessionSummary, Error> {
+    let resumed = dir.prepare(cfg)?;
+    let mut recorder = Recorder::open(dir.clone(), resumed.as_ref(), checkpoint_every)?;
+    let generation = recorder.progress().generation;
+    let env = EnvConfig::new(cfg.env_id);
+    let was_resumed = resumed.is_some();
+    let (mut trainer, mut books) = match resumed {
+        Some(c) => (
+            SerialTrainer::resume(env, cfg, c.state, generation)?,
+            c.books,
+        ),
+        None => (SerialTrainer::new(env, cfg)?, Books::default()),
+    };
+    let start_steps = trainer.env_steps();
+    let started = Instant::now();
+    let mut update_seconds = 0.0;
+    while !trainer.is_done() {
+        let version = trainer.assembler.version();
+        let episodes = trainer.collect()?;
+        recorder.episodes(trainer.env_steps(), version, ROUND_ACTOR, &episodes);
+        let update_started = Instant::now();
+        let update = trainer.update()?;
+        let seconds = update_started.elapsed().as_secs_f64();
+        update_seconds += seconds;
+        books.env_steps = trainer.env_steps();
+        books.updates += 1;
+        books.update_seconds_total += seconds;
+        books.book_episodes(&episodes);
+        let elapsed = started.elapsed().as_secs_f64();
+        let recent = books.recent_means();
+        let record = UpdateRecord {
+            state: trainer.state(),
+            books: books.clone(),
+            stats: update,
+            sps: (trainer.env_steps() - start_steps) as f64 / elapsed.max(1e-9),
+            recent,
+            actors: 1,
+        };
+        // As in the service: a failed write is reported and the next update tries again.
+        if let Err(e) = recorder.update(record) {
+            warn!("cannot write the checkpoint: {e}");
         }
-        bundle
-            .policy
-            .act_deterministic(&obs, &mut cache, &mut actions)?;
-        env.step(&actions, &mut step)?;
-        for e in 0..n {
-            ret[e] += f64::from(step.rewards[e]);
-            len[e] += 1;
-            if step.terminated[e] || step.truncated[e] {
-                if counts[e] < targets[e] {
-                    out.push(EpisodeStats {
-                        episodic_return: ret[e],
-                        episodic_length: len[e],
-                    });
-                    counts[e] += 1;
-                }
-                ret[e] = 0.0;
-                len[e] = 0;
-            }
-        }
-        raw.copy_from_slice(&step.obs);
+        on_update(&UpdateProgress {
+            report: IterationReport {
+                env_steps: trainer.env_steps(),
+                version: trainer.assembler.version(),
+                update,
+                episodes,
+            },
+            total_timesteps: cfg.total_timesteps,
+            recent,
+            elapsed,
+        });
     }
-    Ok(out)
+    Ok(SessionSummary {
+        env_steps: trainer.env_steps() - start_steps,
+        run_env_steps: trainer.env_steps(),
+        version: trainer.assembler.version(),
+        seconds: started.elapsed().as_secs_f64(),
+        update_seconds,
+        resumed: was_resumed,
+    })
 }
 
 #[cfg(test)]
@@ -332,81 +247,101 @@ mod tests {
     use super::*;
     use rand::RngExt;
     use stride_common::config::{NormalizeConfig, PolicyConfig, PpoConfig};
+    use stride_common::env::{
+        Env, EnvCopies, EnvError, EnvId, Observation, Outcome, Step, VecEnv, validate_action,
+    };
+    use stride_common::policy::{PolicyCache, PolicyRng, rng_from_seed};
 
     /// A 1-D point mass that must reach a target: observation `[position, target]`, action a
     /// velocity command clipped to ±1 (moving 0.1 per step), reward `1 − |position − target|`
     /// per step, termination when it leaves `[−1.5, 1.5]` and truncation after 32 steps.
-    /// Start and target are uniform in `[−1, 1]`. Driving straight to the target and holding
-    /// it scores about 29 per episode; standing still about 10, random actions less.
+    /// Start and target are uniform in `[−1, 1]`, drawn from the episode's seed. Driving
+    /// straight to the target and holding it scores about 29 per episode; standing still
+    /// about 10, random actions less.
+    #[derive(Clone)]
     struct PointMass {
-        pos: Vec<f32>,
-        target: Vec<f32>,
-        t: Vec<u32>,
-        rng: PolicyRng,
+        pos: f32,
+        target: f32,
+        t: u32,
+        done: bool,
     }
 
     const HORIZON: u32 = 32;
 
     impl PointMass {
-        fn new(n: usize) -> Self {
-            Self {
-                pos: vec![0.0; n],
-                target: vec![0.0; n],
-                t: vec![0; n],
-                rng: rng_from_seed(0, 0),
-            }
-        }
-
-        fn reset_one(&mut self, e: usize) {
-            self.pos[e] = self.rng.random_range(-1.0..1.0);
-            self.target[e] = self.rng.random_range(-1.0..1.0);
-            self.t[e] = 0;
-        }
-
-        fn write_obs(&self, e: usize, out: &mut [f32]) {
-            out[2 * e] = self.pos[e];
-            out[2 * e + 1] = self.target[e];
+        fn obs(&self) -> Observation {
+            Observation::new(&[self.pos, self.target])
         }
     }
 
-    impl VecEnvLike for PointMass {
-        fn num_envs(&self) -> usize {
-            self.pos.len()
-        }
+    impl Env for PointMass {
         fn obs_dim(&self) -> usize {
             2
         }
         fn act_dim(&self) -> usize {
             1
         }
-        fn reset_all(&mut self, seed: u64, obs: &mut [f32]) {
-            self.rng = rng_from_seed(seed, 0xE4);
-            for e in 0..self.pos.len() {
-                self.reset_one(e);
-                self.write_obs(e, obs);
+        fn reset(&mut self, seed: u64) -> Observation {
+            let mut rng: PolicyRng = rng_from_seed(seed, 0xE4);
+            self.pos = rng.random_range(-1.0..1.0);
+            self.target = rng.random_range(-1.0..1.0);
+            self.t = 0;
+            self.done = false;
+            self.obs()
+        }
+        fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
+            validate_action(action, 1)?;
+            if self.done {
+                return Err(EnvError::EpisodeOver);
+            }
+            self.pos += 0.1 * action[0].clamp(-1.0, 1.0);
+            self.t += 1;
+            let terminated = self.pos.abs() > 1.5;
+            let truncated = !terminated && self.t >= HORIZON;
+            self.done = terminated || truncated;
+            Ok(Step {
+                obs: self.obs(),
+                reward: 1.0 - (self.pos - self.target).abs(),
+                terminated,
+                truncated,
+            })
+        }
+        fn steps(&self) -> u32 {
+            self.t
+        }
+        fn is_done(&self) -> bool {
+            self.done
+        }
+        fn body_x(&self) -> f32 {
+            self.pos
+        }
+        fn outcome(&self) -> Outcome {
+            if self.pos.abs() > 1.5 {
+                Outcome::Fell
+            } else {
+                Outcome::TimeLimit
             }
         }
-        fn step(&mut self, actions: &[f32], out: &mut VecStep) -> Result<(), Error> {
-            for (e, a) in actions.iter().enumerate().take(self.pos.len()) {
-                self.pos[e] += 0.1 * a.clamp(-1.0, 1.0);
-                self.t[e] += 1;
-                out.rewards[e] = 1.0 - (self.pos[e] - self.target[e]).abs();
-                out.terminated[e] = self.pos[e].abs() > 1.5;
-                out.truncated[e] = !out.terminated[e] && self.t[e] >= HORIZON;
-                if out.terminated[e] || out.truncated[e] {
-                    self.write_obs(e, &mut out.final_obs);
-                    self.reset_one(e);
-                }
-                self.write_obs(e, &mut out.obs);
-            }
-            Ok(())
+    }
+
+    struct PointMasses;
+
+    impl MakeEnv for PointMasses {
+        fn copies(&self, n: usize) -> Box<dyn EnvCopies> {
+            let env = PointMass {
+                pos: 0.0,
+                target: 0.0,
+                t: 0,
+                done: true,
+            };
+            Box::new(vec![env; n])
         }
     }
 
     fn config(seed: u64) -> TrainConfig {
         TrainConfig {
-            // The trainer steps the point-mass env below and never reads the id.
-            env_id: stride_common::env::EnvId::BipedalWalker,
+            // The trainer steps the point-mass env it is given and never reads the id.
+            env_id: EnvId::BipedalWalker,
             seed,
             total_timesteps: 40 * 8 * 64,
             num_envs: 8,
@@ -428,30 +363,28 @@ mod tests {
         }
     }
 
-    fn mean_return(eps: &[EpisodeStats]) -> f64 {
-        eps.iter().map(|e| e.episodic_return).sum::<f64>() / eps.len() as f64
-    }
-
-    /// Mean return of uniformly random actions in [−1, 1].
-    fn random_policy_return(episodes: usize) -> f64 {
-        let mut env = PointMass::new(4);
+    /// Mean return over `episodes` episodes of the bundle's mean action (or of uniformly
+    /// random actions), on 4 copies from seed 9.
+    fn mean_return(bundle: Option<&PolicyBundle>, episodes: usize) -> f64 {
+        let mut env = VecEnv::new(PointMasses, 4, 9);
         let mut rng = rng_from_seed(77, 0);
-        let mut obs = vec![0.0; 8];
-        env.reset_all(5, &mut obs);
-        let mut step = VecStep::new(4, 2);
-        let (mut ret, mut done) = (vec![0.0f64; 4], Vec::new());
-        while done.len() < episodes {
-            let actions: Vec<f32> = (0..4).map(|_| rng.random_range(-1.0..1.0)).collect();
-            env.step(&actions, &mut step).expect("valid actions");
-            for (e, r) in ret.iter_mut().enumerate() {
-                *r += f64::from(step.rewards[e]);
-                if step.terminated[e] || step.truncated[e] {
-                    done.push(*r);
-                    *r = 0.0;
+        let (mut cache, mut obs, mut actions) = (PolicyCache::default(), vec![0.0; 8], vec![]);
+        let mut returns = Vec::new();
+        while returns.len() < episodes {
+            match bundle {
+                Some(b) => {
+                    let norm = b.obs_norm.as_ref().expect("normalised");
+                    norm.normalize(env.observations(), &mut obs).expect("shape");
+                    b.policy
+                        .act_deterministic(&obs, &mut cache, &mut actions)
+                        .expect("shape");
                 }
+                None => actions = (0..4).map(|_| rng.random_range(-1.0..1.0)).collect(),
             }
+            let step = env.step(&actions).expect("valid actions");
+            returns.extend(step.episodes.iter().map(|e| e.episode_return));
         }
-        done.iter().sum::<f64>() / done.len() as f64
+        returns.iter().take(episodes).sum::<f64>() / episodes as f64
     }
 
     const THRESHOLD: f64 = 24.0;
@@ -460,8 +393,8 @@ mod tests {
     /// clears a bar that random actions and the untrained policy cannot reach.
     #[test]
     fn ppo_learns_point_mass() {
-        let mut trainer = SerialTrainer::new(PointMass::new(8), config(1)).expect("config");
-        let untrained = evaluate(&trainer.bundle(), &mut PointMass::new(4), 40, 9).expect("eval");
+        let mut trainer = SerialTrainer::new(PointMasses, &config(1)).expect("config");
+        let untrained = mean_return(Some(&trainer.bundle()), 40);
         let mut last = None;
         while !trainer.is_done() {
             let r = trainer.train_iteration().expect("iteration");
@@ -469,29 +402,23 @@ mod tests {
             last = Some(r);
         }
         let bundle = trainer.bundle();
-        let trained = evaluate(&bundle, &mut PointMass::new(4), 40, 9).expect("eval");
-        let (before, after, random) = (
-            mean_return(&untrained),
-            mean_return(&trained),
-            random_policy_return(40),
-        );
+        let (after, random) = (mean_return(Some(&bundle), 40), mean_return(None, 40));
         let last = last.expect("at least one iteration");
-        assert_eq!(trained.len(), 40);
+        assert_eq!((last.version, last.env_steps), (40, 40 * 8 * 64));
         assert!(random < THRESHOLD - 5.0, "random actions score {random}");
-        assert!(before < THRESHOLD - 5.0, "untrained policy scores {before}");
+        assert!(
+            untrained < THRESHOLD - 5.0,
+            "untrained policy scores {untrained}"
+        );
         assert!(
             after > THRESHOLD,
-            "trained policy scores {after} (untrained {before}, random {random}); last update {last:?}"
+            "trained policy scores {after} (untrained {untrained}, random {random}); last update {last:?}"
         );
         assert!(
             last.update.explained_variance > 0.5,
             "critic learned: {:?}",
             last.update
         );
-        // The bundle carries the normalisation the policy was trained with.
-        let back = PolicyBundle::from_bytes(&bundle.to_bytes()).expect("round trip");
-        let again = evaluate(&back, &mut PointMass::new(4), 40, 9).expect("eval");
-        assert_eq!(mean_return(&again), after);
     }
 
     #[test]
@@ -499,11 +426,11 @@ mod tests {
         let run = |seed| {
             let mut cfg = config(seed);
             cfg.total_timesteps = 2 * 8 * 64;
-            let mut t = SerialTrainer::new(PointMass::new(8), cfg).expect("config");
+            let mut t = SerialTrainer::new(PointMasses, &cfg).expect("config");
             let reports: Vec<_> = (0..2)
                 .map(|_| t.train_iteration().expect("iteration"))
                 .collect();
-            (t.policy().params().to_vec(), reports)
+            (t.bundle().policy.params().to_vec(), reports)
         };
         let (a, ra) = run(3);
         let (b, rb) = run(3);
@@ -513,11 +440,91 @@ mod tests {
         assert_ne!(a, c);
     }
 
+    /// A trainer resumed from another's state (in the same session's seeds) trains on
+    /// exactly as the uninterrupted one, given the same env copies: here both start their
+    /// envs afresh after update 1, so the continuation must match bit for bit.
     #[test]
-    fn rejects_env_that_does_not_match_the_config() {
-        assert!(SerialTrainer::new(PointMass::new(3), config(0)).is_err());
+    fn a_resumed_trainer_continues_from_the_state_with_the_sessions_seeds() {
+        let mut cfg = config(2);
+        cfg.total_timesteps = 3 * 8 * 64;
+        let mut first = SerialTrainer::new(PointMasses, &cfg).expect("config");
+        first.train_iteration().expect("iteration");
+        let mut a = SerialTrainer::resume(PointMasses, &cfg, first.state(), 1).expect("resume");
+        let mut b = SerialTrainer::resume(PointMasses, &cfg, first.state(), 1).expect("resume");
+        assert_eq!(a.env_steps(), 8 * 64);
+        for t in [&mut a, &mut b] {
+            while !t.is_done() {
+                t.train_iteration().expect("iteration");
+            }
+        }
+        assert_eq!(a.state(), b.state());
+        assert_eq!(a.bundle().version, 3);
+        // A later session draws other episodes, so its training differs.
+        let mut c = SerialTrainer::resume(PointMasses, &cfg, first.state(), 2).expect("resume");
+        while !c.is_done() {
+            c.train_iteration().expect("iteration");
+        }
+        assert_ne!(c.bundle().policy.params(), a.bundle().policy.params());
+    }
+
+    #[test]
+    fn bad_configs_are_refused() {
         let mut bad = config(0);
         bad.ppo.minibatch_size = 10_000;
-        assert!(SerialTrainer::new(PointMass::new(8), bad).is_err());
+        assert!(SerialTrainer::new(PointMasses, &bad).is_err());
+    }
+
+    /// A 50-step time limit, so that a 64-step rollout is sure to finish episodes (by
+    /// truncation if the walker does not fall first) and the time-limit bootstrap runs.
+    fn short_walker() -> EnvConfig {
+        EnvConfig {
+            id: EnvId::BipedalWalker,
+            max_episode_steps: Some(50),
+        }
+    }
+
+    #[test]
+    fn the_serial_trainer_runs_on_the_walker_and_is_deterministic() {
+        let cfg = TrainConfig {
+            seed: 5,
+            total_timesteps: 2 * 2 * 64,
+            num_envs: 2,
+            num_steps: 64,
+            ppo: PpoConfig {
+                gamma: 0.999,
+                n_epochs: 2,
+                minibatch_size: 64,
+                ..PpoConfig::default()
+            },
+            ..TrainConfig::default()
+        };
+        let run = |seed| {
+            let cfg = TrainConfig {
+                seed,
+                ..cfg.clone()
+            };
+            let mut t = SerialTrainer::new(short_walker(), &cfg).expect("config");
+            let mut reports = Vec::new();
+            while !t.is_done() {
+                reports.push(t.train_iteration().expect("iteration"));
+            }
+            (t.bundle().policy.params().to_vec(), reports)
+        };
+        let (params, reports) = run(5);
+        assert_eq!(reports.len(), 2);
+        assert_eq!(reports[1].env_steps, 256);
+        let episodes: Vec<_> = reports.iter().flat_map(|r| r.episodes.clone()).collect();
+        // 128 steps per copy under a 50-step limit: at least two episodes each.
+        assert!(episodes.len() >= 4, "{episodes:?}");
+        assert!(
+            episodes
+                .iter()
+                .all(|e| (e.outcome == Outcome::TimeLimit) == (e.length == 50)),
+            "{episodes:?}"
+        );
+        let again = run(5);
+        assert_eq!(params, again.0, "same seed, bit-identical weights");
+        assert_eq!(reports, again.1);
+        assert_ne!(params, run(6).0);
     }
 }

@@ -484,8 +484,8 @@ fn initial_weights(seed: u64) -> Vec<f32> {
     let mut cfg =
         stride_common::config::TrainConfig::from_toml_str(&six_slot_config()).expect("config");
     cfg.seed = seed;
-    let start = stride_learner::service::batcher::BatchAssembler::new(&cfg, OBS_DIM, ACT_DIM, 0)
-        .expect("assembler");
+    let start =
+        stride_learner::ppo::BatchAssembler::new(&cfg, OBS_DIM, ACT_DIM, 0).expect("assembler");
     start.bundle().policy.params().to_vec()
 }
 
@@ -549,6 +549,72 @@ fn reproducible_runs_give_identical_weights_with_one_two_or_three_actors() {
         obs_mean(&seven),
         obs_mean(&eight),
         "the seeds saw other episodes"
+    );
+}
+
+/// `stride train-serial` (`serial`) or synchronous `stride train` with one actor on the
+/// [`six_slot_config`] with seed 7 for `steps` env steps in `run` (resuming it if it holds a
+/// checkpoint); returns the training state of its last checkpoint.
+fn six_slot_session(
+    dir: &Scratch,
+    run: &std::path::Path,
+    serial: bool,
+    steps: u64,
+) -> stride_learner::training_state::AssemblerState {
+    let config = dir.write("six.toml", &six_slot_config());
+    let (steps, path) = (steps.to_string(), run.to_str().expect("utf-8"));
+    let mut args = if serial {
+        vec!["train-serial"]
+    } else {
+        vec!["train", "--actors", "1"]
+    };
+    args.extend(["--config", &config, "--seed", "7", "--total-steps", &steps]);
+    args.extend(["--eval-episodes", "0", "--run-dir", path]);
+    let output = run_stride(STRIDE, &args);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains(&format!("steps {steps}/{steps}")),
+        "budget reached: {stderr}"
+    );
+    let last = RunDir::new(run).last_path();
+    Checkpoint::read(&last).expect("a checkpoint written").state
+}
+
+/// The serial trainer is the service's pipeline in one process: with the same config and
+/// seed it trains the weights, critic, Adam moments, minibatch generator, observation and
+/// reward statistics and reward-scaling streams of a synchronous `stride train` run, bit for
+/// bit, and a serial run resumed from its checkpoint matches a resumed service run.
+#[test]
+fn a_serial_run_trains_exactly_what_a_synchronous_service_run_trains() {
+    let dir = Scratch::new("serial-service");
+    let run = |name: &str, serial: bool, steps: u64| {
+        six_slot_session(&dir, &dir.path().join(name), serial, steps)
+    };
+    let (serial, service) = (run("serial", true, 768), run("service", false, 768));
+    assert_eq!(serial.bundle.version, 4, "four updates");
+    assert_ne!(
+        serial.bundle.policy.params(),
+        initial_weights(7),
+        "the weights were trained"
+    );
+    assert!(
+        serial == service,
+        "serial and service runs trained differently"
+    );
+
+    run("serial-resumed", true, 384);
+    let serial_resumed = run("serial-resumed", true, 768);
+    run("service-resumed", false, 384);
+    let service_resumed = run("service-resumed", false, 768);
+    assert_eq!(serial_resumed.bundle.version, 4);
+    assert!(
+        serial_resumed == service_resumed,
+        "resumed serial and service runs trained differently"
+    );
+    // The resumed session drew fresh episodes, so it is not the uninterrupted run.
+    assert_ne!(
+        serial_resumed.bundle.policy.params(),
+        serial.bundle.policy.params()
     );
 }
 

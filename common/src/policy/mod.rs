@@ -8,7 +8,8 @@
 //! - [`gaussian`]: the diagonal Gaussian (sample, log-prob, entropy and their derivatives).
 //! - [`layout`]: [`ParamLayout`], names and shapes of the tensors in the flat vector.
 //! - [`adam`]: [`Adam`] over flat buffers.
-//! - [`normalize`]: [`RunningMeanStd`] with exact merging, [`ObsNormalizer`], [`RewardScaler`].
+//! - [`normalize`]: [`RunningMeanStd`] with exact merging and [`ObsNormalizer`] (the reward
+//!   scaler built on them is the learner's `ppo::ReturnScaler`).
 //! - [`bundle`]: [`PolicyBundle`], weights and statistics as versioned bytes.
 //! - [`rng`]: the seeded [`PolicyRng`] streams and normal draws.
 
@@ -26,5 +27,5 @@ pub use actor_critic::{ActOutput, ActorCritic, PolicyCache, PolicySpec};
 pub use adam::Adam;
 pub use bundle::PolicyBundle;
 pub use layout::{ParamEntry, ParamLayout};
-pub use normalize::{ObsNormalizer, RewardScaler, RunningMeanStd};
+pub use normalize::{ObsNormalizer, RunningMeanStd};
 pub use rng::{PolicyRng, rng_from_seed};

@@ -218,76 +218,6 @@ impl ObsNormalizer {
     }
 }
 
-/// Reward scaling by the running standard deviation of each env's discounted return (as
-/// SB3's `VecNormalize`): per step `R ← γR + r`, the statistics of `R` are updated, the
-/// reward is divided by `√(var(R) + ε)` and clipped, and `R` restarts at episode ends.
-#[derive(Clone, Debug, PartialEq)]
-pub struct RewardScaler {
-    rms: RunningMeanStd,
-    returns: Vec<f64>,
-    gamma: f64,
-    clip: f32,
-    epsilon: f32,
-}
-
-impl RewardScaler {
-    /// A scaler for `num_envs` parallel envs with empty statistics.
-    pub fn new(num_envs: usize, gamma: f32, clip: f32, epsilon: f32) -> Self {
-        Self::from_stats(RunningMeanStd::new(1), num_envs, gamma, clip, epsilon)
-    }
-
-    /// A scaler that continues from existing return statistics (e.g. from a bundle).
-    pub fn from_stats(
-        rms: RunningMeanStd,
-        num_envs: usize,
-        gamma: f32,
-        clip: f32,
-        epsilon: f32,
-    ) -> Self {
-        Self {
-            rms,
-            returns: vec![0.0; num_envs],
-            gamma: f64::from(gamma),
-            clip,
-            epsilon,
-        }
-    }
-
-    /// The statistics of the discounted return.
-    pub fn stats(&self) -> &RunningMeanStd {
-        &self.rms
-    }
-
-    /// Scales one step's rewards (one per env) in place, updating the statistics; `done[i]`
-    /// (terminated or truncated) restarts env `i`'s running return afterwards.
-    pub fn scale(&mut self, rewards: &mut [f32], done: &[bool]) -> Result<(), Error> {
-        check_len("rewards (one per env)", self.returns.len(), rewards.len())?;
-        check_len("done flags (one per env)", self.returns.len(), done.len())?;
-        let mut step: Vec<f32> = Vec::with_capacity(rewards.len());
-        for (ret, &r) in self.returns.iter_mut().zip(rewards.iter()) {
-            *ret = *ret * self.gamma + f64::from(r);
-            step.push(*ret as f32);
-        }
-        self.rms.update(&step)?;
-        let inv = (1.0 / (self.rms.var()[0] + f64::from(self.epsilon)).sqrt()) as f32;
-        for ((r, ret), &d) in rewards.iter_mut().zip(self.returns.iter_mut()).zip(done) {
-            *r = (*r * inv).clamp(-self.clip, self.clip);
-            if d {
-                *ret = 0.0;
-            }
-        }
-        Ok(())
-    }
-
-    /// Scales rewards with the current statistics, updating nothing (for evaluation).
-    pub fn scale_frozen(&self, rewards: &mut [f32]) {
-        let inv = (1.0 / (self.rms.var()[0] + f64::from(self.epsilon)).sqrt()) as f32;
-        for r in rewards.iter_mut() {
-            *r = (*r * inv).clamp(-self.clip, self.clip);
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -367,24 +297,5 @@ mod tests {
         let mut far = vec![0.0; dim];
         n.normalize(&[1e6, -1e6, 0.0], &mut far).expect("shape");
         assert_eq!(&far[..2], &[10.0, -10.0]);
-    }
-
-    #[test]
-    fn reward_scaler_follows_the_discounted_return() {
-        let mut s = RewardScaler::new(2, 0.5, 10.0, 0.0);
-        let mut r = [1.0f32, 2.0];
-        s.scale(&mut r, &[false, true]).expect("shape");
-        // Returns after step 1: [1, 2]; population var 0.25, so rewards are divided by 0.5.
-        assert!((r[0] - 2.0).abs() < 1e-6 && (r[1] - 4.0).abs() < 1e-6);
-        let mut r = [1.0f32, 2.0];
-        s.scale(&mut r, &[false, false]).expect("shape");
-        // Env 0's return is 0.5 · 1 + 1 = 1.5; env 1 restarted, so its return is 2.
-        let all = [1.0f32, 2.0, 1.5, 2.0];
-        let (_, var) = naive(&all, 1);
-        let want = (1.0 / var[0].sqrt()) as f32;
-        assert!((r[0] - want).abs() < 1e-5, "{} vs {want}", r[0]);
-        let mut big = [1e9f32, -1e9];
-        s.scale_frozen(&mut big);
-        assert_eq!(big, [10.0, -10.0]);
     }
 }

@@ -8,7 +8,7 @@
 
 use stride_common::policy::{ActorCritic, PolicyCache, gaussian};
 
-use super::rollout::Batch;
+use super::batch::Batch;
 use crate::error::Error;
 
 /// The coefficients of one minibatch loss (clip ranges after any annealing).

@@ -6,8 +6,8 @@ use stride_common::config::PpoConfig;
 use stride_common::policy::backend::{scale_inplace, sum_squares};
 use stride_common::policy::{ActorCritic, Adam, PolicyRng, rng_from_seed};
 
+use super::batch::Batch;
 use super::loss::{LossCoefs, LossScratch, MinibatchStats, loss_and_grad};
-use super::rollout::Batch;
 use crate::error::Error;
 
 /// Adam's β₁ and β₂ (PyTorch's defaults, which SB3's PPO uses).

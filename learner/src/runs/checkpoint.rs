@@ -342,8 +342,8 @@ fn array<const N: usize>(s: &[u8]) -> [u8; N] {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::service::batcher::BatchAssembler;
-    use crate::service::batcher::tests::{AD, OD, config, fragment};
+    use crate::ppo::assembler::BatchAssembler;
+    use crate::ppo::assembler::tests::{AD, OD, config, fragment};
 
     /// The fragments' seeds start here: chosen so that after two updates both the
     /// observation and the return statistics are among those the variance form of a policy
@@ -359,7 +359,7 @@ pub(crate) mod tests {
             let f = fragment(actor, version, 2, 3, SEED_BASE + 10 * version + actor);
             let verdict = asm.add(&f).expect("valid");
             assert!(
-                matches!(verdict, crate::service::batcher::Verdict::Accepted { .. }),
+                matches!(verdict, crate::ppo::assembler::Verdict::Accepted { .. }),
                 "{verdict:?}"
             );
         }

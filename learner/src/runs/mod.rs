@@ -355,8 +355,8 @@ impl Recorder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::service::batcher::BatchAssembler;
-    use crate::service::batcher::tests::{AD, OD, config as normalising_config};
+    use crate::ppo::assembler::BatchAssembler;
+    use crate::ppo::assembler::tests::{AD, OD, config as normalising_config};
     use checkpoint::tests::{feed, lossy_as_variances, sample};
     use stride_common::policy::{ObsNormalizer, RunningMeanStd};
 

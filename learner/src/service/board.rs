@@ -10,10 +10,7 @@ use stride_proto::pb;
 
 use super::reject::{Rejection, RejectionCounts};
 use crate::ppo::UpdateStats;
-use crate::training_state::Books;
-
-/// Episodes in the status window.
-pub const EPISODE_WINDOW: usize = 100;
+use crate::training_state::{Books, EPISODE_WINDOW};
 
 /// Most buckets of the lag histogram.
 const MAX_LAG_BUCKETS: usize = 64;

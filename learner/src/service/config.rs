@@ -1,5 +1,5 @@
-//! The learner service's configuration ([`LearnerConfig`]), the env it derives from the
-//! training config ([`LearnerConfig::env`]), and the seed ranges it hands out; validated in one place.
+//! The learner service's configuration ([`LearnerConfig`]) and the env it derives from the
+//! training config ([`LearnerConfig::env`]); validated in one place.
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -14,9 +14,6 @@ use crate::error::Error;
 /// Most env copies one actor may register; bounds the size of a fragment before its shape is
 /// checked against the registration.
 pub const MAX_ENVS_PER_ACTOR: u32 = 4096;
-
-/// Size of each actor's seed range: `2^32` episode seeds.
-pub const SEED_RANGE: u64 = 1 << 32;
 
 /// Steps per env in one rollout fragment unless configured otherwise.
 pub const DEFAULT_FRAGMENT_STEPS: u32 = 256;
@@ -219,25 +216,6 @@ fn invalid(field: &str, reason: String) -> Error {
     })
 }
 
-/// The first episode seed of an actor's range. Ranges are blocks of [`SEED_RANGE`] seeds at
-/// `seed · 2^40 + actor_id · 2^32` (mod `2^64`): disjoint for every actor of one run, since
-/// distinct ids give distinct, aligned blocks, and no range wraps past `2^64`.
-pub fn seed_start(run_seed: u64, actor_id: u64) -> u64 {
-    run_seed
-        .wrapping_shl(40)
-        .wrapping_add(actor_id.wrapping_mul(SEED_RANGE))
-}
-
-/// The seed an actor derives its action-sampling generators from: a SplitMix64 hash of the run
-/// seed and the actor id, so actors never share a sampling stream.
-pub fn sampling_seed(run_seed: u64, actor_id: u64) -> u64 {
-    let mut z = run_seed ^ actor_id.wrapping_mul(0xD1B5_4A32_D192_ED03);
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -294,25 +272,5 @@ mod tests {
         assert_eq!(c.env().time_limit(), 2000);
         c.train.env_id = EnvId::LunarLanderContinuous;
         assert_eq!(c.env().time_limit(), 1000);
-    }
-
-    #[test]
-    fn seed_ranges_are_disjoint_and_sampling_seeds_distinct() {
-        for run_seed in [0u64, 1, 7, u64::MAX] {
-            let mut starts: Vec<u64> = (1..=300).map(|id| seed_start(run_seed, id)).collect();
-            // No range wraps past 2^64.
-            assert!(
-                starts
-                    .iter()
-                    .all(|s| s.checked_add(SEED_RANGE - 1).is_some())
-            );
-            starts.sort_unstable();
-            assert!(starts.windows(2).all(|w| w[1] - w[0] >= SEED_RANGE));
-        }
-        assert_ne!(seed_start(0, 1), seed_start(1, 1));
-        let mut seeds: Vec<u64> = (1..=1000).map(|id| sampling_seed(3, id)).collect();
-        seeds.sort_unstable();
-        seeds.dedup();
-        assert_eq!(seeds.len(), 1000);
     }
 }

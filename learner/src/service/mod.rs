@@ -2,17 +2,16 @@
 //! update thread turns them into PPO updates; operators query status.
 //!
 //! Layout:
-//! - [`config`]: [`LearnerConfig`] (listen address, training config, token, TLS, limits), the
-//!   env spec and the seed ranges handed out.
+//! - [`config`]: [`LearnerConfig`] (listen address, training config, token, TLS, limits) and
+//!   the env spec.
 //! - [`reject`]: [`Rejection`], why a request is refused, its one conversion to a gRPC status,
 //!   and the per-reason counters.
 //! - [`board`]: the books: actors, admission (actor, shape, version, sequence, per-actor rate
 //!   limit, lag) and every figure status reports.
-//! - [`batcher`]: [`batcher::BatchAssembler`], fragments to normalised, scaled, GAE'd batches
-//!   and PPO updates, as the serial trainer does it.
 //! - `round`: reproducible mode's synchronous round, one fragment column per env slot, merged
 //!   in slot order.
-//! - `worker`: the dedicated update thread that drives the assembler and publishes weights.
+//! - `worker`: the dedicated update thread that drives the batch assembler
+//!   ([`crate::ppo::BatchAssembler`]) and publishes weights.
 //! - `state`, `auth`, `rpc`: shared state, the bearer-token check, and the handlers.
 //!
 //! [`run`] binds the configured address; [`serve`] takes a bound listener (tests bind
@@ -40,7 +39,6 @@ use tracing::info;
 
 use crate::runs::{Recorder, RunDir};
 
-pub mod batcher;
 pub mod board;
 pub mod config;
 pub mod reject;
@@ -54,8 +52,8 @@ mod worker;
 pub use config::{DEFAULT_FRAGMENT_STEPS, DEFAULT_MAX_POLICY_LAG, LearnerConfig, TlsPaths};
 pub use reject::Rejection;
 
+use crate::ppo::BatchAssembler;
 use auth::TokenCheck;
-use batcher::BatchAssembler;
 use board::Board;
 use rpc::LearnerService;
 use state::{Published, Settings, Shared};

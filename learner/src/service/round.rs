@@ -8,9 +8,7 @@ use std::collections::BTreeMap;
 
 use stride_common::rollout::{EpisodeSummary, FinalObservation, Fragment};
 
-/// The actor id the merged fragment carries: no registered actor has it (ids start at 1), so
-/// the reward scaler's streams of the merged fragment are the slots' own.
-pub const ROUND_ACTOR: u64 = 0;
+use crate::seeds::ROUND_ACTOR;
 
 /// One slot's column of a fragment.
 #[derive(Clone, Debug)]

@@ -16,10 +16,11 @@ use tonic::{Request, Response, Status, Streaming};
 use tracing::{debug, info};
 
 use super::board::Admission;
-use super::config::{MAX_ENVS_PER_ACTOR, SEED_RANGE, sampling_seed, seed_start};
+use super::config::MAX_ENVS_PER_ACTOR;
 use super::reject::Rejection;
 use super::state::Shared;
 use super::worker::Work;
+use crate::seeds::{SEED_RANGE, sampling_seed, seed_start, slot_key};
 use stride_common::env::EnvConfig;
 
 /// Longest actor name kept; longer names are cut (they are only shown in status).
@@ -152,12 +153,12 @@ impl pb::learner_server::Learner for LearnerService {
         } else {
             req.num_envs
         };
-        // Slots use key 0 in a run's first session and keys from the top of the range after
-        // each resume; actor ids continue across resumes, so actors get fresh ranges anyway.
-        let key = match (reproducible, s.generation) {
-            (false, _) => id,
-            (true, 0) => 0,
-            (true, g) => u64::MAX - (g - 1),
+        // Slots draw under the session's slot key; actor ids continue across resumes, so
+        // actors get fresh ranges anyway.
+        let key = if reproducible {
+            slot_key(s.generation)
+        } else {
+            id
         };
         info!(actor = id, name, peer, num_envs, ?slots, "actor registered");
         Ok(Response::new(pb::RegisterReply {

@@ -25,11 +25,11 @@ use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 use tracing::{error, info, warn};
 
-use super::batcher::{BatchAssembler, Verdict};
 use super::board::UpdateReport;
 use super::round::Round;
 use super::state::{Published, Shared};
 use crate::error::Error;
+use crate::ppo::{BatchAssembler, Verdict};
 use crate::runs::{Recorder, UpdateRecord};
 
 /// A message to the update thread.

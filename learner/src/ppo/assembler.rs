@@ -1,7 +1,7 @@
-//! Turning accepted fragments into PPO batches, the way the serial trainer builds them:
-//! [`BatchAssembler`] normalises observations, scales rewards, runs GAE per fragment, calls
-//! [`PpoLearner::update`] when a batch is full and versions the result. Plain structs, no
-//! threads or clocks: the update thread in `worker` drives them.
+//! Turning fragments into PPO batches: [`BatchAssembler`] normalises observations, scales
+//! rewards, runs GAE per fragment, calls [`PpoLearner::update`] when a batch is full and
+//! versions the result. Plain structs, no threads or clocks: the service's update thread
+//! (`service/worker.rs`) and the serial trainer (`trainer.rs`) drive them.
 
 use std::collections::{BTreeMap, HashMap, VecDeque};
 
@@ -11,13 +11,14 @@ use stride_common::policy::{
 };
 use stride_common::rollout::Fragment;
 
+use super::{Batch, GaeInputs, PpoLearner, UpdateStats, compute_gae};
 use crate::error::Error;
-use crate::ppo::{Batch, GaeInputs, PpoLearner, UpdateStats, compute_gae};
 use crate::training_state::AssemblerState;
 
-/// Reward scaling as SB3's `VecNormalize` (and [`stride_common::policy::RewardScaler`]) does
-/// it, with one discounted-return stream per (actor, env column) and one set of return
-/// statistics shared by all streams, so every actor's rewards are scaled alike.
+/// Reward scaling as SB3's `VecNormalize` does it (each reward divided by the standard
+/// deviation of the discounted return, then clipped), with one discounted-return stream per
+/// (actor, env column) and one set of return statistics shared by all streams, so every
+/// actor's rewards are scaled alike.
 #[derive(Clone, Debug)]
 pub struct ReturnScaler {
     rms: RunningMeanStd,
@@ -393,7 +394,6 @@ impl BatchAssembler {
 pub(crate) mod tests {
     use super::*;
     use stride_common::config::{NormalizeConfig, PolicyConfig, PpoConfig};
-    use stride_common::policy::RewardScaler;
     use stride_common::policy::rng::{fill_standard_normal, rng_from_seed};
     use stride_common::rollout::FinalObservation;
 
@@ -471,20 +471,34 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn one_stream_scales_rewards_exactly_like_reward_scaler() {
-        let mut ours = ReturnScaler::new(0.9, 5.0, 1e-8);
-        let mut reference = RewardScaler::new(3, 0.9, 5.0, 1e-8);
-        let mut rng = rng_from_seed(1, 2);
-        for t in 0..50 {
-            let mut r = vec![0.0; 3];
-            fill_standard_normal(&mut rng, &mut r);
-            let done = [t % 7 == 0, t % 11 == 0, false];
-            let mut a = r.clone();
-            ours.scale_row(4, &mut a, &done).expect("shapes");
-            reference.scale(&mut r, &done).expect("shapes");
-            assert_eq!(a, r, "step {t}");
-        }
-        assert_eq!(ours.stats(), reference.stats());
+    fn rewards_are_divided_by_the_spread_of_the_discounted_return_and_clipped() {
+        let mut s = ReturnScaler::new(0.5, 10.0, 0.0);
+        let mut r = [1.0f32, 2.0];
+        s.scale_row(4, &mut r, &[false, true]).expect("shapes");
+        // Returns after step 1: [1, 2]; population variance 0.25, so rewards are divided
+        // by 0.5.
+        assert!(
+            (r[0] - 2.0).abs() < 1e-6 && (r[1] - 4.0).abs() < 1e-6,
+            "{r:?}"
+        );
+        let mut r = [1.0f32, 2.0];
+        s.scale_row(4, &mut r, &[false, false]).expect("shapes");
+        // Column 0's return is 0.5 · 1 + 1 = 1.5; column 1 restarted, so its return is 2.
+        // The returns so far, 1, 2, 1.5, 2, have mean 1.625 and population variance
+        // 0.171875.
+        let inv = (1.0 / 0.171_875f64.sqrt()) as f32;
+        assert!(
+            (r[0] - inv).abs() < 1e-5 && (r[1] - 2.0 * inv).abs() < 1e-5,
+            "{r:?}"
+        );
+        assert_eq!(s.stats().count(), 4.0);
+        assert!((s.stats().mean()[0] - 1.625).abs() < 1e-12);
+        // Returns 1 and -2 have standard deviation 1.5: the rewards scale to 2/3 and -4/3,
+        // beyond a clip of 0.5.
+        let mut tight = ReturnScaler::new(0.5, 0.5, 0.0);
+        let mut r = [1.0f32, -2.0];
+        tight.scale_row(1, &mut r, &[false, false]).expect("shapes");
+        assert_eq!(r, [0.5, -0.5]);
     }
 
     #[test]
