@@ -435,11 +435,33 @@ mod tests {
             },
         )
         .expect("record");
-        let mut env =
-            stride_learner::trainer_env::TrainerVecEnv::new(EnvId::BipedalWalker.into(), 1);
-        let eval = stride_learner::trainer::evaluate(&bundle, &mut env, 1, 0).expect("evaluate");
-        assert_eq!(eval[0].episodic_length, u64::from(recording.length));
-        assert_eq!(eval[0].episodic_return, recording.episode_return);
+        // The same episode stepped by hand: frozen normalisation, the mean action.
+        let mut env = BipedalWalker::new(WalkerConfig::normal());
+        let mut raw = env.reset(0);
+        let (mut cache, mut obs, mut action) = (
+            stride_common::policy::PolicyCache::default(),
+            vec![0.0; OBS_DIM],
+            Vec::new(),
+        );
+        let (mut ret, mut len) = (0.0f64, 0u32);
+        loop {
+            match &bundle.obs_norm {
+                Some(norm) => norm.normalize(&raw, &mut obs).expect("shape"),
+                None => obs.copy_from_slice(&raw),
+            }
+            bundle
+                .policy
+                .act_deterministic(&obs, &mut cache, &mut action)
+                .expect("shape");
+            let step = env.step(&action).expect("valid action");
+            ret += f64::from(step.reward);
+            len += 1;
+            raw = step.obs;
+            if step.terminated || step.truncated {
+                break;
+            }
+        }
+        assert_eq!((len, ret), (recording.length, recording.episode_return));
         assert_eq!(recording.outcome, Some(Outcome::Fell));
     }
 
