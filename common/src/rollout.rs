@@ -1,6 +1,6 @@
 //! Rollout fragments: the experience an actor sends the learner, and its validation.
 
-use crate::env::{EpisodeRecord, Outcome};
+pub use crate::env::EpisodeSummary;
 
 /// `num_steps` consecutive steps of each of `num_envs` env copies, all acted by one policy
 /// version. Arrays are flat, step-major: element (t, e, i) of a `[num_steps, num_envs, dim]`
@@ -48,36 +48,6 @@ pub struct FinalObservation {
     pub env: usize,
     /// The observation.
     pub observation: Vec<f32>,
-}
-
-/// A finished episode, as reported by an actor.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct EpisodeSummary {
-    /// Env column it ran in.
-    pub env: usize,
-    /// Its seed.
-    pub seed: u64,
-    /// Undiscounted return.
-    pub episode_return: f64,
-    /// Steps.
-    pub length: u32,
-    /// How it ended.
-    pub outcome: Outcome,
-    /// Final hull x.
-    pub final_x: f32,
-}
-
-impl From<&EpisodeRecord> for EpisodeSummary {
-    fn from(r: &EpisodeRecord) -> Self {
-        Self {
-            env: r.env_index,
-            seed: r.seed,
-            episode_return: r.episode_return,
-            length: r.length,
-            outcome: r.outcome,
-            final_x: r.final_x,
-        }
-    }
 }
 
 /// Why a fragment is invalid.

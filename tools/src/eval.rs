@@ -6,7 +6,7 @@
 use std::thread;
 
 use rand::RngExt;
-use stride_common::env::{EnvConfig, EnvId, Outcome};
+use stride_common::env::{EnvConfig, EnvId, EpisodeSummary, Outcome};
 use stride_common::policy::{ActOutput, PolicyBundle, PolicyCache, PolicyRng, rng_from_seed};
 
 use crate::Error;
@@ -29,19 +29,6 @@ pub enum Actor<'a> {
     },
     /// Uniform random actions in [-1, 1]: the baseline.
     Random,
-}
-
-/// One evaluated episode.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct EpisodeResult {
-    /// Its reset seed.
-    pub seed: u64,
-    /// Undiscounted return.
-    pub episode_return: f64,
-    /// Steps.
-    pub length: u32,
-    /// How it ended.
-    pub outcome: Outcome,
 }
 
 /// The sampling stream of episode seeds: evaluation and replays of one seed sample alike.
@@ -119,7 +106,7 @@ impl<'a> Chooser<'a> {
 }
 
 /// Runs the episode of `seed`.
-pub fn run_episode(actor: Actor<'_>, env: &EnvConfig, seed: u64) -> Result<EpisodeResult, Error> {
+pub fn run_episode(actor: Actor<'_>, env: &EnvConfig, seed: u64) -> Result<EpisodeSummary, Error> {
     let mut chooser = Chooser::new(actor, env.id, seed)?;
     let mut env = env.make();
     let mut raw = env.reset(seed).to_vec();
@@ -128,11 +115,13 @@ pub fn run_episode(actor: Actor<'_>, env: &EnvConfig, seed: u64) -> Result<Episo
         let step = env.step(chooser.action(&raw)?)?;
         total += f64::from(step.reward);
         if step.terminated || step.truncated {
-            return Ok(EpisodeResult {
+            return Ok(EpisodeSummary {
+                env: 0,
                 seed,
                 episode_return: total,
                 length: env.steps(),
                 outcome: env.outcome(),
+                final_x: env.body_x(),
             });
         }
         raw.copy_from_slice(&step.obs);
@@ -147,7 +136,7 @@ pub fn evaluate_episodes(
     episodes: usize,
     seed: u64,
     threads: usize,
-) -> Result<Vec<EpisodeResult>, Error> {
+) -> Result<Vec<EpisodeSummary>, Error> {
     let threads = threads.clamp(1, episodes.max(1));
     let seeds: Vec<u64> = (0..episodes as u64).map(|i| seed.wrapping_add(i)).collect();
     let chunk = episodes.div_ceil(threads).max(1);
@@ -202,7 +191,7 @@ pub struct EvalReport {
 
 impl EvalReport {
     /// Summarises `results` of episodes of `env`.
-    pub fn of(results: &[EpisodeResult], env: EnvId) -> Self {
+    pub fn of(results: &[EpisodeSummary], env: EnvId) -> Self {
         let threshold = f64::from(env.reward_threshold());
         let n = results.len().max(1) as f64;
         let returns = || results.iter().map(|r| r.episode_return);
@@ -289,11 +278,13 @@ mod tests {
 
     #[test]
     fn the_report_counts_outcomes_and_the_threshold() {
-        let r = |ret: f64, outcome| EpisodeResult {
+        let r = |ret: f64, outcome| EpisodeSummary {
+            env: 0,
             seed: 0,
             episode_return: ret,
             length: 100,
             outcome,
+            final_x: 0.0,
         };
         let walker = EnvId::BipedalWalker;
         let report = EvalReport::of(

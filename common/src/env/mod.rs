@@ -33,7 +33,7 @@ pub use lander::{LanderConfig, LunarLander};
 pub use registry::{EnvConfig, EnvId, UnknownEnv};
 pub use scene::PhysicsSettings;
 pub use terrain::{FeatureKind, Obstacle, Terrain};
-pub use vec_env::{EnvCopies, EpisodeRecord, MakeEnv, Outcome, SeedStream, VecEnv, VecStep};
+pub use vec_env::{EnvCopies, EpisodeSummary, MakeEnv, Outcome, SeedStream, VecEnv, VecStep};
 pub use walker::{BipedalWalker, WalkerConfig, play_random};
 
 /// The widest observation of any registered env (the walker's 24 values).

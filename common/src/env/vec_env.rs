@@ -41,11 +41,12 @@ impl Outcome {
     }
 }
 
-/// A finished episode.
+/// A finished episode: what the vectorised env reports, fragments carry to the learner, and
+/// evaluation returns.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct EpisodeRecord {
-    /// Which copy ran it.
-    pub env_index: usize,
+pub struct EpisodeSummary {
+    /// The copy (env column) that ran it; 0 in an evaluation, which runs one env per episode.
+    pub env: usize,
     /// The seed it was reset with.
     pub seed: u64,
     /// Undiscounted sum of rewards.
@@ -74,7 +75,7 @@ pub struct VecStep {
     /// the value at a time limit).
     pub final_obs: Vec<Option<Observation>>,
     /// Episodes that ended in this step.
-    pub episodes: Vec<EpisodeRecord>,
+    pub episodes: Vec<EpisodeSummary>,
 }
 
 /// The episode seeds of one copy: episode `j` uses `first + j·stride` (wrapping).
@@ -239,8 +240,8 @@ impl VecEnv {
             self.obs[k * d..(k + 1) * d].copy_from_slice(&step.obs);
             if step.terminated || step.truncated {
                 let (length, outcome, final_x) = self.envs.end_of(k);
-                out.episodes.push(EpisodeRecord {
-                    env_index: k,
+                out.episodes.push(EpisodeSummary {
+                    env: k,
                     seed: self.seeds[k],
                     episode_return: self.returns[k],
                     length,
@@ -284,7 +285,7 @@ mod tests {
                     let ended_seed = step
                         .episodes
                         .iter()
-                        .find(|r| r.env_index == k)
+                        .find(|r| r.env == k)
                         .expect("a record")
                         .seed;
                     let reset = BipedalWalker::new(config).reset(ended_seed + 3);
@@ -296,21 +297,18 @@ mod tests {
             }
             records.extend(step.episodes);
         }
-        let first = records
-            .iter()
-            .find(|r| r.env_index == 0)
-            .expect("copy 0 ended");
+        let first = records.iter().find(|r| r.env == 0).expect("copy 0 ended");
         assert_eq!(
             (first.outcome, first.length, first.seed),
             (Outcome::TimeLimit, 30, 100)
         );
         let second = records
             .iter()
-            .filter(|r| r.env_index == 0)
+            .filter(|r| r.env == 0)
             .nth(1)
             .expect("copy 0 ended twice");
         assert_eq!(second.seed, 103, "episode 1 of copy 0 uses base + 1·N + 0");
-        assert!(records.iter().any(|r| r.env_index == 2 && r.seed == 102));
+        assert!(records.iter().any(|r| r.env == 2 && r.seed == 102));
     }
 
     #[test]

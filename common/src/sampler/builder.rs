@@ -2,7 +2,7 @@
 //! [`Fragment::validate`], numbering fragments 0, 1, 2, ... per registration.
 
 use crate::env::VecStep;
-use crate::rollout::{EpisodeSummary, FinalObservation, Fragment, FragmentError};
+use crate::rollout::{FinalObservation, Fragment, FragmentError};
 
 /// The inputs of one step of all env copies: what the policy saw and did, and what the env
 /// answered.
@@ -171,8 +171,7 @@ impl FragmentBuilder {
         f.rewards.extend_from_slice(&r.rewards);
         f.terminated.extend_from_slice(&r.terminated);
         f.truncated.extend_from_slice(&r.truncated);
-        f.episodes
-            .extend(r.episodes.iter().map(EpisodeSummary::from));
+        f.episodes.extend_from_slice(&r.episodes);
         self.steps += 1;
         Ok(())
     }
@@ -202,7 +201,7 @@ impl FragmentBuilder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{ACT_DIM, EpisodeRecord, OBS_DIM, Observation, Outcome};
+    use crate::env::{ACT_DIM, EpisodeSummary, OBS_DIM, Observation, Outcome};
 
     /// A synthetic step of two envs whose flags are given; every truncated copy gets a
     /// final observation filled with `100 + env`.
@@ -215,8 +214,8 @@ mod tests {
             .collect();
         let episodes = (0..2)
             .filter(|&e| terminated[e] || truncated[e])
-            .map(|e| EpisodeRecord {
-                env_index: e,
+            .map(|e| EpisodeSummary {
+                env: e,
                 seed: 40 + e as u64,
                 episode_return: -3.5,
                 length: 7,
