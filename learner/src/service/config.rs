@@ -8,7 +8,7 @@ use std::time::Duration;
 use stride_common::config::TrainConfig;
 use stride_common::env::EnvConfig;
 
-use super::board::RateLimit;
+use super::admission::RateLimit;
 use crate::error::Error;
 
 /// Most env copies one actor may register; bounds the size of a fragment before its shape is

@@ -24,9 +24,11 @@ use tokio_util::sync::CancellationToken;
 use tonic::{Code, Status};
 
 use super::LearnerConfig;
-use super::board::{Admission, Board, RateLimit, UpdateReport};
+use super::admission::{Admission, RateLimit};
+use super::board::Board;
 use super::reject::Rejection;
 use super::rpc::decode_fragment;
+use super::status::UpdateReport;
 use super::tests::{self, Client, ENVS, STEPS, TOKEN, client, start};
 use crate::ppo::UpdateStats;
 use stride_common::env::{EnvConfig, EnvId};

@@ -6,8 +6,10 @@
 //!   the env spec.
 //! - [`reject`]: [`Rejection`], why a request is refused, its one conversion to a gRPC status,
 //!   and the per-reason counters.
-//! - [`board`]: the books: actors, admission (actor, shape, version, sequence, per-actor rate
-//!   limit, lag) and every figure status reports.
+//! - [`board`]: the books: registered actors and the run's counters.
+//! - [`admission`]: what a fragment must pass (actor, shape, slots, version, sequence,
+//!   per-actor rate limit, lag) and reproducible mode's env slots.
+//! - [`status`]: the meters and windows status reports, and the snapshot in wire form.
 //! - `round`: reproducible mode's synchronous round, one fragment column per env slot, merged
 //!   in slot order.
 //! - `worker`: the dedicated update thread that drives the batch assembler
@@ -39,9 +41,11 @@ use tracing::info;
 
 use crate::runs::{Recorder, RunDir};
 
+pub mod admission;
 pub mod board;
 pub mod config;
 pub mod reject;
+pub mod status;
 
 mod auth;
 mod round;

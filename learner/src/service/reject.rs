@@ -47,7 +47,7 @@ pub enum Rejection {
     #[error("message too large: {0}; send shorter fragments (fewer steps or envs per fragment)")]
     Oversized(String),
     /// An actor uploading env steps faster than the per-actor limit (a token bucket, see
-    /// [`super::board::RateLimit`]) allows.
+    /// [`super::admission::RateLimit`]) allows.
     #[error(
         "actor {actor} is over the learner's per-actor rate limit of {steps_per_second} env steps per second (bursts of up to {burst_steps} steps); send fragments more slowly"
     )]

@@ -15,7 +15,7 @@ use tokio_util::task::TaskTracker;
 use tonic::{Request, Response, Status, Streaming};
 use tracing::{debug, info};
 
-use super::board::Admission;
+use super::admission::Admission;
 use super::config::MAX_ENVS_PER_ACTOR;
 use super::reject::Rejection;
 use super::state::Shared;

@@ -25,9 +25,9 @@ use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 use tracing::{error, info, warn};
 
-use super::board::UpdateReport;
 use super::round::Round;
 use super::state::{Published, Shared};
+use super::status::UpdateReport;
 use crate::error::Error;
 use crate::ppo::{BatchAssembler, Verdict};
 use crate::runs::{Recorder, UpdateRecord};
