@@ -38,8 +38,8 @@ pub struct ActorArgs {
     /// testing how the learner copes with one (its stale fragments are dropped and counted).
     #[arg(long, default_value_t = 0)]
     pub step_delay_ms: u64,
-    /// Message compression, both ways. zstd shrinks real fragments only to about 84 % and
-    /// costs the learner about a third more CPU per transition: use it only on thin links.
+    /// Message compression, both ways. zstd shrinks fragments little and costs the learner
+    /// CPU: use it only on thin links (docs/design-choices.md).
     #[arg(long, value_enum, default_value_t = Compression::None)]
     pub compression: Compression,
 }

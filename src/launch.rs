@@ -44,7 +44,7 @@ pub struct TrainArgs {
     /// Let the actors run ahead of the learner with --fragment-steps fragments, dropping
     /// those older than --max-policy-lag, instead of synchronous rounds. Without it every
     /// actor acts one num_steps fragment per policy version and waits for the next (on-policy
-    /// PPO, reproducible, no discarded work), which was the faster mode on 2 cores.
+    /// PPO, reproducible, no discarded work; why it is the default: docs/design-choices.md).
     #[arg(long, conflicts_with = "reproducible")]
     pub asynchronous: bool,
 }

@@ -70,8 +70,7 @@ pub struct RunArgs {
 pub struct ServiceArgs {
     /// Fragments from a policy more than this many versions old are dropped. 0 keeps PPO
     /// on-policy (work the actors do during an update is discarded); 1 keeps that work but
-    /// learned much more slowly in our BipedalWalker runs (final return 128 instead of 290
-    /// after 5M steps).
+    /// plain PPO learns much more slowly from it (docs/design-choices.md).
     #[arg(long, default_value_t = DEFAULT_MAX_POLICY_LAG)]
     pub max_policy_lag: u64,
     /// Steps per env in one rollout fragment [default: 256, or the config's num_steps with

@@ -57,9 +57,8 @@ pub struct ActorConfig {
     /// learner treats one. Zero in normal use.
     pub step_delay: Duration,
     /// Compress messages with zstd both ways (rollout uploads and weight broadcasts). Off by
-    /// default: real fragments shrink only to about 84 % (104 instead of 124 bytes per
-    /// transition), while decompressing costs the learner about a third more CPU per
-    /// transition; it pays only on links too thin for the uncompressed stream.
+    /// default: it pays only on links too thin for the uncompressed stream
+    /// (docs/design-choices.md).
     pub zstd: bool,
 }
 

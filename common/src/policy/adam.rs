@@ -14,8 +14,8 @@ pub struct Adam {
     v: Vec<f32>,
 }
 
-/// Moments smaller than this are set to zero: once the second moment decays into subnormal
-/// floats every multiply on it takes the slow path (10× slower steps were measured here).
+/// Moments smaller than this are set to zero, so that they never decay into subnormal floats
+/// (whose arithmetic is slow; see docs/design-choices.md).
 const FLUSH: f32 = 1e-30;
 
 impl Adam {

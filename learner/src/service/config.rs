@@ -19,8 +19,7 @@ pub const MAX_ENVS_PER_ACTOR: u32 = 4096;
 pub const DEFAULT_FRAGMENT_STEPS: u32 = 256;
 
 /// The policy lag limit unless configured otherwise: 0 keeps PPO on-policy (a fragment acted
-/// by any older version is dropped). A lag of 1 keeps the work actors do during an update,
-/// but learned much more slowly in BipedalWalker runs.
+/// by any older version is dropped). Why 0 is the default: docs/design-choices.md.
 pub const DEFAULT_MAX_POLICY_LAG: u64 = 0;
 
 /// Paths of the PEM certificate chain and private key the learner serves TLS with.
@@ -87,11 +86,9 @@ pub struct LearnerConfig {
 impl LearnerConfig {
     /// A configuration with the defaults: policy lag 0, 256-step fragments, 64 MiB messages,
     /// a 10 s status window, 1 MiB weight chunks, keepalive every 10 s with a 20 s timeout,
-    /// and a per-actor limit of 1M env steps per second with bursts of 64 fragments. An
-    /// actor steps its envs on one thread, about 40k steps per second on a core of the
-    /// development machine, so the limit is 25 times what an honest actor can send; it stops
-    /// one runaway actor from taking more than about one learner core's ingest capacity
-    /// (0.8-1.0M transitions per CPU-second measured).
+    /// and a per-actor limit of 1M env steps per second with bursts of 64 fragments, far
+    /// above what one actor steps and about one learner core's ingest (the measurements are
+    /// in docs/design-choices.md).
     pub fn new(listen: SocketAddr, train: TrainConfig, token: impl Into<String>) -> Self {
         Self {
             listen,
