@@ -85,6 +85,18 @@ pub struct ServiceArgs {
     /// Needs --fragment-steps equal to the config's num_steps (its default here).
     #[arg(long)]
     pub reproducible: bool,
+    #[command(flatten)]
+    pub threads: LearnerThreads,
+}
+
+/// Threads of the PPO update: shared by the commands that train.
+#[derive(Args, Clone, Debug)]
+pub struct LearnerThreads {
+    /// Threads of each PPO update: 1, or 2 to differentiate and step the actor and the
+    /// critic side by side (more count as 2). The trained weights are the same bits either
+    /// way.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub learner_threads: u64,
 }
 
 impl RunArgs {
@@ -146,6 +158,7 @@ impl ServiceArgs {
         config.run_dir = run.run_dir()?;
         config.checkpoint_every = run.checkpoint_every;
         config.reproducible = self.reproducible;
+        config.learner_threads = usize::try_from(self.threads.learner_threads).unwrap_or(2);
         config.validate().context("invalid learner options")?;
         Ok(config)
     }

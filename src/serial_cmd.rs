@@ -14,13 +14,15 @@ use stride_learner::runs::RunDir;
 use stride_learner::trainer::{UpdateProgress, train_run};
 
 use crate::closing_eval;
-use crate::learner_cmd::RunArgs;
+use crate::learner_cmd::{LearnerThreads, RunArgs};
 
 /// Options of `stride train-serial`.
 #[derive(Args, Clone, Debug)]
 pub struct SerialArgs {
     #[command(flatten)]
     pub run: RunArgs,
+    #[command(flatten)]
+    pub threads: LearnerThreads,
     /// Name of the run: it is kept in runs/<NAME> (default: <env>-seed<S>-<unix time>).
     /// A run of that name that has a checkpoint is resumed.
     #[arg(long, conflicts_with_all = ["run_dir", "resume"])]
@@ -51,8 +53,15 @@ pub fn run(args: &SerialArgs) -> anyhow::Result<()> {
             eprintln!("{}", progress_line(p));
         }
     };
-    let session = train_run(&train, &dir, args.run.checkpoint_every, &mut progress)
-        .with_context(|| format!("training in {}", out.display()))?;
+    let threads = usize::try_from(args.threads.learner_threads).unwrap_or(2);
+    let session = train_run(
+        &train,
+        &dir,
+        args.run.checkpoint_every,
+        threads,
+        &mut progress,
+    )
+    .with_context(|| format!("training in {}", out.display()))?;
     let wall = session.seconds.max(1e-9);
     println!(
         "time split: {} env steps trained in {:.1} s = {:.0} steps/s in one process; \

@@ -2,10 +2,11 @@
 //!
 //! Runs `PpoLearner::update` on a synthetic BipedalWalker-shaped batch (24-wide observations,
 //! 4-wide actions) with the `bipedal-walker.toml` preset's update settings (64-64 tanh nets,
-//! minibatch 64, 10 epochs) on the calling thread, and reports samples × epochs per second.
+//! minibatch 64, 10 epochs) on 1 or 2 threads, and reports samples × epochs per second.
 //!
-//! `cargo run --release -p stride-learner --example bench_update [samples] [repeats]`
-//! (defaults: 16384 samples, i.e. 8 envs × 2048 steps, and 3 timed updates after a warm-up).
+//! `cargo run --release -p stride-learner --example bench_update [samples] [repeats] [threads]`
+//! (defaults: 16384 samples, i.e. 8 envs × 2048 steps, 3 timed updates after a warm-up, 1
+//! thread).
 
 use std::time::Instant;
 
@@ -54,17 +55,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .transpose()?
         .unwrap_or(3)
         .max(1);
+    let threads: usize = args
+        .next()
+        .map(|s| s.parse())
+        .transpose()?
+        .unwrap_or(1)
+        .max(1);
     let cfg = TrainConfig::from_toml_str(PRESET)?;
     let net = ActorCritic::new(cfg.policy_spec(OBS_DIM, ACT_DIM), cfg.seed)?;
     let batch = synthetic_batch(&net, samples)?;
     let epochs = cfg.ppo.n_epochs;
     let mb = cfg.ppo.minibatch_size;
     println!(
-        "PPO update: {samples} samples, {epochs} epochs, minibatch {mb}, hidden {:?}, {} parameters, 1 thread",
+        "PPO update: {samples} samples, {epochs} epochs, minibatch {mb}, hidden {:?}, {} parameters, {threads} thread(s)",
         cfg.policy.hidden_sizes,
         net.num_params()
     );
     let mut learner = PpoLearner::new(net, cfg.ppo.clone(), cfg.seed)?;
+    learner.set_threads(threads);
     learner.update(&batch, 1.0)?; // warm-up: page in buffers, settle clocks
     let mut rates = Vec::with_capacity(repeats);
     for i in 0..repeats {

@@ -81,6 +81,11 @@ impl SerialTrainer {
         })
     }
 
+    /// Runs the PPO updates on `threads` threads (1 or 2; the weights are the same).
+    pub fn set_learner_threads(&mut self, threads: usize) {
+        self.assembler.set_learner_threads(threads);
+    }
+
     /// Env steps trained on so far.
     pub fn env_steps(&self) -> u64 {
         self.assembler.env_steps()
@@ -172,11 +177,13 @@ pub struct SessionSummary {
 /// fresh run, or (if `dir` holds a checkpoint of this config) the run resumed from it. After
 /// every update the recorder writes the metric rows and checkpoints exactly as the service's
 /// update thread does (`last` always, `best` on a better recent mean return, a periodic one
-/// every `checkpoint_every` updates); `on_update` hears of each update.
+/// every `checkpoint_every` updates); each update runs on `learner_threads` threads;
+/// `on_update` hears of each update.
 pub fn train_run(
     cfg: &TrainConfig,
     dir: &RunDir,
     checkpoint_every: u64,
+    learner_threads: usize,
     on_update: &mut dyn FnMut(&UpdateProgress),
 ) -> Result<SessionSummary, Error> {
     let resumed = dir.prepare(cfg)?;
@@ -191,6 +198,7 @@ pub fn train_run(
         ),
         None => (SerialTrainer::new(env, cfg)?, Books::default()),
     };
+    trainer.set_learner_threads(learner_threads);
     let start_steps = trainer.env_steps();
     let started = Instant::now();
     let mut update_seconds = 0.0;

@@ -554,12 +554,14 @@ fn reproducible_runs_give_identical_weights_with_one_two_or_three_actors() {
 
 /// `stride train-serial` (`serial`) or synchronous `stride train` with one actor on the
 /// [`six_slot_config`] with seed 7 for `steps` env steps in `run` (resuming it if it holds a
-/// checkpoint); returns the training state of its last checkpoint.
+/// checkpoint), with the updates on `threads` learner threads; returns the training state of
+/// its last checkpoint.
 fn six_slot_session(
     dir: &Scratch,
     run: &std::path::Path,
     serial: bool,
     steps: u64,
+    threads: &str,
 ) -> stride_learner::training_state::AssemblerState {
     let config = dir.write("six.toml", &six_slot_config());
     let (steps, path) = (steps.to_string(), run.to_str().expect("utf-8"));
@@ -570,6 +572,7 @@ fn six_slot_session(
     };
     args.extend(["--config", &config, "--seed", "7", "--total-steps", &steps]);
     args.extend(["--eval-episodes", "0", "--run-dir", path]);
+    args.extend(["--learner-threads", threads]);
     let output = run_stride(STRIDE, &args);
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(
@@ -583,14 +586,16 @@ fn six_slot_session(
 /// The serial trainer is the service's pipeline in one process: with the same config and
 /// seed it trains the weights, critic, Adam moments, minibatch generator, observation and
 /// reward statistics and reward-scaling streams of a synchronous `stride train` run, bit for
-/// bit, and a serial run resumed from its checkpoint matches a resumed service run.
+/// bit (here with its updates on two threads, the service's on one), and a serial run resumed
+/// from its checkpoint matches a resumed service run.
 #[test]
 fn a_serial_run_trains_exactly_what_a_synchronous_service_run_trains() {
     let dir = Scratch::new("serial-service");
     let run = |name: &str, serial: bool, steps: u64| {
-        six_slot_session(&dir, &dir.path().join(name), serial, steps)
+        six_slot_session(&dir, &dir.path().join(name), serial, steps, "1")
     };
-    let (serial, service) = (run("serial", true, 768), run("service", false, 768));
+    let serial = six_slot_session(&dir, &dir.path().join("serial"), true, 768, "2");
+    let service = run("service", false, 768);
     assert_eq!(serial.bundle.version, 4, "four updates");
     assert_ne!(
         serial.bundle.policy.params(),

@@ -140,6 +140,18 @@ impl ActorCritic {
         })
     }
 
+    /// The actor (first) and the critic (second), each with the range of the parameter vector
+    /// it owns and addressing its parameters from the start of that range, so that the two
+    /// networks can be run and updated apart (on two threads, say). The actor's range ends
+    /// with the log-std ([`ActorCritic::log_std_range`]); the two ranges cover the vector.
+    pub fn parts(&self) -> [(Mlp, Range<usize>); 2] {
+        let boundary = self.log_std.end;
+        [
+            (self.actor.clone(), 0..boundary),
+            (self.critic.rebased(boundary), boundary..self.params.len()),
+        ]
+    }
+
     /// The names, shapes and offsets of the tensors in the flat vector for `spec`.
     pub fn layout_for(spec: &PolicySpec) -> Result<ParamLayout, Error> {
         spec.validate()?;

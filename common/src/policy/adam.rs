@@ -67,22 +67,89 @@ impl Adam {
         (&self.m, &self.v)
     }
 
+    /// The first and second moment estimates, to update ranges of them with
+    /// [`AdamStep::apply`].
+    pub fn moments_mut(&mut self) -> (&mut [f32], &mut [f32]) {
+        (&mut self.m, &mut self.v)
+    }
+
+    /// The coefficients of the coming steps at learning rate `lr`, apart from the optimiser
+    /// (so that its moments can be borrowed while they are used).
+    pub fn schedule(&self, lr: f32) -> AdamSchedule {
+        AdamSchedule {
+            lr,
+            beta1: self.beta1,
+            beta2: self.beta2,
+            eps: self.eps,
+            steps: self.step,
+        }
+    }
+
+    /// Counts `n` steps taken through [`AdamStep::apply`].
+    pub fn advance(&mut self, n: u64) {
+        self.step += n;
+    }
+
     /// One update: `m ← β₁m + (1−β₁)g`, `v ← β₂v + (1−β₂)g²`,
     /// `p ← p − lr · (m / (1−β₁ᵗ)) / (√(v / (1−β₂ᵗ)) + ε)`.
     pub fn step(&mut self, params: &mut [f32], grads: &[f32], lr: f32) -> Result<(), Error> {
         check_len("Adam parameters", self.m.len(), params.len())?;
         check_len("Adam gradients", self.m.len(), grads.len())?;
+        let c = self.schedule(lr).step(1);
+        c.apply(params, grads, &mut self.m, &mut self.v);
         self.step += 1;
-        let t = i32::try_from(self.step).unwrap_or(i32::MAX);
+        Ok(())
+    }
+}
+
+/// The coefficients of an optimiser's coming steps ([`Adam::schedule`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AdamSchedule {
+    lr: f32,
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
+    steps: u64,
+}
+
+impl AdamSchedule {
+    /// The coefficients of step number `steps + ahead` (`ahead ≥ 1`), `steps` being the
+    /// optimiser's count when the schedule was taken.
+    pub fn step(&self, ahead: u64) -> AdamStep {
+        let t = i32::try_from(self.steps.saturating_add(ahead)).unwrap_or(i32::MAX);
         let bc1 = 1.0 - f64::from(self.beta1).powi(t);
         let bc2 = 1.0 - f64::from(self.beta2).powi(t);
-        let step_size = (f64::from(lr) / bc1) as f32;
-        let inv_sqrt_bc2 = (1.0 / bc2.sqrt()) as f32;
+        AdamStep {
+            step_size: (f64::from(self.lr) / bc1) as f32,
+            inv_sqrt_bc2: (1.0 / bc2.sqrt()) as f32,
+            beta1: self.beta1,
+            beta2: self.beta2,
+            eps: self.eps,
+        }
+    }
+}
+
+/// The coefficients of one Adam step. The update is element-wise, so applying it to the
+/// ranges of a parameter vector one by one (or on several threads) gives the bits of applying
+/// it to the whole vector.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AdamStep {
+    step_size: f32,
+    inv_sqrt_bc2: f32,
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
+}
+
+impl AdamStep {
+    /// Updates `params` from `grads` and the moments `m` and `v` of the same elements (all
+    /// of one length; extra elements of the longer slices are left alone).
+    pub fn apply(&self, params: &mut [f32], grads: &[f32], m: &mut [f32], v: &mut [f32]) {
         let (b1, b2, eps) = (self.beta1, self.beta2, self.eps);
-        let (ms, vs) = (&mut self.m, &mut self.v);
+        let (step_size, inv_sqrt_bc2) = (self.step_size, self.inv_sqrt_bc2);
         // Element-wise, so every SIMD level gives the same bits.
         backend::simd(|| {
-            for (((p, g), m), v) in params.iter_mut().zip(grads).zip(ms).zip(vs) {
+            for (((p, g), m), v) in params.iter_mut().zip(grads).zip(m).zip(v) {
                 let mut mi = b1 * *m + (1.0 - b1) * g;
                 let mut vi = b2 * *v + (1.0 - b2) * g * g;
                 if mi.abs() < FLUSH {
@@ -96,7 +163,6 @@ impl Adam {
                 *p -= step_size * mi / (vi.sqrt() * inv_sqrt_bc2 + eps);
             }
         });
-        Ok(())
     }
 }
 

@@ -43,6 +43,15 @@ impl Mlp {
         Self { sizes, offset }
     }
 
+    /// The same network addressing a slice of the flat vector that starts at `base` (at most
+    /// its own offset): its offsets move down by `base`.
+    pub(crate) fn rebased(&self, base: usize) -> Self {
+        Self {
+            sizes: self.sizes.clone(),
+            offset: self.offset - base,
+        }
+    }
+
     /// Appends this network's tensors, named `{prefix}.{layer}.weight|bias`, to `layout`.
     pub(crate) fn describe(&self, prefix: &str, layout: &mut ParamLayout) {
         for l in 0..self.num_layers() {

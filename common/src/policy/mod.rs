@@ -24,8 +24,9 @@ pub mod normalize;
 pub mod rng;
 
 pub use actor_critic::{ActOutput, ActorCritic, PolicyCache, PolicySpec};
-pub use adam::Adam;
+pub use adam::{Adam, AdamSchedule, AdamStep};
 pub use bundle::PolicyBundle;
 pub use layout::{ParamEntry, ParamLayout};
+pub use mlp::{Mlp, MlpCache};
 pub use normalize::{ObsNormalizer, RunningMeanStd};
 pub use rng::{PolicyRng, rng_from_seed};

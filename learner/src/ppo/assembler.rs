@@ -233,6 +233,11 @@ impl BatchAssembler {
         }
     }
 
+    /// Runs the PPO updates on `threads` threads ([`PpoLearner::set_threads`]).
+    pub fn set_learner_threads(&mut self, threads: usize) {
+        self.learner.set_threads(threads);
+    }
+
     /// The current policy version (updates done).
     pub fn version(&self) -> u64 {
         self.version

@@ -6,7 +6,9 @@
 //! `value_loss = (R − V')²` where `V' = V` or, with value clipping,
 //! `V' = V_old + clip(V − V_old, ±ε_v)` (Stable-Baselines3's form, no ½ factor).
 
-use stride_common::policy::{ActorCritic, PolicyCache, gaussian};
+use std::ops::Range;
+
+use stride_common::policy::{ActorCritic, Mlp, MlpCache, gaussian};
 
 use super::batch::Batch;
 use crate::error::Error;
@@ -43,40 +45,80 @@ pub struct MinibatchStats {
     pub loss: f32,
 }
 
-/// Buffers reused across minibatches.
+/// Buffers reused across minibatches: one set per network, so the two halves of the loss can
+/// run on two threads.
 #[derive(Clone, Debug, Default)]
 pub struct LossScratch {
-    cache: PolicyCache,
+    /// The actor's half.
+    pub actor: ActorScratch,
+    /// The critic's half.
+    pub critic: CriticScratch,
+}
+
+/// Buffers of the actor's half of the loss.
+#[derive(Clone, Debug, Default)]
+pub struct ActorScratch {
+    cache: MlpCache,
     obs: Vec<f32>,
     actions: Vec<f32>,
     adv: Vec<f32>,
     d_mean: Vec<f32>,
-    d_value: Vec<f32>,
     d_log_std: Vec<f32>,
 }
 
-/// Computes the loss on the rows `idx` of `batch` and writes its gradient with respect to
-/// every policy parameter into `grads` (overwriting it).
-pub fn loss_and_grad(
-    policy: &ActorCritic,
-    batch: &Batch,
-    idx: &[usize],
-    c: &LossCoefs,
-    s: &mut LossScratch,
-    grads: &mut [f32],
-) -> Result<MinibatchStats, Error> {
-    let (od, ad) = (batch.obs_dim, batch.act_dim);
-    let b = idx.len();
-    if b == 0 {
+/// Buffers of the critic's half of the loss.
+#[derive(Clone, Debug, Default)]
+pub struct CriticScratch {
+    cache: MlpCache,
+    obs: Vec<f32>,
+    d_value: Vec<f32>,
+}
+
+/// The actor's loss terms of one minibatch (sums and means as [`MinibatchStats`] reports).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ActorTerms {
+    /// Clipped surrogate loss.
+    pub policy_loss: f32,
+    /// Mean policy entropy.
+    pub entropy: f32,
+    /// The KL estimate.
+    pub approx_kl: f32,
+    /// Fraction of clipped ratios.
+    pub clipfrac: f32,
+}
+
+fn check_minibatch(idx: &[usize], grads: &[f32], params: &[f32]) -> Result<(), Error> {
+    if idx.is_empty() {
         return Err(Error::BadBatch("empty minibatch".into()));
     }
-    if grads.len() != policy.num_params() {
+    if grads.len() != params.len() {
         return Err(Error::BadBatch(format!(
             "gradient buffer has {} entries for {} parameters",
             grads.len(),
-            policy.num_params()
+            params.len()
         )));
     }
+    Ok(())
+}
+
+/// The actor's half of the loss on the rows `idx` of `batch`: the clipped surrogate and the
+/// entropy bonus, and their gradient with respect to the actor's parameters and the log-std,
+/// written into `grads` (overwriting it). `net`, `params` and `grads` are the actor's part of
+/// the policy ([`ActorCritic::parts`]); `log_std` is the log-std's range within it.
+#[allow(clippy::too_many_arguments)]
+pub fn actor_loss_and_grad(
+    net: &Mlp,
+    params: &[f32],
+    log_std: Range<usize>,
+    batch: &Batch,
+    idx: &[usize],
+    c: &LossCoefs,
+    s: &mut ActorScratch,
+    grads: &mut [f32],
+) -> Result<ActorTerms, Error> {
+    check_minibatch(idx, grads, params)?;
+    let (od, ad) = (batch.obs_dim, batch.act_dim);
+    let b = idx.len();
     s.obs.clear();
     s.actions.clear();
     s.adv.clear();
@@ -99,24 +141,20 @@ pub fn loss_and_grad(
             *a = ((f64::from(*a) - mean) * inv) as f32;
         }
     }
-    policy.forward(&s.obs, &mut s.cache)?;
-    let log_std = policy.log_std();
-    let ls_range = policy.log_std_range();
+    net.forward(params, &s.obs, b, &mut s.cache);
+    let log_std_values = &params[log_std.clone()];
     grads.fill(0.0);
     s.d_mean.clear();
     s.d_mean.resize(b * ad, 0.0);
-    s.d_value.clear();
-    s.d_value.resize(b, 0.0);
     let inv_b = 1.0 / b as f32;
-    let (mut pg, mut vl, mut kl, mut clipped) = (0.0f64, 0.0f64, 0.0f64, 0usize);
+    let (mut pg, mut kl, mut clipped) = (0.0f64, 0.0f64, 0usize);
     s.d_log_std.clear();
     s.d_log_std.resize(ad, 0.0);
-    let means = s.cache.means();
-    let values = s.cache.values();
+    let means = s.cache.output();
     for (k, &i) in idx.iter().enumerate() {
         let mean = &means[k * ad..(k + 1) * ad];
         let action = &s.actions[k * ad..(k + 1) * ad];
-        let logp = gaussian::log_prob(mean, log_std, action);
+        let logp = gaussian::log_prob(mean, log_std_values, action);
         let log_ratio = logp - batch.log_probs[i];
         let ratio = log_ratio.exp();
         let a = s.adv[k];
@@ -133,7 +171,7 @@ pub fn loss_and_grad(
         if d_logp != 0.0 {
             gaussian::log_prob_backward(
                 mean,
-                log_std,
+                log_std_values,
                 action,
                 d_logp,
                 &mut s.d_mean[k * ad..(k + 1) * ad],
@@ -144,6 +182,49 @@ pub fn loss_and_grad(
         if (ratio - 1.0).abs() > c.clip_range {
             clipped += 1;
         }
+    }
+    let entropy = gaussian::entropy(log_std_values);
+    // The entropy is the same for every sample, and ∂entropy/∂log σ_j = 1.
+    for (g, d) in grads[log_std].iter_mut().zip(&s.d_log_std) {
+        *g = d - c.ent_coef;
+    }
+    net.backward(params, &s.obs, &mut s.cache, &s.d_mean, grads, None);
+    Ok(ActorTerms {
+        policy_loss: (pg / b as f64) as f32,
+        entropy,
+        approx_kl: (kl / b as f64) as f32,
+        clipfrac: clipped as f32 / b as f32,
+    })
+}
+
+/// The critic's half of the loss on the rows `idx` of `batch`: returns the (optionally
+/// clipped) value loss and writes the gradient of `vf_coef · value_loss` with respect to the
+/// critic's parameters into `grads` (overwriting it). `net`, `params` and `grads` are the
+/// critic's part of the policy ([`ActorCritic::parts`]).
+pub fn critic_loss_and_grad(
+    net: &Mlp,
+    params: &[f32],
+    batch: &Batch,
+    idx: &[usize],
+    c: &LossCoefs,
+    s: &mut CriticScratch,
+    grads: &mut [f32],
+) -> Result<f32, Error> {
+    check_minibatch(idx, grads, params)?;
+    let od = batch.obs_dim;
+    let b = idx.len();
+    s.obs.clear();
+    for &i in idx {
+        s.obs.extend_from_slice(&batch.obs[i * od..(i + 1) * od]);
+    }
+    net.forward(params, &s.obs, b, &mut s.cache);
+    grads.fill(0.0);
+    s.d_value.clear();
+    s.d_value.resize(b, 0.0);
+    let inv_b = 1.0 / b as f32;
+    let mut vl = 0.0f64;
+    let values = s.cache.output();
+    for (k, &i) in idx.iter().enumerate() {
         let v = values[k];
         let (v_pred, dv_dpred) = match c.clip_range_vf {
             Some(cv) => {
@@ -158,29 +239,57 @@ pub fn loss_and_grad(
         vl += f64::from(err * err);
         s.d_value[k] = c.vf_coef * 2.0 * err * inv_b * dv_dpred;
     }
-    let entropy = gaussian::entropy(log_std);
-    // The entropy is the same for every sample, and ∂entropy/∂log σ_j = 1.
-    for (g, d) in grads[ls_range].iter_mut().zip(&s.d_log_std) {
-        *g = d - c.ent_coef;
+    net.backward(params, &s.obs, &mut s.cache, &s.d_value, grads, None);
+    Ok((vl / b as f64) as f32)
+}
+
+/// Computes the loss on the rows `idx` of `batch` and writes its gradient with respect to
+/// every policy parameter into `grads` (overwriting it): the actor's half and the critic's
+/// half, one after the other.
+pub fn loss_and_grad(
+    policy: &ActorCritic,
+    batch: &Batch,
+    idx: &[usize],
+    c: &LossCoefs,
+    s: &mut LossScratch,
+    grads: &mut [f32],
+) -> Result<MinibatchStats, Error> {
+    if grads.len() != policy.num_params() {
+        return Err(Error::BadBatch(format!(
+            "gradient buffer has {} entries for {} parameters",
+            grads.len(),
+            policy.num_params()
+        )));
     }
-    policy.backward(&s.obs, &mut s.cache, &s.d_mean, &s.d_value, grads)?;
-    let policy_loss = (pg / b as f64) as f32;
-    let value_loss = (vl / b as f64) as f32;
+    let [(actor, ar), (critic, cr)] = policy.parts();
+    let params = policy.params();
+    let (ga, gc) = grads.split_at_mut(cr.start);
+    let a = actor_loss_and_grad(
+        &actor,
+        &params[ar],
+        policy.log_std_range(),
+        batch,
+        idx,
+        c,
+        &mut s.actor,
+        ga,
+    )?;
+    let value_loss = critic_loss_and_grad(&critic, &params[cr], batch, idx, c, &mut s.critic, gc)?;
     Ok(MinibatchStats {
-        policy_loss,
+        policy_loss: a.policy_loss,
         value_loss,
-        entropy,
-        approx_kl: (kl / b as f64) as f32,
-        clipfrac: clipped as f32 / b as f32,
-        loss: policy_loss - c.ent_coef * entropy + c.vf_coef * value_loss,
+        entropy: a.entropy,
+        approx_kl: a.approx_kl,
+        clipfrac: a.clipfrac,
+        loss: a.policy_loss - c.ent_coef * a.entropy + c.vf_coef * value_loss,
     })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use stride_common::policy::PolicySpec;
     use stride_common::policy::rng::{fill_standard_normal, rng_from_seed};
+    use stride_common::policy::{PolicyCache, PolicySpec};
 
     /// Naive f64 forward of one MLP named `prefix` with exact tanh, reading tensors by name
     /// from the layout (so the layout description is exercised too).

@@ -2,12 +2,20 @@
 //! gradient-norm clipping, Adam, optional annealing and an optional target-KL early stop.
 
 use rand::seq::SliceRandom;
+use std::ops::Range;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use stride_common::config::PpoConfig;
 use stride_common::policy::backend::{scale_inplace, sum_squares};
-use stride_common::policy::{ActorCritic, Adam, PolicyRng, rng_from_seed};
+
+use stride_common::policy::{
+    ActorCritic, Adam, AdamSchedule, AdamStep, Mlp, PolicyRng, rng_from_seed,
+};
 
 use super::batch::Batch;
-use super::loss::{LossCoefs, LossScratch, MinibatchStats, loss_and_grad};
+use super::loss::{
+    ActorScratch, CriticScratch, LossCoefs, LossScratch, MinibatchStats, actor_loss_and_grad,
+    critic_loss_and_grad,
+};
 use crate::error::Error;
 
 /// Adam's β₁ and β₂ (PyTorch's defaults, which SB3's PPO uses).
@@ -57,6 +65,7 @@ pub struct PpoLearner {
     grads: Vec<f32>,
     indices: Vec<usize>,
     updates: u64,
+    threads: usize,
 }
 
 /// What a checkpoint keeps of a [`PpoLearner`] besides the policy, so that a resumed run
@@ -92,6 +101,7 @@ impl PpoLearner {
             grads: vec![0.0; n],
             indices: Vec::new(),
             updates: 0,
+            threads: 1,
         })
     }
 
@@ -127,6 +137,7 @@ impl PpoLearner {
             grads: vec![0.0; n],
             indices: Vec::new(),
             updates: state.updates,
+            threads: 1,
         })
     }
 
@@ -140,6 +151,19 @@ impl PpoLearner {
             rng: self.rng.clone(),
             updates: self.updates,
         }
+    }
+
+    /// Runs updates on `threads` threads: 1 (the default) or 2, on which the actor and the
+    /// critic are differentiated and stepped side by side (more than 2 use 2). The networks
+    /// own disjoint parameters and every sum keeps its order, so the weights are the same
+    /// bits whatever the count.
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = threads.max(1);
+    }
+
+    /// The threads updates run on.
+    pub fn threads(&self) -> usize {
+        self.threads
     }
 
     /// The current policy.
@@ -195,43 +219,101 @@ impl PpoLearner {
         let mb = self.cfg.minibatch_size.min(batch.len());
         self.indices.clear();
         self.indices.extend(0..batch.len());
-        let mut sum = MinibatchStats::default();
-        let (mut n_mb, mut steps, mut norm_sum, mut epochs) = (0u32, 0u32, 0.0f64, 0u32);
-        let mut early_stopped = false;
-        'epochs: for _ in 0..self.cfg.n_epochs {
-            epochs += 1;
-            self.indices.shuffle(&mut self.rng);
-            for chunk in self.indices.chunks(mb) {
-                let s = loss_and_grad(
-                    &self.policy,
-                    batch,
-                    chunk,
-                    &coefs,
-                    &mut self.scratch,
-                    &mut self.grads,
-                )?;
-                sum.policy_loss += s.policy_loss;
-                sum.value_loss += s.value_loss;
-                sum.entropy += s.entropy;
-                sum.approx_kl += s.approx_kl;
-                sum.clipfrac += s.clipfrac;
-                n_mb += 1;
-                if let Some(target) = self.cfg.target_kl
-                    && s.approx_kl > 1.5 * target
-                {
-                    early_stopped = true;
-                    break 'epochs;
-                }
-                let norm = sum_squares(&self.grads).sqrt();
-                norm_sum += norm;
-                let max = f64::from(self.cfg.max_grad_norm);
-                if norm > max {
-                    scale_inplace(&mut self.grads, (max / (norm + 1e-6)) as f32);
-                }
-                self.adam.step(self.policy.params_mut(), &self.grads, lr)?;
-                steps += 1;
-            }
-        }
+        let plan = Plan {
+            batch,
+            coefs,
+            minibatch: mb,
+            epochs: self.cfg.n_epochs,
+            target_kl: self.cfg.target_kl,
+            max_grad_norm: f64::from(self.cfg.max_grad_norm),
+            adam: self.adam.schedule(lr),
+        };
+        let [(actor_net, _), (critic_net, critic_range)] = self.policy.parts();
+        let log_std = self.policy.log_std_range();
+        let split = critic_range.start;
+        let (pa, pc) = self.policy.params_mut().split_at_mut(split);
+        let (ga, gc) = self.grads.split_at_mut(split);
+        let (m, v) = self.adam.moments_mut();
+        let (ma, mc) = m.split_at_mut(split);
+        let (va, vc) = v.split_at_mut(split);
+        let actor = Side {
+            net: actor_net,
+            params: pa,
+            grads: ga,
+            m: ma,
+            v: va,
+        };
+        let critic = Side {
+            net: critic_net,
+            params: pc,
+            grads: gc,
+            m: mc,
+            v: vc,
+        };
+        let scratch = &mut self.scratch;
+        let (a, c) = if self.threads >= 2 {
+            let mut critic_indices = self.indices.clone();
+            let mut critic_rng = self.rng.clone();
+            let exchange = Exchange::default();
+            let (indices, rng) = (&mut self.indices, &mut self.rng);
+            std::thread::scope(|scope| {
+                let critic_scratch = &mut scratch.critic;
+                let exchange = &exchange;
+                let plan = &plan;
+                let worker = scope.spawn(move || {
+                    let mut critic = critic;
+                    let mut link = Link::new(exchange, 1);
+                    run_side(
+                        &mut HalfOf::Critic(critic_scratch),
+                        &mut critic,
+                        &mut critic_indices,
+                        &mut critic_rng,
+                        plan,
+                        &mut link,
+                    )
+                });
+                let mut actor = actor;
+                let mut link = Link::new(exchange, 0);
+                let a = run_side(
+                    &mut HalfOf::Actor(&mut scratch.actor, log_std),
+                    &mut actor,
+                    indices,
+                    rng,
+                    plan,
+                    &mut link,
+                );
+                let c = match worker.join() {
+                    Ok(c) => c,
+                    Err(panic) => std::panic::resume_unwind(panic),
+                };
+                (a, c)
+            })
+        } else {
+            let (mut actor, mut critic) = (actor, critic);
+            run_both(
+                &mut scratch.actor,
+                log_std,
+                &mut actor,
+                &mut scratch.critic,
+                &mut critic,
+                &mut self.indices,
+                &mut self.rng,
+                &plan,
+            )
+        };
+        let (a, c) = (a?, c?);
+        self.adam.advance(u64::from(a.steps));
+        let (sum, n_mb, steps, norm_sum, epochs, early_stopped) = (
+            MinibatchStats {
+                value_loss: c.value_loss,
+                ..a.stats
+            },
+            a.minibatches,
+            a.steps,
+            a.norm_sum,
+            a.epochs,
+            a.early_stopped,
+        );
         self.updates += 1;
         let k = n_mb.max(1) as f32;
         Ok(UpdateStats {
@@ -248,6 +330,302 @@ impl PpoLearner {
             epochs,
             early_stopped,
         })
+    }
+}
+
+/// What both halves of an update share.
+struct Plan<'a> {
+    batch: &'a Batch,
+    coefs: LossCoefs,
+    minibatch: usize,
+    epochs: usize,
+    target_kl: Option<f32>,
+    max_grad_norm: f64,
+    adam: AdamSchedule,
+}
+
+/// One network's share of the policy during an update: its parameters, gradient and Adam
+/// moments, all slices of the same range.
+struct Side<'a> {
+    net: Mlp,
+    params: &'a mut [f32],
+    grads: &'a mut [f32],
+    m: &'a mut [f32],
+    v: &'a mut [f32],
+}
+
+impl Side<'_> {
+    /// Clips (by the shared scale) and steps this side's parameters.
+    fn step(&mut self, scale: Option<f32>, adam: &AdamStep) {
+        if let Some(s) = scale {
+            scale_inplace(self.grads, s);
+        }
+        adam.apply(self.params, self.grads, self.m, self.v);
+    }
+}
+
+/// Which half of the loss a side computes, with its buffers.
+enum HalfOf<'a> {
+    Actor(&'a mut ActorScratch, Range<usize>),
+    Critic(&'a mut CriticScratch),
+}
+
+/// A side's report: its loss terms summed over minibatches, and the step counts.
+#[derive(Default)]
+struct SideReport {
+    stats: MinibatchStats,
+    value_loss: f32,
+    minibatches: u32,
+    steps: u32,
+    norm_sum: f64,
+    epochs: u32,
+    early_stopped: bool,
+}
+
+impl HalfOf<'_> {
+    /// The side's half of the loss on `idx`, into its gradient; returns the gradient's sum
+    /// of squares and the terms (the critic's in `value_loss`).
+    fn compute(
+        &mut self,
+        side: &mut Side<'_>,
+        plan: &Plan<'_>,
+        idx: &[usize],
+    ) -> Result<(f64, MinibatchStats), Error> {
+        let mut terms = MinibatchStats::default();
+        match self {
+            HalfOf::Actor(scratch, log_std) => {
+                let a = actor_loss_and_grad(
+                    &side.net,
+                    side.params,
+                    log_std.clone(),
+                    plan.batch,
+                    idx,
+                    &plan.coefs,
+                    scratch,
+                    side.grads,
+                )?;
+                terms.policy_loss = a.policy_loss;
+                terms.entropy = a.entropy;
+                terms.approx_kl = a.approx_kl;
+                terms.clipfrac = a.clipfrac;
+            }
+            HalfOf::Critic(scratch) => {
+                terms.value_loss = critic_loss_and_grad(
+                    &side.net,
+                    side.params,
+                    plan.batch,
+                    idx,
+                    &plan.coefs,
+                    scratch,
+                    side.grads,
+                )?;
+            }
+        }
+        Ok((sum_squares(side.grads), terms))
+    }
+}
+
+impl SideReport {
+    fn add(&mut self, t: &MinibatchStats) {
+        self.stats.policy_loss += t.policy_loss;
+        self.stats.entropy += t.entropy;
+        self.stats.approx_kl += t.approx_kl;
+        self.stats.clipfrac += t.clipfrac;
+        self.value_loss += t.value_loss;
+        self.minibatches += 1;
+    }
+}
+
+/// Whether a minibatch's KL stops the update (before its step).
+fn kl_stops(plan: &Plan<'_>, approx_kl: f32) -> bool {
+    plan.target_kl
+        .is_some_and(|target| approx_kl > 1.5 * target)
+}
+
+/// The gradient clipping of one minibatch from the two sides' sums of squares (the actor's
+/// first, always in that order): the global norm and, above the limit, the scale.
+fn clip(plan: &Plan<'_>, actor_ss: f64, critic_ss: f64) -> (f64, Option<f32>) {
+    let norm = (actor_ss + critic_ss).sqrt();
+    let scale = (norm > plan.max_grad_norm).then(|| (plan.max_grad_norm / (norm + 1e-6)) as f32);
+    (norm, scale)
+}
+
+/// The update on one thread: each minibatch's actor half, then its critic half, then the
+/// clipped step of both.
+#[allow(clippy::too_many_arguments)]
+fn run_both(
+    actor_scratch: &mut ActorScratch,
+    log_std: Range<usize>,
+    actor: &mut Side<'_>,
+    critic_scratch: &mut CriticScratch,
+    critic: &mut Side<'_>,
+    indices: &mut [usize],
+    rng: &mut PolicyRng,
+    plan: &Plan<'_>,
+) -> (Result<SideReport, Error>, Result<SideReport, Error>) {
+    let mut actor_half = HalfOf::Actor(actor_scratch, log_std);
+    let mut critic_half = HalfOf::Critic(critic_scratch);
+    let mut report = SideReport::default();
+    let mut run = || -> Result<(), Error> {
+        'epochs: for _ in 0..plan.epochs {
+            report.epochs += 1;
+            indices.shuffle(rng);
+            for idx in indices.chunks(plan.minibatch) {
+                let (ss_a, a) = actor_half.compute(actor, plan, idx)?;
+                let (ss_c, c) = critic_half.compute(critic, plan, idx)?;
+                report.add(&MinibatchStats {
+                    value_loss: c.value_loss,
+                    ..a
+                });
+                if kl_stops(plan, a.approx_kl) {
+                    report.early_stopped = true;
+                    break 'epochs;
+                }
+                let (norm, scale) = clip(plan, ss_a, ss_c);
+                report.norm_sum += norm;
+                report.steps += 1;
+                let adam = plan.adam.step(u64::from(report.steps));
+                actor.step(scale, &adam);
+                critic.step(scale, &adam);
+            }
+        }
+        Ok(())
+    };
+    let result = run();
+    let value_loss = report.value_loss;
+    match result {
+        Ok(()) => (
+            Ok(report),
+            Ok(SideReport {
+                value_loss,
+                ..SideReport::default()
+            }),
+        ),
+        Err(e) => (Err(e), Ok(SideReport::default())),
+    }
+}
+
+/// The update of one side on its own thread, in step with the other side through `link`:
+/// per minibatch the two exchange their gradients' sums of squares (and the actor's KL
+/// verdict), then each clips and steps its own parameters. Both sides shuffle identical
+/// copies of the indices with identical copies of the generator.
+fn run_side(
+    half: &mut HalfOf<'_>,
+    side: &mut Side<'_>,
+    indices: &mut [usize],
+    rng: &mut PolicyRng,
+    plan: &Plan<'_>,
+    link: &mut Link<'_>,
+) -> Result<SideReport, Error> {
+    let is_actor = matches!(half, HalfOf::Actor(..));
+    let mut report = SideReport::default();
+    let mut round = 0u64;
+    let result = (|| -> Result<(), Error> {
+        'epochs: for _ in 0..plan.epochs {
+            report.epochs += 1;
+            indices.shuffle(rng);
+            for idx in indices.chunks(plan.minibatch) {
+                let (ss, terms) = half.compute(side, plan, idx)?;
+                let stop = is_actor && kl_stops(plan, terms.approx_kl);
+                let (other_ss, other_stop) = link.swap(round, ss, stop)?;
+                round += 1;
+                report.add(&terms);
+                if stop || other_stop {
+                    report.early_stopped = true;
+                    break 'epochs;
+                }
+                let (norm, scale) = if is_actor {
+                    clip(plan, ss, other_ss)
+                } else {
+                    clip(plan, other_ss, ss)
+                };
+                report.norm_sum += norm;
+                report.steps += 1;
+                side.step(scale, &plan.adam.step(u64::from(report.steps)));
+            }
+        }
+        Ok(())
+    })();
+    match result {
+        Ok(()) => {
+            link.finish();
+            Ok(report)
+        }
+        Err(e) => Err(e),
+    }
+}
+
+/// Where the two sides of a threaded update meet once per minibatch. Each side writes its
+/// value for round `r` into slot `r % 2` and then announces `r + 1`; a side can only come
+/// back to a slot after the other has announced the round in between, that is after it has
+/// read the slot, so two slots suffice.
+#[derive(Default)]
+struct Exchange {
+    announced: [AtomicU64; 2],
+    sums: [[AtomicU64; 2]; 2],
+    stop: [AtomicBool; 2],
+    failed: AtomicBool,
+}
+
+/// One side's end of the [`Exchange`]. Dropped without [`Link::finish`] (an error or a
+/// panic on its side), it marks the exchange failed, so that the other side does not wait
+/// for it forever.
+struct Link<'a> {
+    exchange: &'a Exchange,
+    me: usize,
+    finished: bool,
+}
+
+impl<'a> Link<'a> {
+    fn new(exchange: &'a Exchange, me: usize) -> Self {
+        Self {
+            exchange,
+            me,
+            finished: false,
+        }
+    }
+
+    /// Gives this side's sum of squares (and, from the actor, its KL verdict) for `round`
+    /// and waits for the other side's.
+    fn swap(&mut self, round: u64, sum: f64, stop: bool) -> Result<(f64, bool), Error> {
+        let ex = self.exchange;
+        let slot = (round % 2) as usize;
+        ex.sums[self.me][slot].store(sum.to_bits(), Ordering::Relaxed);
+        if self.me == 0 {
+            ex.stop[slot].store(stop, Ordering::Relaxed);
+        }
+        ex.announced[self.me].store(round + 1, Ordering::Release);
+        let other = 1 - self.me;
+        let mut spins = 0u32;
+        while ex.announced[other].load(Ordering::Acquire) <= round {
+            if ex.failed.load(Ordering::Relaxed) {
+                return Err(Error::BadBatch(
+                    "the other half of the update failed".into(),
+                ));
+            }
+            if spins < 4096 {
+                std::hint::spin_loop();
+                spins += 1;
+            } else {
+                std::thread::yield_now();
+            }
+        }
+        Ok((
+            f64::from_bits(ex.sums[other][slot].load(Ordering::Relaxed)),
+            ex.stop[slot].load(Ordering::Relaxed),
+        ))
+    }
+
+    fn finish(&mut self) {
+        self.finished = true;
+    }
+}
+
+impl Drop for Link<'_> {
+    fn drop(&mut self) {
+        if !self.finished {
+            self.exchange.failed.store(true, Ordering::Relaxed);
+        }
     }
 }
 
@@ -331,6 +709,48 @@ mod tests {
         assert_ne!(p1, p3, "the seed drives minibatch order");
         // 200 samples in minibatches of 32 is 7 steps (the last partial) per epoch.
         assert_eq!((s1.gradient_steps, s1.epochs), (28, 4));
+    }
+
+    /// Two threads (actor and critic side by side) update to the bits one thread gives:
+    /// weights, Adam's moments and step count, the generator and every statistic, also when
+    /// gradients are clipped, values clipped, or the KL rule stops the epochs part-way.
+    #[test]
+    fn two_threads_update_to_the_same_bits_as_one() {
+        let net = ActorCritic::new(PolicySpec::new(6, 2, vec![16, 16]), 3).expect("spec");
+        let b = batch(&net, 300, 4);
+        let configs = [
+            cfg(),
+            PpoConfig {
+                max_grad_norm: 0.05,
+                clip_range_vf: Some(0.1),
+                ..cfg()
+            },
+            PpoConfig {
+                learning_rate: 1e-2,
+                target_kl: Some(1e-3),
+                ..cfg()
+            },
+        ];
+        for (k, c) in configs.into_iter().enumerate() {
+            let run = |threads| {
+                let mut l = PpoLearner::new(net.clone(), c.clone(), 9).expect("config");
+                l.set_threads(threads);
+                let stats: Vec<UpdateStats> =
+                    (0..3).map(|_| l.update(&b, 0.5).expect("update")).collect();
+                (l.policy().params().to_vec(), l.optimizer_state(), stats)
+            };
+            let (one, two) = (run(1), run(2));
+            let bits = |p: &[f32]| p.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&one.0), bits(&two.0), "config {k}: weights");
+            assert_eq!(one.1, two.1, "config {k}: optimiser state");
+            assert_eq!(one.2, two.2, "config {k}: statistics");
+            if k == 2 {
+                assert!(one.2.iter().any(|s| s.early_stopped), "{:?}", one.2);
+            }
+            if k == 1 {
+                assert!(one.2.iter().all(|s| s.grad_norm > 0.05), "clipping ran");
+            }
+        }
     }
 
     #[test]

@@ -77,6 +77,9 @@ pub struct LearnerConfig {
     pub run_dir: Option<PathBuf>,
     /// Keep a periodic checkpoint every this many updates (besides `last` and `best`).
     pub checkpoint_every: u64,
+    /// Threads of each PPO update (1, or 2 for the actor and the critic side by side; the
+    /// weights are the same either way).
+    pub learner_threads: usize,
     /// Synchronous, reproducible rounds: the learner owns `train.num_envs` env slots, hands
     /// slots to actors, waits for every slot's fragment of the current version and trains on
     /// them in slot order (see `worker`). Needs `fragment_steps == train.num_steps`.
@@ -108,6 +111,7 @@ impl LearnerConfig {
             actor_burst_fragments: 64,
             run_dir: None,
             checkpoint_every: 10,
+            learner_threads: 1,
             reproducible: false,
         }
     }
@@ -158,6 +162,9 @@ impl LearnerConfig {
         }
         if self.checkpoint_every == 0 {
             return Err(invalid("checkpoint_every", "must be at least 1".into()));
+        }
+        if self.learner_threads == 0 {
+            return Err(invalid("learner_threads", "must be at least 1".into()));
         }
         if self.queue_fragments == 0 {
             return Err(invalid("queue_fragments", "must be at least 1".into()));

@@ -92,7 +92,7 @@ pub async fn serve(
             .with_context(|| format!("opening the run directory {}", dir.root().display()))?,
         None => None,
     };
-    let assembler = match &resumed {
+    let mut assembler = match &resumed {
         Some(c) => BatchAssembler::resume(
             &config.train,
             env.id.obs_dim(),
@@ -108,6 +108,7 @@ pub async fn serve(
             config.max_policy_lag,
         )?,
     };
+    assembler.set_learner_threads(config.learner_threads);
     let recorder = match run_dir {
         Some(dir) => Some(Recorder::open(
             dir,
