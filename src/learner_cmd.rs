@@ -94,9 +94,19 @@ pub struct ServiceArgs {
 pub struct LearnerThreads {
     /// Threads of each PPO update: 1, or 2 to differentiate and step the actor and the
     /// critic side by side (more count as 2). The trained weights are the same bits either
-    /// way.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
-    pub learner_threads: u64,
+    /// way [default: 2 on a machine with at least 2 cores, else 1].
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub learner_threads: Option<u64>,
+}
+
+impl LearnerThreads {
+    /// The thread count: the flag's, else 2 where there are at least 2 cores.
+    pub fn count(&self) -> usize {
+        match self.learner_threads {
+            Some(n) => usize::try_from(n).unwrap_or(2).min(2),
+            None => std::thread::available_parallelism().map_or(1, |n| n.get().min(2)),
+        }
+    }
 }
 
 impl RunArgs {
@@ -158,7 +168,7 @@ impl ServiceArgs {
         config.run_dir = run.run_dir()?;
         config.checkpoint_every = run.checkpoint_every;
         config.reproducible = self.reproducible;
-        config.learner_threads = usize::try_from(self.threads.learner_threads).unwrap_or(2);
+        config.learner_threads = self.threads.count();
         config.validate().context("invalid learner options")?;
         Ok(config)
     }
@@ -260,6 +270,18 @@ mod tests {
             learner_config(&["--fragment-steps", "32"]).fragment_steps,
             32
         );
+    }
+
+    #[test]
+    fn learner_threads_are_one_or_two() {
+        let threads = |args: &[&str]| learner_config(args).learner_threads;
+        assert_eq!(threads(&["--learner-threads", "1"]), 1);
+        assert_eq!(threads(&["--learner-threads", "2"]), 2);
+        assert_eq!(threads(&["--learner-threads", "16"]), 2, "more count as 2");
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        assert_eq!(threads(&[]), cores.min(2));
+        let cli = Cli::try_parse_from(["learner", "--learner-threads", "0"]);
+        assert!(cli.is_err(), "0 threads are refused");
     }
 
     #[test]

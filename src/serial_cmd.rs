@@ -53,12 +53,11 @@ pub fn run(args: &SerialArgs) -> anyhow::Result<()> {
             eprintln!("{}", progress_line(p));
         }
     };
-    let threads = usize::try_from(args.threads.learner_threads).unwrap_or(2);
     let session = train_run(
         &train,
         &dir,
         args.run.checkpoint_every,
-        threads,
+        args.threads.count(),
         &mut progress,
     )
     .with_context(|| format!("training in {}", out.display()))?;
