@@ -2,7 +2,8 @@
 //!
 //! Runs `PpoLearner::update` on a synthetic BipedalWalker-shaped batch (24-wide observations,
 //! 4-wide actions) with the `bipedal-walker.toml` preset's update settings (64-64 tanh nets,
-//! minibatch 64, 10 epochs) on 1 or 2 threads, and reports samples × epochs per second.
+//! minibatch 64, 10 epochs) on 1 or 2 threads, and reports samples × epochs per second and
+//! the achieved FLOP rate of the layers' multiply-adds.
 //!
 //! `cargo run --release -p stride-learner --example bench_update [samples] [repeats] [threads]`
 //! (defaults: 16384 samples, i.e. 8 envs × 2048 steps, 3 timed updates after a warm-up, 1
@@ -89,11 +90,37 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     rates.sort_by(f64::total_cmp);
     let median = rates[rates.len() / 2];
+    let flops = flops_per_sample(&cfg.policy.hidden_sizes);
     println!(
         "median: {median:.0} samples x epochs / s ({:.1} us per minibatch of {mb}); \
-         a 32 x 2048 rollout (bipedal-walker.toml) would take {:.1} s per update",
+         a 32 x 2048 rollout (bipedal-walker.toml) would take {:.1} s per update; \
+         {:.1} GFLOP/s ({flops} flops per sample)",
         1e6 * mb as f64 / median,
-        (65_536 * epochs) as f64 / median
+        (65_536 * epochs) as f64 / median,
+        median * flops as f64 / 1e9
     );
     Ok(())
+}
+
+/// Multiply-adds of one sample's training step, counted as 2 flops each: every layer's
+/// forward, its weight gradient and (except the first layer's, which is not computed) its
+/// input gradient, for the actor (`ACT_DIM` outputs) and the critic (one). Activations,
+/// the loss and Adam are left out: they are linear in the widths, not in their products.
+fn flops_per_sample(hidden: &[usize]) -> u64 {
+    let net = |out: usize| {
+        let sizes: Vec<usize> = std::iter::once(OBS_DIM)
+            .chain(hidden.iter().copied())
+            .chain(std::iter::once(out))
+            .collect();
+        sizes
+            .windows(2)
+            .enumerate()
+            .map(|(l, w)| {
+                let products = (w[0] * w[1]) as u64;
+                let passes = if l == 0 { 2 } else { 3 };
+                2 * passes * products
+            })
+            .sum::<u64>()
+    };
+    net(ACT_DIM) + net(1)
 }
