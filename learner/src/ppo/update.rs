@@ -551,7 +551,12 @@ fn run_side(
             link.finish();
             Ok(report)
         }
-        Err(e) => Err(e),
+        Err(e) => {
+            // Now, not when the link is dropped: the actor's side joins the critic's thread
+            // while its link is still alive.
+            link.fail();
+            Err(e)
+        }
     }
 }
 
@@ -618,6 +623,11 @@ impl<'a> Link<'a> {
 
     fn finish(&mut self) {
         self.finished = true;
+    }
+
+    /// Tells the other side that this one stopped with an error.
+    fn fail(&mut self) {
+        self.exchange.failed.store(true, Ordering::Relaxed);
     }
 }
 
