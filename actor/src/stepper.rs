@@ -51,7 +51,7 @@ pub struct StepperSettings {
 pub struct StepperStats {
     /// Env steps taken (copies × steps), including those of discarded fragments.
     pub env_steps: u64,
-    /// Time in the physics.
+    /// Time in the physics (and in recording each step into the fragment).
     pub env_time: Duration,
     /// Time in normalisation, the policy network and sampling.
     pub inference_time: Duration,
