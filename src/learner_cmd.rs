@@ -94,17 +94,22 @@ pub struct ServiceArgs {
 pub struct LearnerThreads {
     /// Threads of each PPO update: 1, or 2 to differentiate and step the actor and the
     /// critic side by side (more count as 2). The trained weights are the same bits either
-    /// way [default: 2 on a machine with at least 2 cores, else 1].
+    /// way [default: 2 in synchronous rounds on a machine with at least 2 cores, where the
+    /// actors wait out each update; else 1, as asynchronous actors keep the cores busy]
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub learner_threads: Option<u64>,
 }
 
 impl LearnerThreads {
-    /// The thread count: the flag's, else 2 where there are at least 2 cores.
-    pub fn count(&self) -> usize {
+    /// The thread count: the flag's, else 2 for `synchronous` rounds where there are at
+    /// least 2 cores, else 1 (docs/design-choices.md).
+    pub fn count(&self, synchronous: bool) -> usize {
         match self.learner_threads {
             Some(n) => usize::try_from(n).unwrap_or(2).min(2),
-            None => std::thread::available_parallelism().map_or(1, |n| n.get().min(2)),
+            None if synchronous => {
+                std::thread::available_parallelism().map_or(1, |n| n.get().min(2))
+            }
+            None => 1,
         }
     }
 }
@@ -168,7 +173,7 @@ impl ServiceArgs {
         config.run_dir = run.run_dir()?;
         config.checkpoint_every = run.checkpoint_every;
         config.reproducible = self.reproducible;
-        config.learner_threads = self.threads.count();
+        config.learner_threads = self.threads.count(self.reproducible);
         config.validate().context("invalid learner options")?;
         Ok(config)
     }
@@ -279,7 +284,12 @@ mod tests {
         assert_eq!(threads(&["--learner-threads", "2"]), 2);
         assert_eq!(threads(&["--learner-threads", "16"]), 2, "more count as 2");
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        assert_eq!(threads(&[]), cores.min(2));
+        assert_eq!(
+            threads(&[]),
+            1,
+            "asynchronous by default for stride learner"
+        );
+        assert_eq!(threads(&["--reproducible"]), cores.min(2));
         let cli = Cli::try_parse_from(["learner", "--learner-threads", "0"]);
         assert!(cli.is_err(), "0 threads are refused");
     }

@@ -57,7 +57,7 @@ pub fn run(args: &SerialArgs) -> anyhow::Result<()> {
         &train,
         &dir,
         args.run.checkpoint_every,
-        args.threads.count(),
+        args.threads.count(true),
         &mut progress,
     )
     .with_context(|| format!("training in {}", out.display()))?;
