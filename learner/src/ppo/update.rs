@@ -251,7 +251,7 @@ impl PpoLearner {
             v: vc,
         };
         let scratch = &mut self.scratch;
-        let (a, c) = if self.threads >= 2 {
+        let report = if self.threads >= 2 {
             let mut critic_indices = self.indices.clone();
             let mut critic_rng = self.rng.clone();
             let exchange = Exchange::default();
@@ -286,7 +286,10 @@ impl PpoLearner {
                     Ok(c) => c,
                     Err(panic) => std::panic::resume_unwind(panic),
                 };
-                (a, c)
+                // The actor's side counts the steps; the critic's holds the value loss.
+                let (mut a, c) = (a?, c?);
+                a.stats.value_loss = c.stats.value_loss;
+                Ok::<_, Error>(a)
             })
         } else {
             let (mut actor, mut critic) = (actor, critic);
@@ -301,18 +304,15 @@ impl PpoLearner {
                 &plan,
             )
         };
-        let (a, c) = (a?, c?);
-        self.adam.advance(u64::from(a.steps));
+        let r = report?;
+        self.adam.advance(u64::from(r.steps));
         let (sum, n_mb, steps, norm_sum, epochs, early_stopped) = (
-            MinibatchStats {
-                value_loss: c.value_loss,
-                ..a.stats
-            },
-            a.minibatches,
-            a.steps,
-            a.norm_sum,
-            a.epochs,
-            a.early_stopped,
+            r.stats,
+            r.minibatches,
+            r.steps,
+            r.norm_sum,
+            r.epochs,
+            r.early_stopped,
         );
         self.updates += 1;
         let k = n_mb.max(1) as f32;
@@ -374,7 +374,6 @@ enum HalfOf<'a> {
 #[derive(Default)]
 struct SideReport {
     stats: MinibatchStats,
-    value_loss: f32,
     minibatches: u32,
     steps: u32,
     norm_sum: f64,
@@ -431,7 +430,7 @@ impl SideReport {
         self.stats.entropy += t.entropy;
         self.stats.approx_kl += t.approx_kl;
         self.stats.clipfrac += t.clipfrac;
-        self.value_loss += t.value_loss;
+        self.stats.value_loss += t.value_loss;
         self.minibatches += 1;
     }
 }
@@ -450,6 +449,28 @@ fn clip(plan: &Plan<'_>, actor_ss: f64, critic_ss: f64) -> (f64, Option<f32>) {
     (norm, scale)
 }
 
+/// The epochs of an update: shuffles `indices` with `rng` before each epoch and hands each
+/// minibatch to `minibatch`, which says whether the KL rule stops the update there.
+fn for_each_minibatch(
+    plan: &Plan<'_>,
+    indices: &mut [usize],
+    rng: &mut PolicyRng,
+    report: &mut SideReport,
+    mut minibatch: impl FnMut(&[usize], &mut SideReport) -> Result<bool, Error>,
+) -> Result<(), Error> {
+    for _ in 0..plan.epochs {
+        report.epochs += 1;
+        indices.shuffle(rng);
+        for idx in indices.chunks(plan.minibatch) {
+            if minibatch(idx, report)? {
+                report.early_stopped = true;
+                return Ok(());
+            }
+        }
+    }
+    Ok(())
+}
+
 /// The update on one thread: each minibatch's actor half, then its critic half, then the
 /// clipped step of both.
 #[allow(clippy::too_many_arguments)]
@@ -462,47 +483,29 @@ fn run_both(
     indices: &mut [usize],
     rng: &mut PolicyRng,
     plan: &Plan<'_>,
-) -> (Result<SideReport, Error>, Result<SideReport, Error>) {
+) -> Result<SideReport, Error> {
     let mut actor_half = HalfOf::Actor(actor_scratch, log_std);
     let mut critic_half = HalfOf::Critic(critic_scratch);
     let mut report = SideReport::default();
-    let mut run = || -> Result<(), Error> {
-        'epochs: for _ in 0..plan.epochs {
-            report.epochs += 1;
-            indices.shuffle(rng);
-            for idx in indices.chunks(plan.minibatch) {
-                let (ss_a, a) = actor_half.compute(actor, plan, idx)?;
-                let (ss_c, c) = critic_half.compute(critic, plan, idx)?;
-                report.add(&MinibatchStats {
-                    value_loss: c.value_loss,
-                    ..a
-                });
-                if kl_stops(plan, a.approx_kl) {
-                    report.early_stopped = true;
-                    break 'epochs;
-                }
-                let (norm, scale) = clip(plan, ss_a, ss_c);
-                report.norm_sum += norm;
-                report.steps += 1;
-                let adam = plan.adam.step(u64::from(report.steps));
-                actor.step(scale, &adam);
-                critic.step(scale, &adam);
-            }
+    for_each_minibatch(plan, indices, rng, &mut report, |idx, report| {
+        let (ss_a, a) = actor_half.compute(actor, plan, idx)?;
+        let (ss_c, c) = critic_half.compute(critic, plan, idx)?;
+        report.add(&MinibatchStats {
+            value_loss: c.value_loss,
+            ..a
+        });
+        if kl_stops(plan, a.approx_kl) {
+            return Ok(true);
         }
-        Ok(())
-    };
-    let result = run();
-    let value_loss = report.value_loss;
-    match result {
-        Ok(()) => (
-            Ok(report),
-            Ok(SideReport {
-                value_loss,
-                ..SideReport::default()
-            }),
-        ),
-        Err(e) => (Err(e), Ok(SideReport::default())),
-    }
+        let (norm, scale) = clip(plan, ss_a, ss_c);
+        report.norm_sum += norm;
+        report.steps += 1;
+        let adam = plan.adam.step(u64::from(report.steps));
+        actor.step(scale, &adam);
+        critic.step(scale, &adam);
+        Ok(false)
+    })?;
+    Ok(report)
 }
 
 /// The update of one side on its own thread, in step with the other side through `link`:
@@ -520,32 +523,25 @@ fn run_side(
     let is_actor = matches!(half, HalfOf::Actor(..));
     let mut report = SideReport::default();
     let mut round = 0u64;
-    let result = (|| -> Result<(), Error> {
-        'epochs: for _ in 0..plan.epochs {
-            report.epochs += 1;
-            indices.shuffle(rng);
-            for idx in indices.chunks(plan.minibatch) {
-                let (ss, terms) = half.compute(side, plan, idx)?;
-                let stop = is_actor && kl_stops(plan, terms.approx_kl);
-                let (other_ss, other_stop) = link.swap(round, ss, stop)?;
-                round += 1;
-                report.add(&terms);
-                if stop || other_stop {
-                    report.early_stopped = true;
-                    break 'epochs;
-                }
-                let (norm, scale) = if is_actor {
-                    clip(plan, ss, other_ss)
-                } else {
-                    clip(plan, other_ss, ss)
-                };
-                report.norm_sum += norm;
-                report.steps += 1;
-                side.step(scale, &plan.adam.step(u64::from(report.steps)));
-            }
+    let result = for_each_minibatch(plan, indices, rng, &mut report, |idx, report| {
+        let (ss, terms) = half.compute(side, plan, idx)?;
+        let stop = is_actor && kl_stops(plan, terms.approx_kl);
+        let (other_ss, other_stop) = link.swap(round, ss, stop)?;
+        round += 1;
+        report.add(&terms);
+        if stop || other_stop {
+            return Ok(true);
         }
-        Ok(())
-    })();
+        let (norm, scale) = if is_actor {
+            clip(plan, ss, other_ss)
+        } else {
+            clip(plan, other_ss, ss)
+        };
+        report.norm_sum += norm;
+        report.steps += 1;
+        side.step(scale, &plan.adam.step(u64::from(report.steps)));
+        Ok(false)
+    });
     match result {
         Ok(()) => {
             link.finish();
