@@ -194,7 +194,7 @@ pub fn table(s: &pb::TrainingStatus) -> String {
         );
     }
     out.push_str(&format!(
-        "\n{:>5} {:<24} {:<22} {:>5} {:>10} {:>8} {:>6} {:>4} {:>8} {:>8} {:>9}\n",
+        "\n{:>5} {:<24} {:<22} {:>5} {:>10} {:>8} {:>6} {:>4} {:>8} {:>8} {:>8} {:>9}\n",
         "id",
         "name",
         "peer",
@@ -205,11 +205,12 @@ pub fn table(s: &pb::TrainingStatus) -> String {
         "lag",
         "accepted",
         "dropped",
+        "diverged",
         "connected"
     ));
     for a in &s.actors {
         out.push_str(&format!(
-            "{:>5} {:<24} {:<22} {:>5} {:>10} {:>8.0} {:>5.1}s {:>4} {:>8} {:>8} {:>9}\n",
+            "{:>5} {:<24} {:<22} {:>5} {:>10} {:>8.0} {:>5.1}s {:>4} {:>8} {:>8} {:>8} {:>9}\n",
             a.actor_id,
             a.name,
             a.peer,
@@ -220,6 +221,7 @@ pub fn table(s: &pb::TrainingStatus) -> String {
             a.last_lag,
             a.fragments_accepted,
             a.fragments_dropped,
+            a.fragments_diverged,
             if a.connected { "yes" } else { "no" }
         ));
     }

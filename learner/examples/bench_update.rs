@@ -31,6 +31,7 @@ fn synthetic_batch(net: &ActorCritic, n: usize) -> Result<Batch, stride_common::
     gaussian::sample(cache.means(), net.log_std(), &mut rng, &mut b.actions);
     b.log_probs = vec![0.0; n];
     gaussian::log_probs(cache.means(), net.log_std(), &b.actions, &mut b.log_probs);
+    b.weights = vec![1.0; n];
     b.values = cache.values().to_vec();
     b.advantages = vec![0.0; n];
     fill_standard_normal(&mut rng, &mut b.advantages);

@@ -112,9 +112,9 @@ impl SerialTrainer {
         let fragment = self.sampler.next_fragment(&self.acting)?;
         match self.assembler.add(&fragment)? {
             Verdict::Accepted { .. } => Ok(fragment.episodes),
-            Verdict::Stale { lag } => Err(Error::BadBatch(format!(
-                "a rollout of the current policy was judged {lag} versions old"
-            ))),
+            Verdict::Stale { lag } | Verdict::Diverged { lag, .. } => Err(Error::BadBatch(
+                format!("a rollout of the current policy was judged {lag} versions old"),
+            )),
         }
     }
 

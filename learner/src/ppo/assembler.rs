@@ -7,10 +7,11 @@ use std::collections::{BTreeMap, HashMap, VecDeque};
 
 use stride_common::config::TrainConfig;
 use stride_common::policy::{
-    ActorCritic, ObsNormalizer, PolicyBundle, PolicyCache, RunningMeanStd,
+    ActorCritic, ObsNormalizer, PolicyBundle, PolicyCache, RunningMeanStd, gaussian,
 };
 use stride_common::rollout::Fragment;
 
+use super::gae::RHO_BAR;
 use super::{Batch, GaeInputs, PpoLearner, UpdateStats, compute_gae};
 use crate::error::Error;
 use crate::training_state::AssemblerState;
@@ -100,7 +101,7 @@ impl ReturnScaler {
 }
 
 /// What became of a fragment handed to [`BatchAssembler::add`].
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Verdict {
     /// Its steps joined the batch.
     Accepted {
@@ -114,6 +115,14 @@ pub enum Verdict {
         /// Learner version minus the fragment's.
         lag: u64,
     },
+    /// Its policy was recent enough but had drifted past the KL bound from the current one;
+    /// nothing was used.
+    Diverged {
+        /// Learner version minus the fragment's.
+        lag: u64,
+        /// The estimated KL(μ ‖ π_prox) over the fragment's steps.
+        kl: f32,
+    },
 }
 
 /// The learner's training state between fragments: policy and optimiser, observation
@@ -126,6 +135,7 @@ pub struct BatchAssembler {
     batch_size: usize,
     total_timesteps: u64,
     max_lag: u64,
+    max_kl: Option<f32>,
     obs_norm: Option<ObsNormalizer>,
     /// The normaliser each recent version was published with, oldest first: actors acting
     /// with version `v` saw observations normalised by `snapshots[v]`, so the batch stores
@@ -164,6 +174,7 @@ impl BatchAssembler {
             batch_size: cfg.batch_size(),
             total_timesteps: cfg.total_timesteps,
             max_lag,
+            max_kl: None,
             snapshots: VecDeque::from([(0, obs_norm.clone())]),
             obs_norm,
             rewards,
@@ -233,6 +244,12 @@ impl BatchAssembler {
         }
     }
 
+    /// Drops fragments acted by an older policy whose estimated KL(μ ‖ π_prox) from the
+    /// current policy exceeds `max_kl` ([`Verdict::Diverged`]); `None` bounds only the lag.
+    pub fn set_max_behaviour_kl(&mut self, max_kl: Option<f32>) {
+        self.max_kl = max_kl;
+    }
+
     /// Runs the PPO updates on `threads` threads ([`PpoLearner::set_threads`]).
     pub fn set_learner_threads(&mut self, threads: usize) {
         self.learner.set_threads(threads);
@@ -286,7 +303,10 @@ impl BatchAssembler {
     /// then take in its raw observations; rewards scaled per env column; values from the
     /// current critic; GAE within the fragment, bootstrapping from the bootstrap observation
     /// where an episode runs on, from the final observation at a time limit, and from nothing
-    /// at a termination.
+    /// at a termination. A fragment acted by an older version (up to `max_policy_lag`) gets
+    /// the current policy's log-probs as the proximal ones, V-trace targets and advantages
+    /// and truncated importance weights ([`compute_gae`], [`Batch::weights`]), unless its
+    /// KL bound says it has drifted too far; one of the current version is plain PPO's.
     pub fn add(&mut self, f: &Fragment) -> Result<Verdict, Error> {
         let Some(lag) = self.version.checked_sub(f.policy_version) else {
             return Err(Error::BadBatch(format!(
@@ -319,6 +339,38 @@ impl BatchAssembler {
         let last_values = self.cache.values().to_vec();
         policy.forward_critic(&obs, &mut self.cache)?;
         let values = self.cache.values().to_vec();
+        // The proximal policy is the current one, which the update that trains on this batch
+        // starts from. A fragment acted by it keeps its own log-probs (the same function, so
+        // the ratio is 1 and this is plain PPO); an older one's are recomputed.
+        let (log_probs, ratios) = if lag == 0 {
+            (f.log_probs.clone(), None)
+        } else {
+            if f.actions.len() != n * self.batch.act_dim || f.log_probs.len() != n {
+                return Err(Error::BadBatch(format!(
+                    "fragment of {n} steps has {} action values and {} log-probs",
+                    f.actions.len(),
+                    f.log_probs.len()
+                )));
+            }
+            policy.forward_actor(&obs, &mut self.cache)?;
+            let mut prox = vec![0.0; n];
+            gaussian::log_probs(self.cache.means(), policy.log_std(), &f.actions, &mut prox);
+            let ratios: Vec<f32> = prox
+                .iter()
+                .zip(&f.log_probs)
+                .map(|(p, mu)| (p - mu).exp())
+                .collect();
+            // (r − 1) − log r with r = π_prox/μ: unbiased for KL(μ ‖ π_prox) under μ's actions.
+            let kl = (ratios
+                .iter()
+                .map(|&r| f64::from(r - 1.0) - f64::from(r).ln())
+                .sum::<f64>()
+                / n.max(1) as f64) as f32;
+            if self.max_kl.is_some_and(|max| !(kl <= max)) {
+                return Ok(Verdict::Diverged { lag, kl });
+            }
+            (prox, Some(ratios))
+        };
 
         if let Some(norm) = self.obs_norm.as_mut() {
             norm.update(&f.observations)?;
@@ -347,6 +399,7 @@ impl BatchAssembler {
             truncated: &f.truncated,
             final_values: &final_values,
             last_values: &last_values,
+            ratios: ratios.as_deref(),
         };
         compute_gae(
             &inp,
@@ -365,7 +418,11 @@ impl BatchAssembler {
         let b = &mut self.batch;
         b.obs.extend_from_slice(&obs);
         b.actions.extend_from_slice(&f.actions);
-        b.log_probs.extend_from_slice(&f.log_probs);
+        b.log_probs.extend_from_slice(&log_probs);
+        match &ratios {
+            None => b.weights.extend(std::iter::repeat_n(1.0, n)),
+            Some(r) => b.weights.extend(r.iter().map(|&r| r.min(RHO_BAR))),
+        }
         b.values.extend_from_slice(&values);
         b.advantages.extend_from_slice(&advantages);
         b.returns.extend_from_slice(&returns);
@@ -649,5 +706,132 @@ pub(crate) mod tests {
             BatchAssembler::resume(&other, OD, AD, 0, a.state()),
             Err(Error::StateMismatch(_))
         ));
+    }
+
+    #[test]
+    fn an_older_policys_fragment_is_weighted_to_the_current_one() {
+        let mut cfg = config();
+        cfg.normalize = NormalizeConfig::default();
+        let mut asm = BatchAssembler::new(&cfg, OD, AD, 2).expect("config");
+        // On-policy: the actor's own log-probs, weight 1, plain GAE, all bit for bit.
+        let f1 = fragment(1, 0, 2, 4, 1);
+        asm.add(&f1).expect("valid");
+        assert_eq!(asm.batch.log_probs, f1.log_probs);
+        assert_eq!(asm.batch.weights, vec![1.0; 8]);
+        let (mut adv, mut ret) = (vec![0.0; 8], vec![0.0; 8]);
+        let policy = asm.learner.policy().clone();
+        let mut cache = PolicyCache::default();
+        let mut value = |obs: &[f32]| {
+            policy.forward_critic(obs, &mut cache).expect("shape");
+            cache.values().to_vec()
+        };
+        let mut final_values = vec![0.0; 8];
+        final_values[7] = value(&f1.final_observations[0].observation)[0];
+        let on_policy = GaeInputs {
+            num_envs: 2,
+            rewards: &f1.rewards,
+            values: &value(&f1.observations),
+            terminated: &f1.terminated,
+            truncated: &f1.truncated,
+            final_values: &final_values,
+            last_values: &value(&f1.bootstrap_observations),
+            ratios: None,
+        };
+        compute_gae(
+            &on_policy,
+            cfg.ppo.gamma,
+            cfg.ppo.gae_lambda,
+            &mut adv,
+            &mut ret,
+        )
+        .expect("shapes");
+        assert_eq!((&asm.batch.advantages, &asm.batch.returns), (&adv, &ret));
+        asm.add(&fragment(1, 0, 2, 4, 2)).expect("valid");
+        asm.update().expect("update");
+
+        // A version-0 fragment at version 1, its behaviour log-probs 0.5 above or below the
+        // current policy's.
+        let mut f = fragment(2, 0, 2, 4, 3);
+        let policy = asm.learner.policy().clone();
+        policy
+            .forward_actor(&f.observations, &mut cache)
+            .expect("shape");
+        let mut prox = vec![0.0; 8];
+        gaussian::log_probs(cache.means(), policy.log_std(), &f.actions, &mut prox);
+        let shift = |k: usize| if k % 2 == 0 { 0.5f32 } else { -0.5 };
+        f.log_probs = prox.iter().enumerate().map(|(k, p)| p + shift(k)).collect();
+        let kl_of = |f: &Fragment| {
+            prox.iter()
+                .zip(&f.log_probs)
+                .map(|(p, mu)| {
+                    let r = f64::from((p - mu).exp());
+                    r - 1.0 - r.ln()
+                })
+                .sum::<f64>()
+                / 8.0
+        };
+        let kl = kl_of(&f);
+        // Past a KL bound: dropped, and nothing of it is used.
+        asm.set_max_behaviour_kl(Some((kl * 0.9) as f32));
+        let steps = asm.env_steps();
+        match asm.add(&f).expect("valid") {
+            Verdict::Diverged { lag: 1, kl: got } => assert!((f64::from(got) - kl).abs() < 1e-5),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!((asm.env_steps(), asm.pending()), (steps, 0));
+        asm.set_max_behaviour_kl(Some((kl * 1.1) as f32));
+        assert_eq!(
+            asm.add(&f).expect("valid"),
+            Verdict::Accepted { steps: 8, lag: 1 }
+        );
+        assert_eq!(
+            asm.batch.log_probs, prox,
+            "the proximal policy is the current one"
+        );
+        for (k, &w) in asm.batch.weights.iter().enumerate() {
+            let want = if shift(k) > 0.0 { (-0.5f32).exp() } else { 1.0 };
+            assert!((w - want).abs() < 1e-6, "weight {k}: {w} vs {want}");
+        }
+        // V-trace: the targets differ from plain GAE's on the same values.
+        let (values, b) = (asm.batch.values.clone(), &asm.batch);
+        let mut final_values = vec![0.0; 8];
+        policy
+            .forward_critic(&f.final_observations[0].observation, &mut cache)
+            .expect("shape");
+        final_values[7] = cache.values()[0];
+        policy
+            .forward_critic(&f.bootstrap_observations, &mut cache)
+            .expect("shape");
+        let last = cache.values().to_vec();
+        let ratios: Vec<f32> = prox
+            .iter()
+            .zip(&f.log_probs)
+            .map(|(p, mu)| (p - mu).exp())
+            .collect();
+        let inp = GaeInputs {
+            num_envs: 2,
+            rewards: &f.rewards,
+            values: &values,
+            terminated: &f.terminated,
+            truncated: &f.truncated,
+            final_values: &final_values,
+            last_values: &last,
+            ratios: Some(&ratios),
+        };
+        compute_gae(&inp, cfg.ppo.gamma, cfg.ppo.gae_lambda, &mut adv, &mut ret).expect("shapes");
+        assert_eq!((&b.advantages, &b.returns), (&adv, &ret));
+        let (mut plain_adv, mut plain_ret) = (vec![0.0; 8], vec![0.0; 8]);
+        compute_gae(
+            &GaeInputs {
+                ratios: None,
+                ..inp
+            },
+            cfg.ppo.gamma,
+            cfg.ppo.gae_lambda,
+            &mut plain_adv,
+            &mut plain_ret,
+        )
+        .expect("shapes");
+        assert_ne!(plain_ret, ret);
     }
 }

@@ -15,8 +15,13 @@ pub struct Batch {
     pub obs: Vec<f32>,
     /// Raw Gaussian samples that were taken (before the env's clipping), `len × act_dim`.
     pub actions: Vec<f32>,
-    /// `log π_old(action | obs)` of the raw sample.
+    /// `log π_prox(action | obs)` of the raw sample: the proximal policy the update's ratio
+    /// and clip are taken against, i.e. the policy at the start of the update. For a sample
+    /// acted by that same version it is the actor's own log-prob.
     pub log_probs: Vec<f32>,
+    /// The sample's importance weight in the loss, `min(ρ̄, π_prox / μ)` with μ the policy
+    /// that acted: 1 for a sample acted by the proximal policy itself.
+    pub weights: Vec<f32>,
     /// `V_old(obs)` at collection time.
     pub values: Vec<f32>,
     /// GAE advantages.
@@ -51,6 +56,7 @@ impl Batch {
         for (what, got, want) in [
             ("obs", self.obs.len(), n * self.obs_dim),
             ("actions", self.actions.len(), n * self.act_dim),
+            ("weights", self.weights.len(), n),
             ("values", self.values.len(), n),
             ("advantages", self.advantages.len(), n),
             ("returns", self.returns.len(), n),

@@ -2,9 +2,15 @@
 //! value loss and entropy bonus, differentiated by hand through the Gaussian and both nets.
 //!
 //! `loss = policy_loss − ent_coef · entropy + vf_coef · value_loss`, with (per sample, then
-//! averaged) `policy_loss = −min(r·A, clip(r, 1±ε)·A)`, `r = exp(log π − log π_old)`, and
+//! averaged) `policy_loss = −w·min(r·A, clip(r, 1±ε)·A)`, `r = exp(log π − log π_prox)`, and
 //! `value_loss = (R − V')²` where `V' = V` or, with value clipping,
 //! `V' = V_old + clip(V − V_old, ±ε_v)` (Stable-Baselines3's form, no ½ factor).
+//!
+//! `π_prox` is the policy at the start of the update and `w = min(ρ̄, π_prox/μ)` the sample's
+//! truncated importance weight to the policy μ that acted ([`Batch::weights`]): decoupled PPO
+//! (Hilton et al. 2022, "Batch size-invariance for policy optimization"), which clips against
+//! the proximal policy and weights back to the behaviour one. A sample acted by the proximal
+//! policy itself has `w = 1` and `π_prox = μ`, which is plain PPO exactly.
 
 use std::ops::Range;
 
@@ -37,7 +43,8 @@ pub struct MinibatchStats {
     pub value_loss: f32,
     /// Mean policy entropy.
     pub entropy: f32,
-    /// `mean((r − 1) − log r)`, an unbiased, non-negative estimate of KL(old ‖ new).
+    /// `mean((r − 1) − log r)`, an unbiased, non-negative estimate of KL(prox ‖ new) for
+    /// samples acted by the proximal policy.
     pub approx_kl: f32,
     /// Fraction of samples whose ratio lies outside `1 ± ε`.
     pub clipfrac: f32,
@@ -62,6 +69,7 @@ pub struct ActorScratch {
     obs: Vec<f32>,
     actions: Vec<f32>,
     adv: Vec<f32>,
+    weights: Vec<f32>,
     d_mean: Vec<f32>,
     d_log_std: Vec<f32>,
 }
@@ -122,11 +130,13 @@ pub fn actor_loss_and_grad(
     s.obs.clear();
     s.actions.clear();
     s.adv.clear();
+    s.weights.clear();
     for &i in idx {
         s.obs.extend_from_slice(&batch.obs[i * od..(i + 1) * od]);
         s.actions
             .extend_from_slice(&batch.actions[i * ad..(i + 1) * ad]);
         s.adv.push(batch.advantages[i]);
+        s.weights.push(batch.weights[i]);
     }
     if c.normalize_advantage && b > 1 {
         let mean = s.adv.iter().map(|&a| f64::from(a)).sum::<f64>() / b as f64;
@@ -157,14 +167,14 @@ pub fn actor_loss_and_grad(
         let logp = gaussian::log_prob(mean, log_std_values, action);
         let log_ratio = logp - batch.log_probs[i];
         let ratio = log_ratio.exp();
-        let a = s.adv[k];
+        let (a, w) = (s.adv[k], s.weights[k]);
         let surr1 = ratio * a;
         let surr2 = ratio.clamp(1.0 - c.clip_range, 1.0 + c.clip_range) * a;
-        pg -= f64::from(surr1.min(surr2));
-        // d(−min(surr1, surr2))/d logp: the unclipped branch carries −A·r, the clipped one is
-        // constant in θ. Where both are equal (ratio inside the range) they coincide.
+        pg -= f64::from(w * surr1.min(surr2));
+        // d(−w·min(surr1, surr2))/d logp: the unclipped branch carries −w·A·r, the clipped
+        // one is constant in θ. Where both are equal (ratio inside the range) they coincide.
         let d_logp = if surr1 <= surr2 {
-            -a * ratio * inv_b
+            -a * ratio * inv_b * w
         } else {
             0.0
         };
@@ -349,7 +359,8 @@ mod tests {
                 })
                 .sum();
             let r = (logp - f64::from(batch.log_probs[i])).exp();
-            let pg = -(r * adv[k]).min(r.clamp(1.0 - eps, 1.0 + eps) * adv[k]);
+            let w = f64::from(batch.weights[i]);
+            let pg = -w * (r * adv[k]).min(r.clamp(1.0 - eps, 1.0 + eps) * adv[k]);
             let vp = match c.clip_range_vf {
                 Some(cv) => {
                     let old = f64::from(batch.values[i]);
@@ -385,6 +396,7 @@ mod tests {
         fill_standard_normal(&mut rng, &mut b.advantages);
         b.returns = vec![0.0; n];
         fill_standard_normal(&mut rng, &mut b.returns);
+        b.weights = vec![1.0; n];
         // Old log-probs and values near the current ones, so ratios straddle the clip range
         // and some value predictions are clipped and some not.
         let mut cache = PolicyCache::default();
@@ -412,8 +424,14 @@ mod tests {
     /// approximation (~2e-7 absolute) bound the analytic error far below the 2e-4 absolute +
     /// 2e-3 relative tolerance, while a missing or wrong term is an O(gradient) error.
     fn check(spec: PolicySpec, c: LossCoefs) -> MinibatchStats {
+        check_with(spec, c, |_| {})
+    }
+
+    /// [`check`] on a batch that `edit` changed first.
+    fn check_with(spec: PolicySpec, c: LossCoefs, edit: impl Fn(&mut Batch)) -> MinibatchStats {
         let n = 13;
-        let (net, batch) = setup(spec, n, 4);
+        let (net, mut batch) = setup(spec, n, 4);
+        edit(&mut batch);
         let idx: Vec<usize> = (0..n).rev().collect();
         let mut grads = vec![0.0; net.num_params()];
         let stats = loss_and_grad(
@@ -534,6 +552,42 @@ mod tests {
                     normalize_advantage: false,
                     ..coefs()
                 },
+            );
+        }
+    }
+
+    #[test]
+    fn importance_weights_scale_each_sample_and_match_finite_differences() {
+        // Stale samples: weights min(1, π_prox/μ) anywhere in (0, 1], a few at exactly 1.
+        let weigh = |b: &mut Batch| {
+            for (i, w) in b.weights.iter_mut().enumerate() {
+                *w = if i % 4 == 0 {
+                    1.0
+                } else {
+                    0.1 + 0.07 * i as f32
+                };
+            }
+        };
+        for spec in specs() {
+            let weighted = check_with(spec.clone(), coefs(), weigh);
+            let plain = check(spec.clone(), coefs());
+            assert!(
+                (weighted.policy_loss - plain.policy_loss).abs() > 1e-3,
+                "the weights change the loss: {} vs {}",
+                weighted.policy_loss,
+                plain.policy_loss
+            );
+            // Ratio statistics are about π_prox, not the weights.
+            assert_eq!(weighted.clipfrac, plain.clipfrac);
+            assert_eq!(weighted.approx_kl, plain.approx_kl);
+            check_with(
+                spec,
+                LossCoefs {
+                    ent_coef: 0.01,
+                    vf_coef: 0.5,
+                    ..coefs()
+                },
+                weigh,
             );
         }
     }

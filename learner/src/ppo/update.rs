@@ -677,6 +677,7 @@ mod tests {
         gaussian::sample(cache.means(), net.log_std(), &mut rng, &mut b.actions);
         b.log_probs = vec![0.0; n];
         gaussian::log_probs(cache.means(), net.log_std(), &b.actions, &mut b.log_probs);
+        b.weights = vec![1.0; n];
         b.values = cache.values().to_vec();
         b.advantages = (0..n)
             .map(|i| b.actions[i * spec.act_dim] - cache.means()[i * spec.act_dim])

@@ -29,6 +29,7 @@ pub struct ActorRecord {
     pub(super) last_lag: u64,
     pub(super) accepted: u64,
     pub(super) dropped: u64,
+    pub(super) diverged: u64,
     pub(super) streams: u32,
     /// Reproducible mode: the env slots it holds, in the order of its columns.
     pub(super) slots: Vec<u32>,
@@ -180,6 +181,7 @@ impl Board {
                 last_lag: 0,
                 accepted: 0,
                 dropped: 0,
+                diverged: 0,
                 streams: 0,
                 slots: Vec::new(),
                 tokens,
@@ -245,6 +247,15 @@ impl Board {
         if let Some(a) = self.actors.get_mut(&actor) {
             a.last_lag = lag;
             a.dropped += 1;
+        }
+    }
+
+    /// Books a fragment within the lag limit dropped because its policy had drifted past the
+    /// KL bound; it counts as dropped too.
+    pub fn record_diverged(&mut self, actor: u64, lag: u64) {
+        self.record_stale(actor, lag);
+        if let Some(a) = self.actors.get_mut(&actor) {
+            a.diverged += 1;
         }
     }
 

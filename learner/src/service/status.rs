@@ -159,6 +159,7 @@ impl Board {
                 last_lag: a.last_lag,
                 fragments_accepted: a.accepted,
                 fragments_dropped: a.dropped,
+                fragments_diverged: a.diverged,
                 connected: a.streams > 0,
             })
             .collect();

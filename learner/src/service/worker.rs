@@ -23,7 +23,7 @@ use std::time::Instant;
 use stride_common::rollout::Fragment;
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
-use tracing::{error, info, warn};
+use tracing::{debug, error, info, warn};
 
 use super::round::Round;
 use super::state::{Published, Shared};
@@ -100,6 +100,13 @@ fn run(
                 }
             }
             Ok(Verdict::Stale { lag }) => shared.board().record_stale(f.actor_id, lag),
+            Ok(Verdict::Diverged { lag, kl }) => {
+                debug!(
+                    actor = f.actor_id,
+                    lag, kl, "dropped a fragment past the KL bound"
+                );
+                shared.board().record_diverged(f.actor_id, lag);
+            }
             // Admission validated the fragment, so this is a bug, not bad input: skip the
             // fragment rather than stop training.
             Err(e) => {
@@ -162,7 +169,9 @@ fn play_round(
             }
         }
         // Cannot happen (the round is of the current version), but never train on it.
-        Verdict::Stale { lag } => warn!(lag, "a round went stale"),
+        Verdict::Stale { lag } | Verdict::Diverged { lag, .. } => {
+            warn!(lag, "a round went stale")
+        }
     }
     if asm.ready() && !stop.is_cancelled() {
         update_and_publish(asm, shared, recorder)?;
