@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use anyhow::Context;
 use clap::Args;
 use stride_actor::ActorConfig;
 use tokio_util::sync::CancellationToken;
@@ -38,6 +39,11 @@ pub struct ActorArgs {
     /// testing how the learner copes with one (its stale fragments are dropped and counted).
     #[arg(long, default_value_t = 0)]
     pub step_delay_ms: u64,
+    /// Lower this process's CPU priority by this much (a Unix nice increment, 0 to 19), so
+    /// that a learner sharing the machine's cores gets them first when it has work: `stride
+    /// train` starts its local actors with 10 (docs/design-choices.md).
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(i32).range(0..=19))]
+    pub nice: i32,
     /// Message compression, both ways. zstd shrinks fragments little and costs the learner
     /// CPU: use it only on thin links (docs/design-choices.md).
     #[arg(long, value_enum, default_value_t = Compression::None)]
@@ -51,6 +57,16 @@ pub enum Compression {
     None,
     /// zstd (level 3) both ways.
     Zstd,
+}
+
+/// Lowers the calling thread's CPU priority by the nice increment `nice` (0 leaves it).
+/// Linux applies it to the calling thread only, and threads started later inherit it: call
+/// it before any other thread starts.
+pub fn lower_priority(nice: i32) -> anyhow::Result<()> {
+    if nice > 0 {
+        rustix::process::nice(nice).context("lowering the actor's CPU priority")?;
+    }
+    Ok(())
 }
 
 /// Runs the actor until ctrl-c or SIGTERM (exit status 0), or a fatal error.

@@ -17,6 +17,10 @@ use tokio::process::{Child, Command};
 use tokio_util::sync::CancellationToken;
 
 use crate::closing_eval;
+
+/// The nice increment of the actors `stride train` starts: on a machine they share with the
+/// learner, its update thread gets the cores first when it has work (docs/design-choices.md).
+const LOCAL_ACTOR_NICE: i32 = 10;
 use crate::learner_cmd::{RunArgs, ServiceArgs};
 use crate::status_cmd;
 
@@ -131,6 +135,7 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
         let child = Command::new(&exe)
             .args(["actor", "--learner", &url, "--envs", &envs.to_string()])
             .args(["--name", &format!("local-{i}")])
+            .args(["--nice", &LOCAL_ACTOR_NICE.to_string()])
             .env("STRIDE_TOKEN", &token)
             // Keep the actors' logs to warnings so the progress lines stay readable.
             .env(
@@ -170,6 +175,13 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
             "{}",
             time_split(&at_start, status, &summaries, wall, actors)
         );
+        if let Some(lag) = &status.policy_lag {
+            let diverged: u64 = status.actors.iter().map(|a| a.fragments_diverged).sum();
+            println!(
+                "policy lag of the fragments received, from 0 up (the last counts all larger): {:?}; dropped {} (past the KL bound {diverged})",
+                lag.counts, lag.dropped
+            );
+        }
     }
 
     println!("run directory: {}", out.display());

@@ -104,6 +104,8 @@ fn main() -> anyhow::Result<()> {
             service(|shutdown| async move { learner_cmd::run(&args, shutdown).await })
         }
         Command::Actor(args) => {
+            // Before the runtime starts: every thread it and the actor spawn inherits it.
+            actor_cmd::lower_priority(args.nice)?;
             service(|shutdown| async move { actor_cmd::run(&args, shutdown).await })
         }
         Command::Status(args) => {

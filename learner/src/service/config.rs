@@ -57,6 +57,10 @@ pub struct LearnerConfig {
     pub weights_chunk_bytes: usize,
     /// Fragments that may wait for the update thread before uploads are slowed down.
     pub queue_fragments: usize,
+    /// Env steps that may wait for the update thread before uploads are slowed down; `None`
+    /// = one PPO batch of the training config. More lets actors run further ahead, and in
+    /// asynchronous mode what they step ahead is older by the time it is trained on.
+    pub queue_steps: Option<u32>,
     /// Interval of HTTP/2 keepalive pings.
     pub keepalive_interval: Duration,
     /// How long a keepalive ping may go unanswered before the connection is closed.
@@ -104,6 +108,7 @@ impl LearnerConfig {
             status_window: Duration::from_secs(10),
             weights_chunk_bytes: 1 << 20,
             queue_fragments: 64,
+            queue_steps: None,
             keepalive_interval: Duration::from_secs(10),
             keepalive_timeout: Duration::from_secs(20),
             max_concurrent_streams: 256,
@@ -169,6 +174,9 @@ impl LearnerConfig {
         if self.queue_fragments == 0 {
             return Err(invalid("queue_fragments", "must be at least 1".into()));
         }
+        if self.queue_steps == Some(0) {
+            return Err(invalid("queue_steps", "must be at least 1".into()));
+        }
         if self.status_window.is_zero() {
             return Err(invalid("status_window", "must be positive".into()));
         }
@@ -197,6 +205,12 @@ impl LearnerConfig {
             ));
         }
         Ok(())
+    }
+
+    /// Env steps that may wait for the update thread: `queue_steps`, or one PPO batch.
+    pub fn queue_steps(&self) -> u32 {
+        self.queue_steps
+            .unwrap_or_else(|| u32::try_from(self.train.batch_size()).unwrap_or(u32::MAX))
     }
 
     /// The per-actor rate limit admission enforces.

@@ -169,6 +169,7 @@ pub async fn serve(
         weights_chunk_bytes: config.weights_chunk_bytes,
         num_slots,
         generation,
+        queue_steps: config.queue_steps(),
     };
     let shared = Arc::new(Shared::new(settings, board, initial));
 

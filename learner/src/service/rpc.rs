@@ -273,11 +273,17 @@ impl pb::learner_server::Learner for LearnerService {
                     dropped_stale += 1;
                 }
                 Admission::Queue { .. } => {
+                    let room = tokio::select! {
+                        _ = self.stop.cancelled() => {
+                            return Err(Status::from(Rejection::ShuttingDown));
+                        }
+                        room = self.shared.reserve_queue(f.steps() as u64) => room,
+                    };
                     tokio::select! {
                         _ = self.stop.cancelled() => {
                             return Err(Status::from(Rejection::ShuttingDown));
                         }
-                        sent = self.work.send(Work::Fragment(Box::new(f))) => {
+                        sent = self.work.send(Work::Fragment(Box::new(f), room)) => {
                             if sent.is_err() {
                                 return Err(Status::from(Rejection::ShuttingDown));
                             }

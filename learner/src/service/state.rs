@@ -3,7 +3,7 @@
 
 use std::sync::{Arc, Mutex, MutexGuard};
 
-use tokio::sync::watch;
+use tokio::sync::{OwnedSemaphorePermit, Semaphore, watch};
 use tonic::Status;
 use tracing::warn;
 
@@ -38,6 +38,8 @@ pub struct Settings {
     /// Sessions of this run before this one (0 for a fresh run): reproducible mode's slot
     /// seeds depend on it, so a resumed run meets new episodes.
     pub generation: u64,
+    /// Env steps that may wait for the update thread; see [`Shared::reserve_queue`].
+    pub queue_steps: u32,
 }
 
 /// State shared by all tasks of one learner.
@@ -48,16 +50,33 @@ pub struct Shared {
     board: Mutex<Board>,
     /// The newest policy; subscribers see only the latest value, so slow ones skip versions.
     pub weights: watch::Sender<Published>,
+    /// Permits for env steps queued for the update thread.
+    queue: Arc<Semaphore>,
 }
 
 impl Shared {
     /// Shared state around fresh books and the initial weights.
     pub fn new(settings: Settings, board: Board, initial: Published) -> Self {
         Self {
+            queue: Arc::new(Semaphore::new(settings.queue_steps as usize)),
             settings,
             board: Mutex::new(board),
             weights: watch::Sender::new(initial),
         }
+    }
+
+    /// Waits until `steps` env steps (at most `queue_steps`, so one large fragment never
+    /// waits forever) fit the update thread's queue, and holds that room until the permit
+    /// is dropped: the update thread drops it once it has taken the fragment in. An upload
+    /// that waits here slows its actor through HTTP/2 flow control, so actors never run
+    /// further ahead of the learner than the queue (plus their own small buffers) allows,
+    /// instead of stepping fragments that would go stale before they are used.
+    pub async fn reserve_queue(&self, steps: u64) -> OwnedSemaphorePermit {
+        let want = steps.clamp(1, u64::from(self.settings.queue_steps.max(1))) as u32;
+        Arc::clone(&self.queue)
+            .acquire_many_owned(want)
+            .await
+            .expect("the queue semaphore is never closed")
     }
 
     /// The books. Critical sections are short and never span an `.await`. A panic while the

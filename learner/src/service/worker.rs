@@ -21,7 +21,7 @@ use std::thread::JoinHandle;
 use std::time::Instant;
 
 use stride_common::rollout::Fragment;
-use tokio::sync::mpsc;
+use tokio::sync::{OwnedSemaphorePermit, mpsc};
 use tokio_util::sync::CancellationToken;
 use tracing::{debug, error, info, warn};
 
@@ -35,8 +35,8 @@ use crate::runs::{Recorder, UpdateRecord};
 /// A message to the update thread.
 #[derive(Debug)]
 pub enum Work {
-    /// A fragment that passed admission.
-    Fragment(Box<Fragment>),
+    /// A fragment that passed admission, with its room in the queue.
+    Fragment(Box<Fragment>, OwnedSemaphorePermit),
     /// An actor deregistered; its reward-scaling streams can go.
     ActorLeft(u64),
     /// Finish: the service has stopped.
@@ -75,13 +75,14 @@ fn run(
     mut recorder: Option<&mut Recorder>,
 ) -> Result<(), Error> {
     while let Some(work) = rx.blocking_recv() {
-        let f = match work {
+        // The permit frees the fragment's room in the queue at the end of this iteration.
+        let (f, _room) = match work {
             Work::Stop => break,
             Work::ActorLeft(id) => {
                 asm.forget_actor(id);
                 continue;
             }
-            Work::Fragment(f) => f,
+            Work::Fragment(f, room) => (f, room),
         };
         if stop.is_cancelled() || asm.finished() {
             continue;
