@@ -65,14 +65,30 @@ pub struct RunArgs {
     pub checkpoint_every: u64,
 }
 
+/// A positive, finite number.
+fn positive_f32(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(v) if v > 0.0 && v.is_finite() => Ok(v),
+        Ok(v) => Err(format!("{v} is not a positive number")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
 /// How the learner service trains: options of `stride learner` and `stride train`.
 #[derive(Args, Clone, Debug)]
 pub struct ServiceArgs {
     /// Fragments from a policy more than this many versions old are dropped. 0 keeps PPO
-    /// on-policy (work the actors do during an update is discarded); 1 keeps that work but
-    /// plain PPO learns much more slowly from it (docs/design-choices.md).
+    /// on-policy (work the actors do during an update is discarded); above 0 older
+    /// fragments are trained on with importance weights to the policy that acted them
+    /// (V-trace targets, decoupled PPO's clip; docs/design-choices.md).
     #[arg(long, default_value_t = DEFAULT_MAX_POLICY_LAG)]
     pub max_policy_lag: u64,
+    /// Also drop a fragment from an older policy when the estimated KL divergence between
+    /// that policy and the current one, over the fragment's steps, exceeds this (default:
+    /// only the lag bounds them). Dropped fragments are counted per actor (`stride status`:
+    /// diverged).
+    #[arg(long, value_parser = positive_f32)]
+    pub max_behaviour_kl: Option<f32>,
     /// Steps per env in one rollout fragment [default: 256, or the config's num_steps with
     /// --reproducible]. `stride train` uses it only with --asynchronous: its synchronous
     /// rounds step whole num_steps rollouts, and it refuses another value without
@@ -169,6 +185,7 @@ impl ServiceArgs {
         };
         let mut config = LearnerConfig::new(listen, train, token);
         config.max_policy_lag = self.max_policy_lag;
+        config.max_behaviour_kl = self.max_behaviour_kl;
         config.fragment_steps = fragment_steps;
         config.run_dir = run.run_dir()?;
         config.checkpoint_every = run.checkpoint_every;
@@ -301,5 +318,18 @@ mod tests {
         assert_eq!(cli.max_policy_lag, library.max_policy_lag);
         assert_eq!(cli.max_policy_lag, 0, "on-policy by default");
         assert_eq!(learner_config(&["--max-policy-lag", "2"]).max_policy_lag, 2);
+    }
+
+    #[test]
+    fn the_kl_bound_is_off_by_default_and_must_be_positive() {
+        assert_eq!(learner_config(&[]).max_behaviour_kl, None);
+        assert_eq!(
+            learner_config(&["--max-behaviour-kl", "0.05"]).max_behaviour_kl,
+            Some(0.05)
+        );
+        for bad in ["0", "-1", "nan", "inf", "x"] {
+            let cli = Cli::try_parse_from(["learner", "--max-behaviour-kl", bad]);
+            assert!(cli.is_err(), "{bad} is refused");
+        }
     }
 }

@@ -1022,6 +1022,7 @@ fn status_prints_the_table_and_watch_prints_frames_until_stopped() {
             "lag",
             "accepted",
             "dropped",
+            "diverged",
             "connected"
         ],
         "{table}"
@@ -1034,7 +1035,7 @@ fn status_prints_the_table_and_watch_prints_frames_until_stopped() {
     assert_eq!(rows.len(), 1, "one actor row:\n{table}");
     let row = &rows[0];
     let json = &after["actors"][0];
-    assert_eq!(row.len(), 11, "{table}");
+    assert_eq!(row.len(), 12, "{table}");
     assert_eq!(row[0], json["actor_id"].to_string(), "{table}");
     assert_eq!(row[1], "tabled");
     assert!(row[2].starts_with("127.0.0.1:"), "the peer: {table}");
@@ -1047,7 +1048,8 @@ fn status_prints_the_table_and_watch_prints_frames_until_stopped() {
     );
     assert!(actor_steps <= cluster::field(json, "env_steps"), "{table}");
     assert!(row[6].ends_with('s'), "seconds since seen: {table}");
-    assert_eq!(row[10], "yes", "{table}");
+    assert_eq!(row[10], "0", "no KL bound, nothing diverged: {table}");
+    assert_eq!(row[11], "yes", "{table}");
 
     // Three frames, then a clean exit.
     let frames = stride(&["--watch", "--interval", "100", "--count", "3"]);

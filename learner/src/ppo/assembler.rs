@@ -145,6 +145,8 @@ pub struct BatchAssembler {
     batch: Batch,
     version: u64,
     env_steps: u64,
+    /// Samples of the batch acted by an older policy, and their KL sum.
+    stale: (u64, f64),
     cache: PolicyCache,
 }
 
@@ -181,6 +183,7 @@ impl BatchAssembler {
             batch: Batch::new(obs_dim, act_dim),
             version: 0,
             env_steps: 0,
+            stale: (0, 0.0),
             cache: PolicyCache::default(),
         })
     }
@@ -369,6 +372,8 @@ impl BatchAssembler {
             if self.max_kl.is_some_and(|max| !(kl <= max)) {
                 return Ok(Verdict::Diverged { lag, kl });
             }
+            self.stale.0 += n as u64;
+            self.stale.1 += f64::from(kl) * n as f64;
             (prox, Some(ratios))
         };
 
@@ -437,9 +442,16 @@ impl BatchAssembler {
     /// observation statistics are the ones gathered so far.
     pub fn update(&mut self) -> Result<UpdateStats, Error> {
         let remaining = 1.0 - self.env_steps as f64 / self.total_timesteps as f64;
-        let stats = self
+        let mut stats = self
             .learner
             .update(&self.batch, remaining.max(0.0) as f32)?;
+        let (stale, kl_sum) = std::mem::take(&mut self.stale);
+        stats.stale_share = (stale as f64 / self.batch.len().max(1) as f64) as f32;
+        stats.behaviour_kl = if stale > 0 {
+            (kl_sum / stale as f64) as f32
+        } else {
+            0.0
+        };
         let (od, ad) = (self.batch.obs_dim, self.batch.act_dim);
         self.batch = Batch::new(od, ad);
         self.version += 1;
@@ -833,5 +845,9 @@ pub(crate) mod tests {
         )
         .expect("shapes");
         assert_ne!(plain_ret, ret);
+        // The update reports the stale share and their mean KL.
+        let stats = asm.update().expect("update");
+        assert_eq!(stats.stale_share, 1.0);
+        assert!((f64::from(stats.behaviour_kl) - kl).abs() < 1e-5);
     }
 }

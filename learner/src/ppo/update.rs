@@ -50,6 +50,11 @@ pub struct UpdateStats {
     pub epochs: u32,
     /// Whether the target-KL rule stopped the epoch loop.
     pub early_stopped: bool,
+    /// Share of the batch's samples acted by an older policy than the one updated.
+    pub stale_share: f32,
+    /// Mean estimated KL(μ ‖ π_prox) of those samples' behaviour policies from the updated
+    /// one (0 without any).
+    pub behaviour_kl: f32,
 }
 
 /// The learner's optimisation state: the policy, Adam's moments, the shuffling RNG and
@@ -329,6 +334,9 @@ impl PpoLearner {
             gradient_steps: steps,
             epochs,
             early_stopped,
+            // The assembler knows which samples are stale.
+            stale_share: 0.0,
+            behaviour_kl: 0.0,
         })
     }
 }

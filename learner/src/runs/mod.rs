@@ -332,6 +332,8 @@ impl Recorder {
             ("losses/clipfrac", s.clipfrac),
             ("losses/explained_variance", s.explained_variance),
             ("losses/grad_norm", s.grad_norm),
+            ("losses/stale_share", s.stale_share),
+            ("losses/behaviour_kl", s.behaviour_kl),
             ("system/policy_version", row.version as f32),
             ("system/actors", actors as f32),
         ];

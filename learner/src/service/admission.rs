@@ -266,7 +266,19 @@ mod tests {
         );
         let s = b.snapshot(t);
         assert_eq!(s.actors[0].fragments_dropped, 1);
+        assert_eq!(s.actors[0].fragments_diverged, 0);
         assert_eq!(s.policy_lag.expect("histogram").dropped, 1);
+        // The update thread drops one within the lag limit for its KL: dropped and diverged.
+        b.record_diverged(id, 1);
+        let s = b.snapshot(t);
+        assert_eq!(
+            (
+                s.actors[0].fragments_dropped,
+                s.actors[0].fragments_diverged
+            ),
+            (2, 1)
+        );
+        assert_eq!(s.policy_lag.expect("histogram").dropped, 2);
         b.set_finished();
         assert_eq!(
             admit(&mut b, fragment(id, 4, 2, 2, 4)),

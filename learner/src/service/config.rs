@@ -46,6 +46,10 @@ pub struct LearnerConfig {
     pub tls: Option<TlsPaths>,
     /// Fragments acted by a policy more than this many versions behind are dropped.
     pub max_policy_lag: u64,
+    /// Fragments acted by an older policy whose estimated KL divergence from the current one
+    /// exceeds this are dropped too ([`crate::ppo::Verdict::Diverged`]); `None` bounds only
+    /// the lag.
+    pub max_behaviour_kl: Option<f32>,
     /// Steps per env in one fragment, told to actors at registration; longer fragments are
     /// refused.
     pub fragment_steps: u32,
@@ -103,6 +107,7 @@ impl LearnerConfig {
             token: token.into(),
             tls: None,
             max_policy_lag: DEFAULT_MAX_POLICY_LAG,
+            max_behaviour_kl: None,
             fragment_steps: DEFAULT_FRAGMENT_STEPS,
             max_message_bytes: 64 << 20,
             status_window: Duration::from_secs(10),
@@ -173,6 +178,14 @@ impl LearnerConfig {
         }
         if self.queue_fragments == 0 {
             return Err(invalid("queue_fragments", "must be at least 1".into()));
+        }
+        if let Some(kl) = self.max_behaviour_kl
+            && !(kl > 0.0 && kl.is_finite())
+        {
+            return Err(invalid(
+                "max_behaviour_kl",
+                format!("{kl} is not a positive number"),
+            ));
         }
         if self.queue_steps == Some(0) {
             return Err(invalid("queue_steps", "must be at least 1".into()));

@@ -109,6 +109,7 @@ pub async fn serve(
         )?,
     };
     assembler.set_learner_threads(config.learner_threads);
+    assembler.set_max_behaviour_kl(config.max_behaviour_kl);
     let recorder = match run_dir {
         Some(dir) => Some(Recorder::open(
             dir,

@@ -234,6 +234,8 @@ fn update_and_publish(
         policy_loss = stats.policy_loss,
         value_loss = stats.value_loss,
         approx_kl = stats.approx_kl,
+        stale_share = stats.stale_share,
+        behaviour_kl = stats.behaviour_kl,
         "published weights"
     );
     Ok(())
