@@ -4,6 +4,7 @@
 use rand::seq::SliceRandom;
 use std::ops::Range;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Condvar, Mutex};
 use stride_common::config::PpoConfig;
 use stride_common::policy::backend::{scale_inplace, sum_squares};
 
@@ -567,13 +568,39 @@ fn run_side(
 /// Where the two sides of a threaded update meet once per minibatch. Each side writes its
 /// value for round `r` into slot `r % 2` and then announces `r + 1`; a side can only come
 /// back to a slot after the other has announced the round in between, that is after it has
-/// read the slot, so two slots suffice.
+/// read the slot, so two slots suffice. A side that has waited [`SPINS`] spins for the
+/// other sleeps on the condition variable instead of spinning on (which on oversubscribed
+/// cores would keep the very thread it waits for off its core); the announcing side wakes it.
 #[derive(Default)]
 struct Exchange {
     announced: [AtomicU64; 2],
     sums: [[AtomicU64; 2]; 2],
     stop: [AtomicBool; 2],
     failed: AtomicBool,
+    /// Whether each side is asleep, or about to be.
+    sleeping: [AtomicBool; 2],
+    lock: Mutex<()>,
+    wake: Condvar,
+}
+
+/// Spins before a waiting side sleeps: about as long as the two sides' usual mismatch in a
+/// minibatch, so that on idle cores they rarely sleep.
+const SPINS: u32 = 2048;
+
+impl Exchange {
+    /// Whether the other side of `me` has announced a round after `round`, or failed.
+    fn ready(&self, me: usize, round: u64) -> bool {
+        self.announced[1 - me].load(Ordering::SeqCst) > round || self.failed.load(Ordering::SeqCst)
+    }
+
+    /// Wakes side `side` if it sleeps.
+    fn wake(&self, side: usize) {
+        if self.sleeping[side].load(Ordering::SeqCst) {
+            // Taking the lock orders this wake-up after the sleeper's last check.
+            let _held = self.lock.lock().unwrap_or_else(|p| p.into_inner());
+            self.wake.notify_all();
+        }
+    }
 }
 
 /// One side's end of the [`Exchange`]. Dropped without [`Link::finish`] (an error or a
@@ -603,21 +630,32 @@ impl<'a> Link<'a> {
         if self.me == 0 {
             ex.stop[slot].store(stop, Ordering::Relaxed);
         }
-        ex.announced[self.me].store(round + 1, Ordering::Release);
+        ex.announced[self.me].store(round + 1, Ordering::SeqCst);
         let other = 1 - self.me;
+        ex.wake(other);
         let mut spins = 0u32;
-        while ex.announced[other].load(Ordering::Acquire) <= round {
-            if ex.failed.load(Ordering::Relaxed) {
-                return Err(Error::BadBatch(
-                    "the other half of the update failed".into(),
-                ));
-            }
-            if spins < 4096 {
+        while !ex.ready(self.me, round) {
+            if spins < SPINS {
                 std::hint::spin_loop();
                 spins += 1;
-            } else {
-                std::thread::yield_now();
+                continue;
             }
+            let mut held = ex.lock.lock().unwrap_or_else(|p| p.into_inner());
+            ex.sleeping[self.me].store(true, Ordering::SeqCst);
+            while !ex.ready(self.me, round) {
+                // The timeout only bounds the cost of a wake-up this logic failed to send.
+                held = ex
+                    .wake
+                    .wait_timeout(held, std::time::Duration::from_millis(5))
+                    .unwrap_or_else(|p| p.into_inner())
+                    .0;
+            }
+            ex.sleeping[self.me].store(false, Ordering::SeqCst);
+        }
+        if ex.failed.load(Ordering::SeqCst) && ex.announced[other].load(Ordering::SeqCst) <= round {
+            return Err(Error::BadBatch(
+                "the other half of the update failed".into(),
+            ));
         }
         Ok((
             f64::from_bits(ex.sums[other][slot].load(Ordering::Relaxed)),
@@ -631,14 +669,15 @@ impl<'a> Link<'a> {
 
     /// Tells the other side that this one stopped with an error.
     fn fail(&mut self) {
-        self.exchange.failed.store(true, Ordering::Relaxed);
+        self.exchange.failed.store(true, Ordering::SeqCst);
+        self.exchange.wake(1 - self.me);
     }
 }
 
 impl Drop for Link<'_> {
     fn drop(&mut self) {
         if !self.finished {
-            self.exchange.failed.store(true, Ordering::Relaxed);
+            self.fail();
         }
     }
 }
