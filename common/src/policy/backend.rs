@@ -85,6 +85,22 @@ trait Lanes: Copy {
     fn load(self, src: &[f32]) -> Self::V;
     /// Writes `v` to the first `N` elements of `dst`.
     fn store(self, dst: &mut [f32], v: Self::V);
+    /// `src` (shorter than a vector) followed by zeros.
+    fn load_partial(self, src: &[f32]) -> Self::V;
+    /// The first `dst.len()` lanes of `v` (fewer than a vector) into `dst`.
+    fn store_partial(self, dst: &mut [f32], v: Self::V);
+
+    /// Writes `wᵀ` (`w` is `n × k`, row-major) into the first `n` columns of `wt` (`k` rows
+    /// of stride `np`, a whole number of vectors; the columns from `n` on are left alone, or
+    /// zeroed, as the implementation finds cheaper). Pure data movement: no rounding.
+    #[inline(always)]
+    fn transpose(self, w: &[f32], n: usize, k: usize, wt: &mut [f32], np: usize) {
+        for (j, wj) in w.chunks_exact(k.max(1)).take(n).enumerate() {
+            for (dst, &v) in wt[j..].iter_mut().step_by(np).zip(wj) {
+                *dst = v;
+            }
+        }
+    }
 }
 
 /// One lane at a time, for CPUs without AVX2 and FMA (`f32::mul_add` is then the C library's
@@ -110,6 +126,16 @@ impl Lanes for OneLane {
     #[inline(always)]
     fn store(self, dst: &mut [f32], v: f32) {
         dst[0] = v;
+    }
+    #[inline(always)]
+    fn load_partial(self, src: &[f32]) -> f32 {
+        src.first().copied().unwrap_or(0.0)
+    }
+    #[inline(always)]
+    fn store_partial(self, dst: &mut [f32], v: f32) {
+        if let Some(d) = dst.first_mut() {
+            *d = v;
+        }
     }
 }
 
@@ -139,6 +165,14 @@ impl Lanes for pulp::x86::V3 {
             None => panic!("store to {} < 8 elements", dst.len()),
         }
     }
+    #[inline(always)]
+    fn load_partial(self, src: &[f32]) -> Self::V {
+        pulp::cast(self.partial_load_f32s(src))
+    }
+    #[inline(always)]
+    fn store_partial(self, dst: &mut [f32], v: Self::V) {
+        self.partial_store_f32s(dst, pulp::cast(v));
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -167,6 +201,81 @@ impl Lanes for pulp::x86::V4 {
             None => panic!("store to {} < 16 elements", dst.len()),
         }
     }
+    #[inline(always)]
+    fn load_partial(self, src: &[f32]) -> Self::V {
+        pulp::cast(self.partial_load_f32s(src))
+    }
+    #[inline(always)]
+    fn store_partial(self, dst: &mut [f32], v: Self::V) {
+        self.partial_store_f32s(dst, pulp::cast(v));
+    }
+    /// 16 × 16 blocks transposed in registers (three rounds of shuffles) instead of one
+    /// element at a time.
+    #[inline(always)]
+    fn transpose(self, w: &[f32], n: usize, k: usize, wt: &mut [f32], np: usize) {
+        let zero = self.splat(0.0);
+        for jb in (0..n).step_by(16) {
+            let rows = (n - jb).min(16);
+            for pb in (0..k).step_by(16) {
+                let mut r = [zero; 16];
+                for (i, ri) in r.iter_mut().enumerate().take(rows) {
+                    *ri = load_padded(self, &w[(jb + i) * k + pb..(jb + i + 1) * k]);
+                }
+                let t = transpose16(self, r);
+                for (q, tq) in t.iter().enumerate().take((k - pb).min(16)) {
+                    self.store(&mut wt[(pb + q) * np + jb..], *tq);
+                }
+            }
+        }
+    }
+}
+
+/// Transposes the 16 × 16 block whose rows are `r`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+fn transpose16(
+    v4: pulp::x86::V4,
+    r: [core::arch::x86_64::__m512; 16],
+) -> [core::arch::x86_64::__m512; 16] {
+    use core::arch::x86_64::{__m512, __m512d};
+    let f = v4.avx512f;
+    let pd = |x: __m512| -> __m512d { pulp::cast(x) };
+    let ps = |x: __m512d| -> __m512 { pulp::cast(x) };
+    // Pairs of rows interleaved element by element, then pairs of pairs two by two: b[4i + q]
+    // holds, in each 128-bit lane L, column 4L + q of rows 4i..4i + 4.
+    let mut a = r;
+    for i in 0..8 {
+        a[2 * i] = f._mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
+        a[2 * i + 1] = f._mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
+    }
+    let mut b = a;
+    for i in 0..4 {
+        let (a0, a1, a2, a3) = (
+            pd(a[4 * i]),
+            pd(a[4 * i + 1]),
+            pd(a[4 * i + 2]),
+            pd(a[4 * i + 3]),
+        );
+        b[4 * i] = ps(f._mm512_unpacklo_pd(a0, a2));
+        b[4 * i + 1] = ps(f._mm512_unpackhi_pd(a0, a2));
+        b[4 * i + 2] = ps(f._mm512_unpacklo_pd(a1, a3));
+        b[4 * i + 3] = ps(f._mm512_unpackhi_pd(a1, a3));
+    }
+    // Then the 128-bit lanes: output row 4L + q gathers lane L of b[q], b[4 + q], b[8 + q],
+    // b[12 + q].
+    let mut out = b;
+    for q in 0..4 {
+        let c_lo = f._mm512_shuffle_f32x4::<0x88>(b[q], b[4 + q]);
+        let c_hi = f._mm512_shuffle_f32x4::<0xdd>(b[q], b[4 + q]);
+        let d_lo = f._mm512_shuffle_f32x4::<0x88>(b[8 + q], b[12 + q]);
+        let d_hi = f._mm512_shuffle_f32x4::<0xdd>(b[8 + q], b[12 + q]);
+        out[q] = f._mm512_shuffle_f32x4::<0x88>(c_lo, d_lo);
+        out[4 + q] = f._mm512_shuffle_f32x4::<0x88>(c_hi, d_hi);
+        out[8 + q] = f._mm512_shuffle_f32x4::<0xdd>(c_lo, d_lo);
+        out[12 + q] = f._mm512_shuffle_f32x4::<0xdd>(c_hi, d_hi);
+    }
+    out
 }
 
 /// Runs `op` with the [`Lanes`] of the SIMD level pulp handed to [`WithSimd::with_simd`].
@@ -241,23 +350,20 @@ struct Product<'a> {
 #[inline(always)]
 fn load_padded<L: Lanes>(l: L, src: &[f32]) -> L::V {
     if src.len() >= L::N {
-        return l.load(src);
+        l.load(src)
+    } else {
+        l.load_partial(src)
     }
-    let mut tmp = [0.0f32; 16];
-    tmp[..src.len()].copy_from_slice(src);
-    l.load(&tmp)
 }
 
 /// Stores the first `dst.len()` lanes of `v` (all of them when `dst` is a vector or longer).
 #[inline(always)]
 fn store_partial<L: Lanes>(l: L, dst: &mut [f32], v: L::V) {
     if dst.len() >= L::N {
-        return l.store(dst, v);
+        l.store(dst, v);
+    } else {
+        l.store_partial(dst, v);
     }
-    let mut tmp = [0.0f32; 16];
-    l.store(&mut tmp, v);
-    let n = dst.len();
-    dst.copy_from_slice(&tmp[..n]);
 }
 
 /// `acc[r][t] = x(r) · b[t] + acc[r][t]` over the tile, `b` holding `NV` vectors.
@@ -356,7 +462,7 @@ fn tile_rows(wide: bool, nv: usize) -> &'static [usize] {
     match (wide, nv) {
         (true, 4) | (false, 2) => &[6, 4, 2, 1],
         (true, 3) => &[8, 4, 2, 1],
-        (true, 2) => &[12, 8, 4, 2, 1],
+        (true, 2) => &[6, 4, 2, 1],
         (true, _) => &[16, 8, 4, 2, 1],
         (false, _) => &[8, 4, 2, 1],
     }
@@ -416,6 +522,7 @@ fn product<L: Lanes>(l: L, g: &Product<'_>, c: &mut [f32], rows: usize, cols: us
 /// `buf`. Returns the rows and their stride.
 #[inline(always)]
 fn padded_rows<'a, L: Lanes>(
+    l: L,
     src: &'a [f32],
     width: usize,
     buf: &'a mut Vec<f32>,
@@ -426,7 +533,10 @@ fn padded_rows<'a, L: Lanes>(
     }
     let padded = aligned_zeroed(buf, src.len() / width * stride);
     for (dst, row) in padded.chunks_exact_mut(stride).zip(src.chunks_exact(width)) {
-        dst[..width].copy_from_slice(row);
+        // Vector by vector (a `copy_from_slice` of a few dozen bytes is a call to memmove).
+        for (d, c) in dst.chunks_exact_mut(L::N).zip((0..width).step_by(L::N)) {
+            l.store(d, load_padded(l, &row[c..]));
+        }
     }
     (padded, stride)
 }
@@ -460,11 +570,7 @@ impl LanesOp for Forward<'_> {
         // wᵀ (k × n, rows padded to whole vectors) and the bias as one more row.
         let packed = aligned_zeroed(buf, (k + 1) * np);
         let (wt, bias) = packed.split_at_mut(k * np);
-        for (j, wj) in w.chunks_exact(k.max(1)).take(n).enumerate() {
-            for (dst, &v) in wt[j..].iter_mut().step_by(np).zip(wj) {
-                *dst = v;
-            }
-        }
+        l.transpose(w, n, k, wt, np);
         bias[..n].copy_from_slice(b);
         let g = Product {
             a: x,
@@ -502,7 +608,7 @@ impl LanesOp for BackwardParams<'_> {
             k,
             n,
         } = self;
-        let (xp, stride) = padded_rows::<L>(x, k, buf);
+        let (xp, stride) = padded_rows(l, x, k, buf);
         // dw (n × k) += dyᵀ · x, with A = dyᵀ read down dy's columns.
         let g = Product {
             a: dy,
@@ -540,7 +646,7 @@ impl LanesOp for BackwardInput<'_> {
             k,
             n,
         } = self;
-        let (wp, stride) = padded_rows::<L>(w, k, buf);
+        let (wp, stride) = padded_rows(l, w, k, buf);
         let g = Product {
             a: dy,
             a_rs: n,
