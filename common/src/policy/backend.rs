@@ -307,16 +307,20 @@ impl<Op: LanesOp> WithSimd for OnLanes<Op> {
 }
 
 thread_local! {
-    /// Scratch for packed operands (a transposed or zero-padded weight matrix), reused from
+    /// Scratch for packed operands (a transposed or padded matrix), reused from
     /// call to call so that the products allocate nothing in the steady state.
     static PACK: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
 
-/// `len` zeroed elements of `buf` starting on a 64-byte boundary (a whole AVX-512 vector
-/// never straddles two cache lines).
-fn aligned_zeroed(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
-    buf.clear();
-    buf.resize(len + 16, 0.0);
+/// `len` elements of `buf` starting on a 64-byte boundary (a whole AVX-512 vector never
+/// straddles two cache lines). They hold whatever the last call left (or zeros): packing
+/// overwrites every element the products read except the padding lanes past a matrix's
+/// last column, and those only ever meet output lanes that are never stored, so their
+/// contents cannot change a result.
+fn aligned_scratch(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
+    if buf.len() < len + 16 {
+        buf.resize(len + 16, 0.0);
+    }
     let skip = (buf.as_ptr().addr() / 4).wrapping_neg() % 16;
     &mut buf[skip..skip + len]
 }
@@ -330,12 +334,14 @@ enum Init<'a> {
     Row(&'a [f32]),
     /// C's current values (`C += A·B`).
     Load,
+    /// Row `i` of C starts at `vals[i]` in every column (the bias of a transposed forward).
+    Splat(&'a [f32]),
 }
 
 /// One product `C = init + A·B` as the tiles see it. `A` (rows × `depth`) is read one scalar
 /// at a time, element `(i, p)` at `a[i * a_rs + p * a_cs]`, with `a_cs == 1` (row-major) or
 /// `a_rs == 1` (a transposed view). `B` is `depth` rows of `b_rs` elements each, its columns
-/// padded with zeros to whole vectors.
+/// padded to whole vectors (padding lanes only reach output lanes that are not stored).
 struct Product<'a> {
     a: &'a [f32],
     a_rs: usize,
@@ -428,6 +434,12 @@ fn tile<L: Lanes, const MR: usize, const NV: usize>(
                 }
             }
         }
+        Init::Splat(vals) => {
+            let vals = &vals[i0..i0 + MR];
+            for r in 0..MR {
+                acc[r] = [l.splat(vals[r]); NV];
+            }
+        }
     }
     if g.a_cs == 1 {
         // A row-major: each row's `depth` scalars are contiguous.
@@ -517,8 +529,7 @@ fn product<L: Lanes>(l: L, g: &Product<'_>, c: &mut [f32], rows: usize, cols: us
     }
 }
 
-/// `src` (rows of `width` elements, row-major) with every row padded with zeros to whole
-/// vectors: `src` itself when the width is a whole number of vectors, else a padded copy in
+/// `src` (rows of `width` elements, row-major) with every row padded to whole vectors: `src` itself when the width is a whole number of vectors, else a padded copy in
 /// `buf`. Returns the rows and their stride.
 #[inline(always)]
 fn padded_rows<'a, L: Lanes>(
@@ -531,7 +542,7 @@ fn padded_rows<'a, L: Lanes>(
     if stride == width {
         return (src, width);
     }
-    let padded = aligned_zeroed(buf, src.len() / width * stride);
+    let padded = aligned_scratch(buf, src.len() / width * stride);
     for (dst, row) in padded.chunks_exact_mut(stride).zip(src.chunks_exact(width)) {
         // Vector by vector (a `copy_from_slice` of a few dozen bytes is a call to memmove).
         for (d, c) in dst.chunks_exact_mut(L::N).zip((0..width).step_by(L::N)) {
@@ -566,9 +577,34 @@ impl LanesOp for Forward<'_> {
             k,
             n,
         } = self;
+        if 2 * n <= L::N {
+            // A narrow head (4 or 1 outputs): rows of y would fill at most half a vector, so
+            // compute yᵀ = w · xᵀ instead, with the m rows along the vectors, and transpose
+            // the few outputs back.
+            let mp = m.div_ceil(L::N) * L::N;
+            let packed = aligned_scratch(buf, (k + n) * mp);
+            let (xt, yt) = packed.split_at_mut(k * mp);
+            l.transpose(x, m, k, xt, mp);
+            let g = Product {
+                a: w,
+                a_rs: k,
+                a_cs: 1,
+                b: xt,
+                b_rs: mp,
+                depth: k,
+                init: Init::Splat(b),
+            };
+            product(l, &g, yt, n, m, mp);
+            for (j, ytj) in yt.chunks_exact(mp).enumerate() {
+                for (dst, &v) in y[j..].iter_mut().step_by(n).zip(&ytj[..m]) {
+                    *dst = v;
+                }
+            }
+            return;
+        }
         let np = n.div_ceil(L::N) * L::N;
         // wᵀ (k × n, rows padded to whole vectors) and the bias as one more row.
-        let packed = aligned_zeroed(buf, (k + 1) * np);
+        let packed = aligned_scratch(buf, (k + 1) * np);
         let (wt, bias) = packed.split_at_mut(k * np);
         l.transpose(w, n, k, wt, np);
         bias[..n].copy_from_slice(b);
