@@ -7,7 +7,8 @@
 //!
 //! `cargo run --release -p stride-learner --example bench_update [samples] [repeats] [threads]`
 //! (defaults: 16384 samples, i.e. 8 envs × 2048 steps, 3 timed updates after a warm-up, 1
-//! thread).
+//! thread). With one thread on Linux it also reports the rate per second of the thread's own
+//! CPU time, which a machine shared with other jobs does not dilute.
 
 use std::time::Instant;
 
@@ -76,14 +77,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     learner.set_threads(threads);
     learner.update(&batch, 1.0)?; // warm-up: page in buffers, settle clocks
     let mut rates = Vec::with_capacity(repeats);
+    let mut cpu_rates = Vec::with_capacity(repeats);
     for i in 0..repeats {
+        let cpu0 = thread_cpu_seconds();
         let t = Instant::now();
         let stats = learner.update(&batch, 1.0)?;
         let secs = t.elapsed().as_secs_f64();
+        let cpu = thread_cpu_seconds().zip(cpu0).map(|(b, a)| b - a);
         let rate = (samples * epochs) as f64 / secs;
         let per_step = secs * 1e6 / f64::from(stats.gradient_steps);
+        let on_cpu = match cpu {
+            Some(c) if threads == 1 && c > 0.0 => {
+                cpu_rates.push((samples * epochs) as f64 / c);
+                format!(" ({c:.3} s on the CPU)")
+            }
+            _ => String::new(),
+        };
         println!(
-            "run {}: {secs:.3} s, {rate:.0} samples x epochs / s, {per_step:.1} us per minibatch step",
+            "run {}: {secs:.3} s{on_cpu}, {rate:.0} samples x epochs / s, {per_step:.1} us per minibatch step",
             i + 1
         );
         rates.push(rate);
@@ -99,7 +110,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         (65_536 * epochs) as f64 / median,
         median * flops as f64 / 1e9
     );
+    if !cpu_rates.is_empty() {
+        // On a shared machine the wall clock also counts time spent descheduled; the time
+        // this thread actually ran is the kernel's own speed.
+        cpu_rates.sort_by(f64::total_cmp);
+        let m = cpu_rates[cpu_rates.len() / 2];
+        println!(
+            "median on-CPU: {m:.0} samples x epochs / s; {:.1} GFLOP/s per second of this thread's CPU time",
+            m * flops as f64 / 1e9
+        );
+    }
     Ok(())
+}
+
+/// Seconds this thread has run on a CPU (Linux's `/proc/thread-self/schedstat`, in ns), or
+/// `None` where that is not available. With one learner thread the update runs on this one.
+fn thread_cpu_seconds() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: f64 = s.split_whitespace().next()?.parse().ok()?;
+    Some(ns / 1e9)
 }
 
 /// Multiply-adds of one sample's training step, counted as 2 flops each: every layer's
