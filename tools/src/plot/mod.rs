@@ -7,9 +7,14 @@
 //! `entropy.png`, `clipfrac.png`, `approx_kl.png` and `losses.png` (policy and value loss in
 //! two panels), all against env steps. With several runs each run is a faint line and the
 //! mean ± one standard deviation across runs is drawn over the env steps that all runs cover.
+//! [`compare_groups`] draws several groups of runs (e.g. configurations × seeds) as one mean
+//! ± std band per group and tabulates them at checkpoint steps (`compare.csv`).
 
 mod chart;
+mod compare;
 pub mod series;
+
+pub use compare::{Compared, Comparison, DEFAULT_EVERY, GroupColumn, RunGroup, compare_groups};
 
 use std::error::Error as StdError;
 use std::path::{Path, PathBuf};
@@ -67,6 +72,41 @@ pub enum PlotError {
         path: PathBuf,
         /// Which data is missing.
         what: &'static str,
+    },
+    /// A comparison group without run directories.
+    #[error("group {label:?} has no run directories")]
+    EmptyGroup {
+        /// The group's label.
+        label: String,
+    },
+    /// Two comparison groups with the same label.
+    #[error("group label {label:?} is given twice: labels name the groups' columns")]
+    DuplicateLabel {
+        /// The repeated label.
+        label: String,
+    },
+    /// A comparison group label that cannot name CSV columns.
+    #[error("group label {label:?} is empty or holds a comma or quote")]
+    BadLabel {
+        /// The label.
+        label: String,
+    },
+    /// A comparison table spacing of 0 env steps.
+    #[error("the comparison table's step spacing must be at least 1 env step")]
+    ZeroEvery,
+    /// No multiple of the table spacing lies between the latest first episode and the latest
+    /// last episode of the compared runs.
+    #[error(
+        "no multiple of {every} env steps lies between {first} (every run has an episode by \
+         then) and {last} (the longest run's last episode): give a smaller --every"
+    )]
+    NoCommonStep {
+        /// The table spacing.
+        every: u64,
+        /// Env steps of the latest first episode among the runs.
+        first: u64,
+        /// Env steps of the latest last episode among the runs.
+        last: u64,
     },
     /// An image could not be drawn or encoded.
     #[error("drawing {path}: {source}")]
@@ -269,20 +309,21 @@ fn legend_name(name: &str) -> String {
     }
 }
 
+/// A run's smoothed return: the [`RETURN_WINDOW`]-episode moving average of its episode
+/// returns against the env steps at which the episodes ended.
+fn smoothed_return(run: &Run) -> Series {
+    let returns: Vec<f64> = run.episodes.iter().map(|e| e.ret).collect();
+    let ma = moving_average(&returns, RETURN_WINDOW);
+    Series::from_points(
+        run.episodes
+            .iter()
+            .zip(ma)
+            .map(|(e, m)| (e.env_steps as f64, m)),
+    )
+}
+
 fn return_figure(runs: &[Run]) -> Figure {
-    let averaged: Vec<Series> = runs
-        .iter()
-        .map(|run| {
-            let returns: Vec<f64> = run.episodes.iter().map(|e| e.ret).collect();
-            let ma = moving_average(&returns, RETURN_WINDOW);
-            Series::from_points(
-                run.episodes
-                    .iter()
-                    .zip(ma)
-                    .map(|(e, m)| (e.env_steps as f64, m)),
-            )
-        })
-        .collect();
+    let averaged: Vec<Series> = runs.iter().map(smoothed_return).collect();
     let (layers, legend) = if runs.len() == 1 {
         let raw = Series::from_points(runs[0].episodes.iter().map(|e| (e.env_steps as f64, e.ret)));
         let dot = alpha(colour(0), 0.3);
@@ -334,8 +375,8 @@ fn return_figure(runs: &[Run]) -> Figure {
 }
 
 /// A "solved" line at each distinct threshold of the runs' envs.
-fn solved_lines(runs: &[Run]) -> Vec<HLine> {
-    let mut thresholds: Vec<f64> = runs.iter().filter_map(|r| r.solved).collect();
+fn solved_lines<'a>(runs: impl IntoIterator<Item = &'a Run>) -> Vec<HLine> {
+    let mut thresholds: Vec<f64> = runs.into_iter().filter_map(|r| r.solved).collect();
     thresholds.sort_by(f64::total_cmp);
     thresholds.dedup();
     thresholds
