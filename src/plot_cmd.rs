@@ -1,27 +1,95 @@
-//! `stride plot`: learning-curve PNGs of one run directory, or of several runs' mean ± std.
+//! `stride plot`: learning-curve PNGs of one run directory, or of several runs' mean ± std,
+//! or a comparison of groups of runs (`--group`).
 
 use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Args;
-use stride_tools::plot::plot_runs;
+use stride_tools::plot::{DEFAULT_EVERY, RunGroup, compare_groups, plot_runs};
 
 /// Arguments of `stride plot`.
 #[derive(Args, Debug)]
+#[command(after_help = "Comparing groups of runs (e.g. configurations x seeds):
+
+  stride plot --group sync=runs/m-sync-s1,runs/m-sync-s2,runs/m-sync-s3 \\
+              --group lag1=runs/m-async1-s1,runs/m-async1-s2,runs/m-async1-s3 \\
+              --out docs/results/sync-vs-lag1 [--every 1000000]
+
+draws each group's mean 50-episode moving-average return +/- one population standard \
+deviation (divided by n, as the several-run plots) in its own colour, and prints and writes \
+compare.csv: one row per multiple of --every env steps from the first that every run reaches \
+to the last that any run reaches, with env_steps then <label>_mean,<label>_std,<label>_n per \
+group (n: the group's runs covering that step, i.e. between their first and last episode).")]
 pub struct PlotArgs {
     /// Run directories (each holding updates.csv and episodes.csv, as the learner writes
     /// them). Several runs are drawn as faint lines plus their mean and ± one standard
-    /// deviation over the env steps that all of them cover.
-    #[arg(required = true, num_args = 1..)]
+    /// deviation over the env steps that all of them cover. Not with --group.
+    #[arg(required_unless_present = "groups", num_args = 1..)]
     pub runs: Vec<PathBuf>,
-    /// Directory for the PNGs (created if missing) [default: <first run>/plots].
+    /// A labelled group of run directories to compare, LABEL=DIR,DIR,... (repeat for each
+    /// group; the label names the legend entry and the CSV columns, and may not hold a comma
+    /// or quote). Needs --out; not with positional RUNS.
+    #[arg(
+        long = "group",
+        value_name = "LABEL=DIR,DIR,...",
+        value_parser = parse_group,
+        conflicts_with = "runs",
+        requires = "out"
+    )]
+    pub groups: Vec<RunGroup>,
+    /// With --group: the comparison table's step spacing in env steps (at least 1)
+    /// [default: 1000000].
+    #[arg(long, requires = "groups", value_parser = clap::value_parser!(u64).range(1..))]
+    pub every: Option<u64>,
+    /// Directory for the PNGs (created if missing) [default: <first run>/plots; required with
+    /// --group].
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
 
+/// Parses `LABEL=DIR,DIR,...`; empty directory names (a trailing comma) are skipped, so
+/// `LABEL=` is a group without runs, which plotting refuses.
+fn parse_group(text: &str) -> Result<RunGroup, String> {
+    let Some((label, dirs)) = text.split_once('=') else {
+        return Err(format!("{text:?} is not LABEL=DIR,DIR,..."));
+    };
+    let label = label.trim();
+    if label.is_empty() {
+        return Err(format!("{text:?} has an empty label (LABEL=DIR,DIR,...)"));
+    }
+    Ok(RunGroup {
+        label: label.to_string(),
+        runs: dirs
+            .split(',')
+            .map(str::trim)
+            .filter(|d| !d.is_empty())
+            .map(PathBuf::from)
+            .collect(),
+    })
+}
+
 /// Writes return.png, entropy.png, clipfrac.png, approx_kl.png and losses.png and prints
-/// their paths.
+/// their paths; with groups also compare.csv, after printing its table.
 pub fn run(args: &PlotArgs) -> anyhow::Result<()> {
+    if !args.groups.is_empty() {
+        anyhow::ensure!(
+            args.runs.is_empty(),
+            "give either run directories or --group, not both"
+        );
+        let out = args
+            .out
+            .as_ref()
+            .context("--group needs --out, the directory for the comparison")?;
+        let every = args.every.unwrap_or(DEFAULT_EVERY);
+        let compared = compare_groups(&args.groups, out, every)
+            .with_context(|| format!("comparing groups into {}", out.display()))?;
+        print!("{}", compared.table.to_text());
+        for path in compared.written {
+            println!("{}", path.display());
+        }
+        return Ok(());
+    }
+    anyhow::ensure!(args.every.is_none(), "--every needs --group");
     let out = match (&args.out, args.runs.first()) {
         (Some(out), _) => out.clone(),
         (None, Some(first)) => first.join("plots"),
@@ -72,12 +140,16 @@ mod tests {
         .expect("write");
         let args = PlotArgs {
             runs: vec![run_dir.clone()],
+            groups: Vec::new(),
+            every: None,
             out: None,
         };
         run(&args).expect("plots");
         assert!(run_dir.join("plots").join("return.png").is_file());
         let missing = PlotArgs {
             runs: vec![run_dir.join("nope")],
+            groups: Vec::new(),
+            every: None,
             out: None,
         };
         let err = format!("{:#}", run(&missing).expect_err("missing run"));
