@@ -123,6 +123,56 @@ mod tests {
     }
 
     #[test]
+    fn groups_parse_and_exclude_positional_runs() {
+        let cli = Cli::try_parse_from([
+            "plot", "--group", "sync=a,b", "--group", "lag1=c,", "--out", "o", "--every", "5",
+        ])
+        .expect("parses");
+        let labels: Vec<&str> = cli.plot.groups.iter().map(|g| g.label.as_str()).collect();
+        assert_eq!(labels, ["sync", "lag1"]);
+        assert_eq!(
+            cli.plot.groups[0].runs,
+            [PathBuf::from("a"), PathBuf::from("b")]
+        );
+        assert_eq!(cli.plot.groups[1].runs, [PathBuf::from("c")]);
+        assert_eq!(cli.plot.every, Some(5));
+        assert!(cli.plot.runs.is_empty());
+        let empty =
+            Cli::try_parse_from(["plot", "--group", "sync=", "--out", "o"]).expect("parses");
+        assert!(empty.plot.groups[0].runs.is_empty());
+        for refused in [
+            // Positional runs and groups together.
+            vec!["plot", "r", "--group", "a=x", "--out", "o"],
+            // No --out with groups.
+            vec!["plot", "--group", "a=x"],
+            // A spacing of 0.
+            vec!["plot", "--group", "a=x", "--out", "o", "--every", "0"],
+            // --every without groups.
+            vec!["plot", "r", "--every", "5"],
+            // Not LABEL=DIRS, or an empty label.
+            vec!["plot", "--group", "x", "--out", "o"],
+            vec!["plot", "--group", "=x", "--out", "o"],
+        ] {
+            assert!(Cli::try_parse_from(&refused).is_err(), "{refused:?}");
+        }
+    }
+
+    #[test]
+    fn a_group_without_runs_is_refused() {
+        let args = PlotArgs {
+            runs: Vec::new(),
+            groups: vec![RunGroup {
+                label: "empty".to_string(),
+                runs: Vec::new(),
+            }],
+            every: None,
+            out: Some(std::env::temp_dir().join("stride-plot-cmd-unused")),
+        };
+        let err = format!("{:#}", run(&args).expect_err("refused"));
+        assert!(err.contains("\"empty\" has no run directories"), "{err}");
+    }
+
+    #[test]
     fn plots_go_to_the_first_runs_plots_folder_by_default() {
         let run_dir = std::env::temp_dir().join(format!("stride-plot-cmd-{}", std::process::id()));
         std::fs::create_dir_all(&run_dir).expect("dir");
