@@ -45,8 +45,10 @@ pub struct TrainArgs {
     /// frozen normalisation, the standard test seeds); 0 skips it.
     #[arg(long, default_value_t = 100)]
     pub eval_episodes: usize,
-    /// Let the actors run ahead of the learner with --fragment-steps fragments, dropping
-    /// those older than --max-policy-lag, instead of synchronous rounds. Without it every
+    /// Let the actors run ahead of the learner with --fragment-steps fragments, training on
+    /// those up to --max-policy-lag versions old with importance weights (stale-tolerant
+    /// PPO) and dropping older ones, instead of synchronous rounds; give it
+    /// --max-policy-lag 1 or more, or the work stepped during an update is discarded. Without it every
     /// actor acts one num_steps fragment per policy version and waits for the next (on-policy
     /// PPO, reproducible, no discarded work; why it is the default: docs/design-choices.md).
     #[arg(long, conflicts_with = "reproducible")]

@@ -369,7 +369,7 @@ impl BatchAssembler {
                 .map(|&r| f64::from(r - 1.0) - f64::from(r).ln())
                 .sum::<f64>()
                 / n.max(1) as f64) as f32;
-            if self.max_kl.is_some_and(|max| !(kl <= max)) {
+            if self.max_kl.is_some_and(|max| kl.is_nan() || kl > max) {
                 return Ok(Verdict::Diverged { lag, kl });
             }
             self.stale.0 += n as u64;
@@ -770,7 +770,7 @@ pub(crate) mod tests {
             .expect("shape");
         let mut prox = vec![0.0; 8];
         gaussian::log_probs(cache.means(), policy.log_std(), &f.actions, &mut prox);
-        let shift = |k: usize| if k % 2 == 0 { 0.5f32 } else { -0.5 };
+        let shift = |k: usize| if k.is_multiple_of(2) { 0.5f32 } else { -0.5 };
         f.log_probs = prox.iter().enumerate().map(|(k, p)| p + shift(k)).collect();
         let kl_of = |f: &Fragment| {
             prox.iter()
