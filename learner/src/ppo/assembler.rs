@@ -331,6 +331,17 @@ impl BatchAssembler {
             Ok(out)
         };
         let obs = normalise(&f.observations)?;
+        if obs.len() != n * od
+            || f.actions.len() != n * self.batch.act_dim
+            || f.log_probs.len() != n
+        {
+            return Err(Error::BadBatch(format!(
+                "fragment of {n} steps has {} observation values, {} action values and {} log-probs",
+                obs.len(),
+                f.actions.len(),
+                f.log_probs.len()
+            )));
+        }
         let bootstrap = normalise(&f.bootstrap_observations)?;
         let mut final_values = vec![0.0; n];
         let policy = self.learner.policy();
@@ -348,13 +359,6 @@ impl BatchAssembler {
         let (log_probs, ratios) = if lag == 0 {
             (f.log_probs.clone(), None)
         } else {
-            if f.actions.len() != n * self.batch.act_dim || f.log_probs.len() != n {
-                return Err(Error::BadBatch(format!(
-                    "fragment of {n} steps has {} action values and {} log-probs",
-                    f.actions.len(),
-                    f.log_probs.len()
-                )));
-            }
             policy.forward_actor(&obs, &mut self.cache)?;
             let mut prox = vec![0.0; n];
             gaussian::log_probs(self.cache.means(), policy.log_std(), &f.actions, &mut prox);
@@ -413,13 +417,6 @@ impl BatchAssembler {
             &mut advantages,
             &mut returns,
         )?;
-        if obs.len() != n * od || f.actions.len() != n * self.batch.act_dim {
-            return Err(Error::BadBatch(format!(
-                "fragment of {n} steps has {} observation and {} action values",
-                obs.len(),
-                f.actions.len()
-            )));
-        }
         let b = &mut self.batch;
         b.obs.extend_from_slice(&obs);
         b.actions.extend_from_slice(&f.actions);
