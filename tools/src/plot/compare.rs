@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use super::chart::{Figure, Layer, Mark, Panel, alpha, rgb};
 use super::series::{Band, Series, UpdateRow, band};
 use super::{
-    BAND_POINTS, LOSSES_SIZE, PlotError, RETURN_WINDOW, Run, SIZE, colour, legend_name, load_run,
+    BAND_POINTS, PlotError, RETURN_WINDOW, Run, SIZE, colour, legend_name, load_run,
     smoothed_return, solved_lines, write_png,
 };
 
@@ -392,26 +392,12 @@ fn metric_figure(
 fn losses_figure(labels: &[&str], runs: &[Vec<Run>]) -> Figure {
     let (policy, legend) = group_layers(labels, &update_series(runs, |u| u.policy_loss));
     let (value, _) = group_layers(labels, &update_series(runs, |u| u.value_loss));
-    Figure {
-        width: LOSSES_SIZE.0,
-        height: LOSSES_SIZE.1,
-        title: "Losses".to_string(),
-        subtitle: subtitle(labels, "one value per PPO update"),
-        x_label: "env steps".to_string(),
-        panels: vec![
-            Panel {
-                y_label: "policy loss".to_string(),
-                layers: policy,
-                hlines: Vec::new(),
-            },
-            Panel {
-                y_label: "value loss".to_string(),
-                layers: value,
-                hlines: Vec::new(),
-            },
-        ],
+    super::losses_of(
+        subtitle(labels, "one value per PPO update"),
+        policy,
+        value,
         legend,
-    }
+    )
 }
 
 #[cfg(test)]

@@ -416,11 +416,26 @@ fn metric_figure(runs: &[Run], title: &str, y_label: &str, value: fn(&UpdateRow)
 fn losses_figure(runs: &[Run]) -> Figure {
     let (policy, legend) = run_layers(runs, &update_series(runs, |u| u.policy_loss), colour(0));
     let (value, _) = run_layers(runs, &update_series(runs, |u| u.value_loss), colour(0));
+    losses_of(
+        subtitle(runs, "one value per PPO update"),
+        policy,
+        value,
+        legend,
+    )
+}
+
+/// The losses figure: a policy-loss panel and a value-loss panel over env steps.
+fn losses_of(
+    subtitle: String,
+    policy: Vec<Layer>,
+    value: Vec<Layer>,
+    legend: Vec<(String, Mark)>,
+) -> Figure {
     Figure {
         width: LOSSES_SIZE.0,
         height: LOSSES_SIZE.1,
         title: "Losses".to_string(),
-        subtitle: subtitle(runs, "one value per PPO update"),
+        subtitle,
         x_label: "env steps".to_string(),
         panels: vec![
             Panel {
