@@ -51,8 +51,13 @@ pub struct TrainArgs {
     /// --max-policy-lag 1 or more, or the work stepped during an update is discarded. Without it every
     /// actor acts one num_steps fragment per policy version and waits for the next (on-policy
     /// PPO, reproducible, no discarded work; why it is the default: docs/design-choices.md).
-    #[arg(long, conflicts_with = "reproducible")]
+    #[arg(long, conflicts_with_all = ["reproducible", "round_share", "round_deadline"])]
     pub asynchronous: bool,
+    /// Sleep this many milliseconds after every env step in the actors: one value for all of
+    /// them, or a comma-separated list with one per actor (e.g. 0,0,0,2 slows the fourth),
+    /// to try how a mode copes with slow actors.
+    #[arg(long, value_delimiter = ',', num_args = 1..)]
+    pub step_delay_ms: Vec<u64>,
 }
 
 /// Runs the whole job; returns once every process has stopped.
@@ -67,6 +72,15 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
     let envs = args
         .envs_per_actor
         .unwrap_or_else(|| train.num_envs.div_ceil(actors).max(1));
+    let delays = match args.step_delay_ms.as_slice() {
+        [] => vec![0; actors],
+        &[one] => vec![one; actors],
+        list if list.len() == actors => list.to_vec(),
+        list => bail!(
+            "--step-delay-ms has {} values for {actors} actors: give one for all or one per actor",
+            list.len()
+        ),
+    };
     if let Some(steps) = args.service.fragment_steps
         && !args.asynchronous
         && steps as usize != train.num_steps
@@ -94,7 +108,7 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
     let token = random_token()?;
     let listen = "127.0.0.1:0".parse().context("loopback address")?;
     let mut service = args.service.clone();
-    if !args.asynchronous {
+    if !args.asynchronous && service.preemption().is_none() {
         // Synchronous rounds: one fragment of a whole rollout per env and version (the
         // fragment length reproducible mode defaults to).
         service.reproducible = true;
@@ -133,10 +147,11 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
 
     let exe = std::env::current_exe().context("locating the stride binary")?;
     let mut children = Vec::with_capacity(actors);
-    for i in 0..actors {
+    for (i, delay) in delays.iter().enumerate() {
         let child = Command::new(&exe)
             .args(["actor", "--learner", &url, "--envs", &envs.to_string()])
             .args(["--name", &format!("local-{i}")])
+            .args(["--step-delay-ms", &delay.to_string()])
             .args(["--nice", &LOCAL_ACTOR_NICE.to_string()])
             .env("STRIDE_TOKEN", &token)
             // Keep the actors' logs to warnings so the progress lines stay readable.

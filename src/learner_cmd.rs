@@ -2,13 +2,14 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::Args;
 use stride_common::config::TrainConfig;
 use stride_learner::runs::RunDir;
 use stride_learner::service::{
-    DEFAULT_FRAGMENT_STEPS, DEFAULT_MAX_POLICY_LAG, LearnerConfig, TlsPaths,
+    DEFAULT_FRAGMENT_STEPS, DEFAULT_MAX_POLICY_LAG, LearnerConfig, Preemption, TlsPaths,
 };
 use tokio_util::sync::CancellationToken;
 
@@ -74,6 +75,18 @@ fn positive_f32(s: &str) -> Result<f32, String> {
     }
 }
 
+/// A share of a batch: a number in (0, 1].
+fn batch_share(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(v) if v > 0.0 && v <= 1.0 => Ok(v),
+        Ok(v) => Err(format!("{v} is not in (0, 1]")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// The deadline of a preempting round unless --round-deadline says otherwise.
+const DEFAULT_ROUND_DEADLINE_S: f32 = 10.0;
+
 /// How the learner service trains: options of `stride learner` and `stride train`.
 #[derive(Args, Clone, Debug)]
 pub struct ServiceArgs {
@@ -90,7 +103,7 @@ pub struct ServiceArgs {
     #[arg(long, value_parser = positive_f32)]
     pub max_behaviour_kl: Option<f32>,
     /// Steps per env in one rollout fragment [default: 256, or the config's num_steps with
-    /// --reproducible]. `stride train` uses it only with --asynchronous: its synchronous
+    /// --reproducible or preempting rounds]. `stride train` uses it only with --asynchronous: its synchronous
     /// rounds step whole num_steps rollouts, and it refuses another value without
     /// --asynchronous.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
@@ -101,6 +114,19 @@ pub struct ServiceArgs {
     /// Needs --fragment-steps equal to the config's num_steps (its default here).
     #[arg(long)]
     pub reproducible: bool,
+    /// Preempting synchronous rounds, for fleets with slow or failing actors (not
+    /// reproducible): actors still act one fragment per policy version and wait for the
+    /// next, but the learner updates as soon as fragments of the current version hold this
+    /// share of a PPO batch (0 < S <= 1), or the batch is full, or --round-deadline has
+    /// passed. Late fragments are trained on in the next round within --max-policy-lag, and
+    /// dropped and counted per actor beyond it.
+    #[arg(long, value_parser = batch_share, conflicts_with = "reproducible")]
+    pub round_share: Option<f32>,
+    /// Preempting rounds: the most seconds a round waits after its first fragment arrived,
+    /// so a dead actor stalls training for at most this long [default: 10; given alone it
+    /// selects preempting rounds of share 1]
+    #[arg(long, value_parser = positive_f32, conflicts_with = "reproducible")]
+    pub round_deadline: Option<f32>,
     #[command(flatten)]
     pub threads: LearnerThreads,
 }
@@ -167,6 +193,19 @@ impl RunArgs {
 }
 
 impl ServiceArgs {
+    /// Preempting rounds, if --round-share or --round-deadline asks for them.
+    pub fn preemption(&self) -> Option<Preemption> {
+        if self.round_share.is_none() && self.round_deadline.is_none() {
+            return None;
+        }
+        Some(Preemption {
+            share: self.round_share.unwrap_or(1.0),
+            deadline: Duration::from_secs_f32(
+                self.round_deadline.unwrap_or(DEFAULT_ROUND_DEADLINE_S),
+            ),
+        })
+    }
+
     /// The learner configuration of `run` for `listen` and `token`.
     pub fn learner_config(
         &self,
@@ -177,8 +216,9 @@ impl ServiceArgs {
         let train = run.train_config()?;
         let fragment_steps = match self.fragment_steps {
             Some(steps) => steps,
-            // A reproducible round is one PPO batch: whole num_steps rollouts.
-            None if self.reproducible => {
+            // A synchronous round (reproducible or preempting) is one PPO batch when the
+            // fleet holds num_envs copies: whole num_steps rollouts.
+            None if self.reproducible || self.preemption().is_some() => {
                 u32::try_from(train.num_steps).context("num_steps is too large")?
             }
             None => DEFAULT_FRAGMENT_STEPS,
@@ -190,7 +230,8 @@ impl ServiceArgs {
         config.run_dir = run.run_dir()?;
         config.checkpoint_every = run.checkpoint_every;
         config.reproducible = self.reproducible;
-        config.learner_threads = self.threads.count(self.reproducible);
+        config.preempt = self.preemption();
+        config.learner_threads = self.threads.count(config.synchronous());
         config.validate().context("invalid learner options")?;
         Ok(config)
     }

@@ -194,7 +194,7 @@ pub fn table(s: &pb::TrainingStatus) -> String {
         );
     }
     out.push_str(&format!(
-        "\n{:>5} {:<24} {:<22} {:>5} {:>10} {:>8} {:>6} {:>4} {:>8} {:>8} {:>8} {:>9}\n",
+        "\n{:>5} {:<24} {:<22} {:>5} {:>10} {:>8} {:>6} {:>4} {:>6} {:>8} {:>8} {:>8} {:>8} {:>9}\n",
         "id",
         "name",
         "peer",
@@ -203,6 +203,8 @@ pub fn table(s: &pb::TrainingStatus) -> String {
         "steps/s",
         "seen",
         "lag",
+        "share",
+        "idle",
         "accepted",
         "dropped",
         "diverged",
@@ -210,7 +212,7 @@ pub fn table(s: &pb::TrainingStatus) -> String {
     ));
     for a in &s.actors {
         out.push_str(&format!(
-            "{:>5} {:<24} {:<22} {:>5} {:>10} {:>8.0} {:>5.1}s {:>4} {:>8} {:>8} {:>8} {:>9}\n",
+            "{:>5} {:<24} {:<22} {:>5} {:>10} {:>8.0} {:>5.1}s {:>4} {:>5.1}% {:>7.1}s {:>8} {:>8} {:>8} {:>9}\n",
             a.actor_id,
             a.name,
             a.peer,
@@ -219,6 +221,8 @@ pub fn table(s: &pb::TrainingStatus) -> String {
             a.steps_per_second,
             a.seconds_since_seen,
             a.last_lag,
+            100.0 * a.batch_share,
+            a.idle_seconds,
             a.fragments_accepted,
             a.fragments_dropped,
             a.fragments_diverged,

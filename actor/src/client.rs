@@ -148,8 +148,11 @@ pub(crate) async fn within<T>(
 pub(crate) struct Registration {
     /// The env id, for logs.
     pub(crate) env_id: String,
-    /// Whether the learner runs synchronous rounds.
+    /// Whether the learner runs reproducible rounds (its env slots are this actor's columns).
     pub(crate) reproducible: bool,
+    /// Whether the learner runs synchronous rounds (reproducible or preempting): after each
+    /// fragment the actor waits for a newer policy version.
+    pub(crate) synchronous: bool,
     /// The stepper's settings.
     pub(crate) stepper: StepperSettings,
 }
@@ -195,6 +198,7 @@ impl Registration {
         Ok(Self {
             env_id: env.id.name().to_owned(),
             reproducible: reply.reproducible,
+            synchronous: reply.synchronous || reply.reproducible,
             stepper: StepperSettings {
                 env,
                 sampler: SamplerSettings {
@@ -240,6 +244,7 @@ mod tests {
             num_envs: 3,
             sampling_seed: 99,
             slot_count: 0,
+            synchronous: false,
         }
     }
 
@@ -251,7 +256,13 @@ mod tests {
         assert_eq!((s.seed_start, s.sampling_seed), (1 << 32, 99));
         assert_eq!(env.id, stride_common::env::EnvId::BipedalWalkerHardcore);
         assert_eq!(env.time_limit(), 2000);
-        assert!(!r.reproducible && s.slots.is_empty());
+        assert!(!r.reproducible && !r.synchronous && s.slots.is_empty());
+        let preempting = pb::RegisterReply {
+            synchronous: true,
+            ..reply()
+        };
+        let r = Registration::from_reply(preempting).expect("supported");
+        assert!(r.synchronous && !r.reproducible && r.stepper.sampler.slots.is_empty());
     }
 
     #[test]

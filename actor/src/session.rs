@@ -152,6 +152,7 @@ async fn session(
         fragment_steps = s.sampler.fragment_steps,
         seed_start = s.sampler.seed_start,
         reproducible = registration.reproducible,
+        synchronous = registration.synchronous,
         "registered"
     );
     let ended = follow(config, &mut client, registration, shutdown, exit).await;
@@ -263,7 +264,7 @@ async fn follow(
         stepper,
         fragments_tx,
         stop.clone(),
-        registration.reproducible,
+        registration.synchronous,
     ) {
         Ok(t) => t,
         Err(e) => return lost(e),

@@ -155,6 +155,7 @@ impl Learner for Fake {
             num_envs,
             sampling_seed: actor_id,
             slot_count: 0,
+            synchronous: false,
         }))
     }
 

@@ -945,8 +945,8 @@ fn table_value<'a>(table: &'a str, key: &str) -> &'a str {
 /// `stride status` against a real learner with one actor prints the documented table: the
 /// run's figures (env, steps of the budget, version, updates, steps/s, episodes, the last
 /// update's losses, rejections, the lag histogram), then a header row and one row per actor
-/// with its id, name, peer, envs, steps, rate, last seen, lag, accepted and dropped fragments
-/// and whether it is connected, agreeing with `--json`. `--watch --count 3` prints three
+/// with its id, name, peer, envs, steps, rate, last seen, lag, share of the last batch, idle
+/// time, accepted and dropped fragments and whether it is connected, agreeing with `--json`. `--watch --count 3` prints three
 /// frames with growing steps and exits 0; `--watch` alone prints frames until SIGTERM, and
 /// then exits 0 at once.
 #[test]
@@ -1020,6 +1020,8 @@ fn status_prints_the_table_and_watch_prints_frames_until_stopped() {
             "steps/s",
             "seen",
             "lag",
+            "share",
+            "idle",
             "accepted",
             "dropped",
             "diverged",
@@ -1035,7 +1037,7 @@ fn status_prints_the_table_and_watch_prints_frames_until_stopped() {
     assert_eq!(rows.len(), 1, "one actor row:\n{table}");
     let row = &rows[0];
     let json = &after["actors"][0];
-    assert_eq!(row.len(), 12, "{table}");
+    assert_eq!(row.len(), 14, "{table}");
     assert_eq!(row[0], json["actor_id"].to_string(), "{table}");
     assert_eq!(row[1], "tabled");
     assert!(row[2].starts_with("127.0.0.1:"), "the peer: {table}");
@@ -1048,8 +1050,14 @@ fn status_prints_the_table_and_watch_prints_frames_until_stopped() {
     );
     assert!(actor_steps <= cluster::field(json, "env_steps"), "{table}");
     assert!(row[6].ends_with('s'), "seconds since seen: {table}");
-    assert_eq!(row[10], "0", "no KL bound, nothing diverged: {table}");
-    assert_eq!(row[11], "yes", "{table}");
+    assert_eq!(
+        row[8], "100.0%",
+        "the one actor's share of each batch: {table}"
+    );
+    assert_eq!(json["batch_share"].as_f64(), Some(1.0), "{json}");
+    assert!(row[9].ends_with('s'), "idle seconds: {table}");
+    assert_eq!(row[12], "0", "no KL bound, nothing diverged: {table}");
+    assert_eq!(row[13], "yes", "{table}");
 
     // Three frames, then a clean exit.
     let frames = stride(&["--watch", "--interval", "100", "--count", "3"]);

@@ -250,6 +250,7 @@ mod tests {
                 stats: UpdateStats::default(),
                 seconds: 0.1,
             },
+            t,
         );
         assert_eq!(
             admit(&mut b, fragment(id, 1, 1, 2, 4)),

@@ -31,6 +31,16 @@ pub struct ActorRecord {
     pub(super) dropped: u64,
     pub(super) diverged: u64,
     pub(super) streams: u32,
+    /// Env steps of it in the batch being filled.
+    pub(super) batch_steps: u64,
+    /// Its share of the env steps of the last batch trained on.
+    pub(super) batch_share: f64,
+    /// Time it spent idle as the learner sees it (see [`Board::note_delivered`] and
+    /// [`Board::add_idle`]).
+    pub(super) idle: Duration,
+    /// Synchronous rounds: when it delivered a fragment of the current version, after which
+    /// it waits for the next one.
+    pub(super) waiting_since: Option<Instant>,
     /// Reproducible mode: the env slots it holds, in the order of its columns.
     pub(super) slots: Vec<u32>,
     /// Its rate-limit bucket, as of `refilled`, in billionths of an env step (so that refills
@@ -65,6 +75,8 @@ pub struct Board {
     pub(super) slot_owner: Vec<Option<u64>>,
     /// The per-actor rate limit; none by default.
     pub(super) rate_limit: Option<RateLimit>,
+    /// Whether actors wait for a new version after each fragment.
+    pub(super) synchronous: bool,
 }
 
 impl Board {
@@ -98,7 +110,15 @@ impl Board {
             lag: LagHistogram::new(max_lag),
             slot_owner: Vec::new(),
             rate_limit: None,
+            synchronous: false,
         }
+    }
+
+    /// Books for synchronous rounds, in which an actor that delivered a fragment of the
+    /// current version is idle until the next version is published.
+    pub fn with_synchronous_rounds(mut self, synchronous: bool) -> Self {
+        self.synchronous = synchronous;
+        self
     }
 
     /// Books that limit each actor's uploads with `limit` (see [`RateLimit`]).
@@ -183,6 +203,10 @@ impl Board {
                 dropped: 0,
                 diverged: 0,
                 streams: 0,
+                batch_steps: 0,
+                batch_share: 0.0,
+                idle: Duration::ZERO,
+                waiting_since: None,
                 slots: Vec::new(),
                 tokens,
                 refilled: now,
@@ -235,6 +259,7 @@ impl Board {
         self.lag.record(lag, false);
         if let Some(a) = self.actors.get_mut(&actor) {
             a.env_steps += steps;
+            a.batch_steps += steps;
             a.rate.add(now, steps);
             a.last_lag = lag;
             a.accepted += 1;
@@ -259,8 +284,56 @@ impl Board {
         }
     }
 
-    /// Books an update that produced `version`.
-    pub fn record_update(&mut self, version: u64, report: UpdateReport) {
+    /// Synchronous rounds: notes that an actor delivered a fragment of `version` at `now`. If
+    /// that is the current version, the actor now waits for the next one, and the wait counts
+    /// as idle time once it is published; a fragment of an older version finds a newer policy
+    /// waiting.
+    pub fn note_delivered(&mut self, actor: u64, version: u64, now: Instant) {
+        if !self.synchronous || version != self.version {
+            return;
+        }
+        if let Some(a) = self.actors.get_mut(&actor) {
+            a.waiting_since.get_or_insert(now);
+        }
+    }
+
+    /// Synchronous rounds: the env steps a round is owed, one fragment from each actor that
+    /// is streaming, or that registered less than `grace` ago and has sent nothing yet (one
+    /// that is joining). An actor whose stream ended (it died, or its link did) owes nothing
+    /// until it streams again.
+    pub fn round_owed(&self, grace: Duration, now: Instant) -> u64 {
+        self.actors
+            .values()
+            .filter(|a| {
+                a.streams > 0
+                    || (a.next_sequence == 0 && now.saturating_duration_since(a.registered) < grace)
+            })
+            .map(|a| u64::from(a.num_envs) * u64::from(self.fragment_steps))
+            .sum()
+    }
+
+    /// Adds time an actor spent waiting, e.g. for room in the update thread's queue.
+    pub fn add_idle(&mut self, actor: u64, waited: Duration) {
+        if let Some(a) = self.actors.get_mut(&actor) {
+            a.idle += waited;
+        }
+    }
+
+    /// Books an update that produced `version`, published at `now`: each actor's share of the
+    /// batch it trained on, and the idle time of the actors that waited for it.
+    pub fn record_update(&mut self, version: u64, report: UpdateReport, now: Instant) {
+        let batch: u64 = self.actors.values().map(|a| a.batch_steps).sum();
+        for a in self.actors.values_mut() {
+            a.batch_share = if batch > 0 {
+                a.batch_steps as f64 / batch as f64
+            } else {
+                0.0
+            };
+            a.batch_steps = 0;
+            if let Some(since) = a.waiting_since.take() {
+                a.idle += now.saturating_duration_since(since);
+            }
+        }
         self.version = version;
         self.updates += 1;
         self.update_seconds_total += report.seconds;

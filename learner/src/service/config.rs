@@ -31,6 +31,27 @@ pub struct TlsPaths {
     pub key: PathBuf,
 }
 
+/// Preempting synchronous rounds (DD-PPO's preemption of stragglers): actors still act one
+/// fragment per policy version and wait for the next, but the learner does not wait for every
+/// actor. A round closes, and the update runs on what it holds, once fragments of the current
+/// version hold `share` of what the round is owed (one fragment from each actor that is
+/// streaming, or joining: registered within `deadline` and silent so far), once the PPO
+/// batch is full (late fragments from previous versions, within the policy lag limit, count
+/// there), or `deadline` after the round's first fragment arrived, whichever comes first. So
+/// the batch follows the fleet: actors that join add to it, actors that leave stop being
+/// waited for. A fragment that arrives after its
+/// round closed is trained on in the next one with the stale-policy correction if it is within
+/// the lag limit, and dropped and counted per actor otherwise. Not bit-reproducible: what a
+/// round holds depends on arrival times.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Preemption {
+    /// Share of the round's owed env steps that closes it once fresh samples hold it;
+    /// 0 < share ≤ 1.
+    pub share: f32,
+    /// Longest a round stays open after its first fragment arrived; positive.
+    pub deadline: Duration,
+}
+
 /// Everything the learner service needs. Build it with [`LearnerConfig::new`] and override
 /// fields as needed; [`crate::service::serve`] validates it before binding anything.
 #[derive(Clone, Debug, PartialEq)]
@@ -92,6 +113,9 @@ pub struct LearnerConfig {
     /// slots to actors, waits for every slot's fragment of the current version and trains on
     /// them in slot order (see `worker`). Needs `fragment_steps == train.num_steps`.
     pub reproducible: bool,
+    /// Preempting synchronous rounds instead (see [`Preemption`]); not with `reproducible`.
+    /// Neither: asynchronous, actors step on without waiting for new versions.
+    pub preempt: Option<Preemption>,
 }
 
 impl LearnerConfig {
@@ -123,7 +147,14 @@ impl LearnerConfig {
             checkpoint_every: 10,
             learner_threads: 1,
             reproducible: false,
+            preempt: None,
         }
+    }
+
+    /// Whether actors wait for a new policy version after each fragment (reproducible or
+    /// preempting rounds).
+    pub fn synchronous(&self) -> bool {
+        self.reproducible || self.preempt.is_some()
     }
 
     /// Checks every field; the error names the first offending one.
@@ -150,6 +181,23 @@ impl LearnerConfig {
                     self.fragment_steps, self.train.num_steps
                 ),
             ));
+        }
+        if let Some(p) = self.preempt {
+            if self.reproducible {
+                return Err(invalid(
+                    "preempt",
+                    "preempting rounds are not reproducible; choose one of the two".into(),
+                ));
+            }
+            if !(p.share > 0.0 && p.share <= 1.0) {
+                return Err(invalid(
+                    "preempt.share",
+                    format!("must be in (0, 1], got {}", p.share),
+                ));
+            }
+            if p.deadline.is_zero() {
+                return Err(invalid("preempt.deadline", "must be positive".into()));
+            }
         }
         if self.reproducible && u32::try_from(self.train.num_envs).is_err() {
             return Err(invalid("num_envs", "too many env slots".into()));
@@ -289,6 +337,27 @@ mod tests {
         );
         c.fragment_steps = c.train.num_steps as u32;
         c.validate().expect("one round is one batch");
+        let preempt = |share: f32, deadline_ms: u64| Preemption {
+            share,
+            deadline: Duration::from_millis(deadline_ms),
+        };
+        let mut c = config();
+        c.preempt = Some(preempt(0.75, 5000));
+        c.validate().expect("preempting rounds");
+        assert!(c.synchronous());
+        c.reproducible = true;
+        assert!(c.validate().is_err(), "both kinds of rounds");
+        for (share, ms, field) in [
+            (0.0, 1, "preempt.share"),
+            (1.5, 1, "preempt.share"),
+            (f32::NAN, 1, "preempt.share"),
+            (1.0, 0, "preempt.deadline"),
+        ] {
+            let mut c = config();
+            c.preempt = Some(preempt(share, ms));
+            let err = c.validate().expect_err("out of range").to_string();
+            assert!(err.contains(field), "{err}");
+        }
     }
 
     #[test]

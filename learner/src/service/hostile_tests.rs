@@ -574,7 +574,7 @@ proptest! {
                 }
                 Op::Update => {
                     model.version += 1;
-                    board.record_update(model.version, update_report());
+                    board.record_update(model.version, update_report(), t);
                 }
                 Op::Admit { pick, version, sequence, envs_off, steps } => {
                     let (envs, next) = model.actors.get(&pick).copied().unwrap_or((1, 0));

@@ -53,7 +53,9 @@ mod rpc;
 mod state;
 mod worker;
 
-pub use config::{DEFAULT_FRAGMENT_STEPS, DEFAULT_MAX_POLICY_LAG, LearnerConfig, TlsPaths};
+pub use config::{
+    DEFAULT_FRAGMENT_STEPS, DEFAULT_MAX_POLICY_LAG, LearnerConfig, Preemption, TlsPaths,
+};
 pub use reject::Rejection;
 
 use crate::ppo::BatchAssembler;
@@ -120,16 +122,22 @@ pub async fn serve(
     };
     let generation = recorder.as_ref().map_or(0, |r| r.progress().generation);
     let version = assembler.version();
-    // Reproducible mode: one slot per env copy of the config, one round per PPO batch.
-    let round = config.reproducible.then(|| {
-        round::Round::new(
-            config.train.num_envs,
-            config.train.num_steps,
-            env.id.obs_dim(),
-            env.id.act_dim(),
+    let rounds = if config.reproducible {
+        // One slot per env copy of the config, one round per PPO batch.
+        worker::Rounds::Reproducible(
+            round::Round::new(
+                config.train.num_envs,
+                config.train.num_steps,
+                env.id.obs_dim(),
+                env.id.act_dim(),
+            )
+            .starting_at(version),
         )
-        .starting_at(version)
-    });
+    } else if let Some(rule) = config.preempt {
+        worker::Rounds::Preempting(worker::Preempting::new(rule))
+    } else {
+        worker::Rounds::Asynchronous
+    };
     let initial = Published {
         version,
         bytes: Arc::new(assembler.bundle().to_bytes()),
@@ -149,6 +157,7 @@ pub async fn serve(
         Instant::now(),
     )
     .with_slots(num_slots)
+    .with_synchronous_rounds(config.synchronous())
     .with_rate_limit(config.rate_limit());
     if let Some(c) = &resumed {
         board.restore(&c.books, version);
@@ -169,6 +178,7 @@ pub async fn serve(
         max_policy_lag: config.max_policy_lag,
         weights_chunk_bytes: config.weights_chunk_bytes,
         num_slots,
+        synchronous: config.synchronous(),
         generation,
         queue_steps: config.queue_steps(),
     };
@@ -179,7 +189,7 @@ pub async fn serve(
     let (work_tx, work_rx) = mpsc::channel(config.queue_fragments);
     let worker = worker::spawn(
         assembler,
-        round,
+        rounds,
         Arc::clone(&shared),
         work_rx,
         stop.clone(),

@@ -175,6 +175,7 @@ impl pb::learner_server::Learner for LearnerService {
             num_envs,
             sampling_seed: sampling_seed(s.seed, key),
             slot_count: s.num_slots,
+            synchronous: s.synchronous,
         }))
     }
 
@@ -273,12 +274,19 @@ impl pb::learner_server::Learner for LearnerService {
                     dropped_stale += 1;
                 }
                 Admission::Queue { .. } => {
+                    let waiting = Instant::now();
                     let room = tokio::select! {
                         _ = self.stop.cancelled() => {
                             return Err(Status::from(Rejection::ShuttingDown));
                         }
                         room = self.shared.reserve_queue(f.steps() as u64) => room,
                     };
+                    {
+                        let now = Instant::now();
+                        let mut board = self.shared.board();
+                        board.add_idle(f.actor_id, now - waiting);
+                        board.note_delivered(f.actor_id, f.policy_version, now);
+                    }
                     tokio::select! {
                         _ = self.stop.cancelled() => {
                             return Err(Status::from(Rejection::ShuttingDown));

@@ -35,6 +35,9 @@ pub struct Settings {
     pub weights_chunk_bytes: usize,
     /// Reproducible mode: the number of env slots; 0 in the ordinary mode.
     pub num_slots: u32,
+    /// Whether actors wait for a new version after each fragment (reproducible or
+    /// preempting rounds).
+    pub synchronous: bool,
     /// Sessions of this run before this one (0 for a fresh run): reproducible mode's slot
     /// seeds depend on it, so a resumed run meets new episodes.
     pub generation: u64,

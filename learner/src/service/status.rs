@@ -134,7 +134,7 @@ impl LagHistogram {
 }
 
 /// The last update, as status reports it.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, Default)]
 pub struct UpdateReport {
     /// The update's statistics.
     pub stats: UpdateStats,
@@ -161,6 +161,8 @@ impl Board {
                 fragments_dropped: a.dropped,
                 fragments_diverged: a.diverged,
                 connected: a.streams > 0,
+                batch_share: a.batch_share,
+                idle_seconds: a.idle.as_secs_f64(),
             })
             .collect();
         let r = &self.rejections;
@@ -277,6 +279,7 @@ mod tests {
                 },
                 seconds: 0.25,
             },
+            later,
         );
         b.count(&Rejection::NonFinite("x".into()));
         let s = b.snapshot(later);
@@ -304,6 +307,7 @@ mod tests {
                 stats: UpdateStats::default(),
                 seconds: 0.5,
             },
+            later,
         );
         assert_eq!(
             b.snapshot(later).update_seconds_total,
@@ -313,5 +317,62 @@ mod tests {
         assert_eq!(s.policy_lag.expect("histogram").counts, vec![1, 0, 0]);
         b.stream_opened(id, false);
         assert!(!b.snapshot(later).actors[0].connected);
+    }
+
+    #[test]
+    fn actors_get_their_share_of_each_batch_and_their_idle_time() {
+        let t = Instant::now();
+        let ms = Duration::from_millis;
+        let mut b = board(t).with_synchronous_rounds(true);
+        let (x, y) = (
+            b.register("x".into(), "p".into(), 2, t),
+            b.register("y".into(), "p".into(), 2, t),
+        );
+        // Round 0: x delivers at 10 ms, y at 40 ms after waiting 5 ms for queue room; the
+        // update publishes version 1 at 100 ms.
+        b.note_delivered(x, 0, t + ms(10));
+        b.record_accepted(x, 48, 0, &[], t + ms(10));
+        b.add_idle(y, ms(5));
+        b.note_delivered(y, 0, t + ms(40));
+        b.record_accepted(y, 16, 0, &[], t + ms(40));
+        b.record_update(1, UpdateReport::default(), t + ms(100));
+        let s = b.snapshot(t + ms(100));
+        let (sx, sy) = (&s.actors[0], &s.actors[1]);
+        assert_eq!((sx.batch_share, sy.batch_share), (0.75, 0.25));
+        assert!(
+            (sx.idle_seconds - 0.090).abs() < 1e-9,
+            "{}",
+            sx.idle_seconds
+        );
+        assert!(
+            (sy.idle_seconds - 0.065).abs() < 1e-9,
+            "{}",
+            sy.idle_seconds
+        );
+        // Round 1: only y; x's late fragment of version 0 finds version 1 waiting, so it
+        // does not make x idle.
+        b.note_delivered(x, 0, t + ms(110));
+        b.note_delivered(y, 1, t + ms(120));
+        b.record_accepted(y, 64, 0, &[], t + ms(120));
+        b.record_update(2, UpdateReport::default(), t + ms(200));
+        let s = b.snapshot(t + ms(200));
+        let (sx, sy) = (&s.actors[0], &s.actors[1]);
+        assert_eq!((sx.batch_share, sy.batch_share), (0.0, 1.0));
+        assert!(
+            (sx.idle_seconds - 0.090).abs() < 1e-9,
+            "{}",
+            sx.idle_seconds
+        );
+        assert!(
+            (sy.idle_seconds - 0.145).abs() < 1e-9,
+            "{}",
+            sy.idle_seconds
+        );
+        // Asynchronous books count only the queue waits.
+        let mut b = board(t);
+        let z = b.register("z".into(), "p".into(), 2, t);
+        b.note_delivered(z, 0, t);
+        b.record_update(1, UpdateReport::default(), t + ms(100));
+        assert_eq!(b.snapshot(t + ms(100)).actors[0].idle_seconds, 0.0);
     }
 }

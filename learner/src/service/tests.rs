@@ -789,3 +789,109 @@ async fn a_missing_certificate_is_named() {
         .expect_err("no certificate");
     assert!(format!("{err:#}").contains("absent.pem"), "{err:#}");
 }
+
+/// An upload stream that stays open, as a real actor's does, until the sender is dropped.
+struct Upload {
+    tx: tokio::sync::mpsc::Sender<pb::RolloutFragment>,
+    call: JoinHandle<Result<tonic::Response<pb::PushRolloutsReply>, Status>>,
+}
+
+impl Upload {
+    async fn open(addr: SocketAddr) -> Upload {
+        let (tx, rx) = tokio::sync::mpsc::channel(1);
+        let mut c = client(addr).await;
+        let call = tokio::spawn(async move {
+            c.push_rollouts(tokio_stream::wrappers::ReceiverStream::new(rx))
+                .await
+        });
+        Upload { tx, call }
+    }
+
+    async fn send(&self, f: pb::RolloutFragment) {
+        self.tx.send(f).await.expect("stream open");
+    }
+
+    /// Ends the stream; the learner's reply.
+    async fn close(self) -> pb::PushRolloutsReply {
+        drop(self.tx);
+        let reply = timeout(DEADLINE, self.call).await.expect("in time");
+        reply.expect("no panic").expect("clean end").into_inner()
+    }
+}
+
+fn preempting(share: f32, deadline: Duration) -> LearnerConfig {
+    let mut config = learner_config(10_000);
+    config.preempt = Some(super::Preemption { share, deadline });
+    config
+}
+
+#[tokio::test]
+async fn a_preempting_round_closes_at_its_share_and_folds_late_fragments_into_the_next() {
+    // Each actor owes a round one fragment of half a batch; a share of 0.5 closes a round
+    // once one of them has delivered.
+    let server = start(preempting(0.5, DEADLINE * 3)).await;
+    let mut c = client(server.addr).await;
+    let fast = register(&mut c, "fast").await;
+    let slow = register(&mut c, "slow").await;
+    assert!(fast.synchronous && !fast.reproducible && fast.slots.is_empty());
+    let (fast_up, slow_up) = (
+        Upload::open(server.addr).await,
+        Upload::open(server.addr).await,
+    );
+    fast_up.send(fragment(fast.actor_id, 0, 0, 1)).await;
+    wait_for(&mut c, |s| s.policy_version == 1).await;
+    // The slow actor's fragment of version 0 comes after its round closed: lag 1, trained on
+    // in the next round with the stale-policy correction, without closing that round.
+    slow_up.send(fragment(slow.actor_id, 0, 0, 2)).await;
+    wait_for(&mut c, |s| s.env_steps == 64).await;
+    assert_eq!(status(&mut c).await.policy_version, 1);
+    fast_up.send(fragment(fast.actor_id, 1, 1, 3)).await;
+    let s = wait_for(&mut c, |s| s.policy_version == 2).await;
+    assert_eq!(s.env_steps, 96);
+    assert_eq!(s.policy_lag.expect("histogram").counts, vec![2, 1, 0]);
+    let shares: Vec<f64> = s.actors.iter().map(|a| a.batch_share).collect();
+    assert_eq!(shares, [0.5, 0.5], "round 2 held one fragment of each");
+    // Past the lag limit a late fragment is dropped and counted against its actor.
+    fast_up.send(fragment(fast.actor_id, 2, 2, 4)).await;
+    wait_for(&mut c, |s| s.policy_version == 3).await;
+    slow_up.send(fragment(slow.actor_id, 1, 1, 5)).await;
+    let reply = slow_up.close().await;
+    assert_eq!((reply.accepted, reply.dropped_stale), (1, 1));
+    let s = status(&mut c).await;
+    let a = s.actors.iter().find(|a| a.actor_id == slow.actor_id);
+    assert_eq!(a.map(|a| (a.fragments_dropped, a.last_lag)), Some((1, 2)));
+    fast_up.close().await;
+    server.stop().await;
+}
+
+#[tokio::test]
+async fn a_preempting_round_waits_for_a_missing_actor_no_longer_than_its_deadline() {
+    let deadline = Duration::from_millis(400);
+    let server = start(preempting(1.0, deadline)).await;
+    let mut c = client(server.addr).await;
+    let alive = register(&mut c, "alive").await.actor_id;
+    let _silent = register(&mut c, "silent").await.actor_id;
+    let up = Upload::open(server.addr).await;
+    let sent = tokio::time::Instant::now();
+    up.send(fragment(alive, 0, 0, 1)).await;
+    let s = wait_for(&mut c, |s| s.policy_version == 1).await;
+    let waited = sent.elapsed();
+    assert!(
+        waited >= deadline && waited < deadline * 5,
+        "the round closed after {waited:?} for a deadline of {deadline:?}"
+    );
+    assert_eq!(s.env_steps, 32, "trained on the half that arrived");
+    let a = &s.actors[0];
+    assert!(
+        a.idle_seconds >= 0.9 * deadline.as_secs_f64() && a.batch_share == 1.0,
+        "{a:?}"
+    );
+    // The silent actor has missed its chance to join: the live one alone is owed now, and
+    // its next fragment closes the round at once.
+    let sent = tokio::time::Instant::now();
+    up.send(fragment(alive, 1, 1, 2)).await;
+    wait_for(&mut c, |s| s.policy_version == 2).await;
+    assert!(sent.elapsed() < deadline, "{:?}", sent.elapsed());
+    up.close().await;
+    server.stop().await;
+}

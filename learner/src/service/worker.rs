@@ -15,16 +15,27 @@
 //! fresh copies restart the slots' seed streams, so from then on the run is still valid
 //! training but no longer bit-identical to an undisturbed one. A fragment for a slot that
 //! already delivered this round (such a replacement's) is dropped with a warning.
+//!
+//! Preempting mode ([`Preempting`]): actors still act one fragment per version and wait, but
+//! fragments are trained on as they come (as in asynchronous mode), and the round closes (an
+//! update runs on the batch as it stands and the next version is published) once the fresh
+//! fragments hold the configured share of what the round is owed (a fragment from each
+//! streaming or joining actor, [`super::board::Board::round_owed`]), once the batch is full,
+//! or at the deadline after the round's first fragment. Stragglers and dead actors hold a round for at most that
+//! deadline; their late fragments join a later round with the stale-policy correction or are
+//! dropped past the lag limit.
 
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Instant;
 
 use stride_common::rollout::Fragment;
+use tokio::runtime::Handle;
 use tokio::sync::{OwnedSemaphorePermit, mpsc};
 use tokio_util::sync::CancellationToken;
 use tracing::{debug, error, info, warn};
 
+use super::config::Preemption;
 use super::round::Round;
 use super::state::{Published, Shared};
 use super::status::UpdateReport;
@@ -43,21 +54,87 @@ pub enum Work {
     Stop,
 }
 
+/// How the update thread decides when to update.
+#[derive(Debug)]
+pub enum Rounds {
+    /// Whenever the batch is full.
+    Asynchronous,
+    /// Reproducible rounds: once every env slot has delivered this version's fragment.
+    Reproducible(Round),
+    /// Preempting rounds.
+    Preempting(Preempting),
+}
+
+/// The round preempting mode is collecting: what closes it and what it holds so far.
+#[derive(Debug)]
+pub struct Preempting {
+    rule: Preemption,
+    /// Samples of the current version in the batch.
+    fresh: u64,
+    /// When the round's first fragment was taken in.
+    opened: Option<Instant>,
+}
+
+impl Preempting {
+    /// An empty round under `rule`.
+    pub fn new(rule: Preemption) -> Self {
+        Self {
+            rule,
+            fresh: 0,
+            opened: None,
+        }
+    }
+
+    /// When the open round must close; `None` while it holds nothing.
+    fn deadline(&self) -> Option<Instant> {
+        self.opened.map(|t| t + self.rule.deadline)
+    }
+
+    /// Books a fragment taken into the batch.
+    fn took(&mut self, steps: u64, lag: u64, now: Instant) {
+        self.opened.get_or_insert(now);
+        if lag == 0 {
+            self.fresh += steps;
+        }
+    }
+
+    /// Whether the round holds the rule's share of the `owed` env steps in fresh samples.
+    fn enough(&self, owed: u64) -> bool {
+        self.fresh as f64 >= f64::from(self.rule.share) * owed as f64
+    }
+
+    /// Opens the next round.
+    fn reset(&mut self) {
+        self.fresh = 0;
+        self.opened = None;
+    }
+}
+
 /// Starts the update thread. It runs until [`Work::Stop`] arrives or every sender is gone;
 /// once `stop` is cancelled it discards queued fragments instead of training on them. A
-/// failed update cancels `stop` (so the server shuts down) and is the thread's result.
+/// failed update cancels `stop` (so the server shuts down) and is the thread's result. Call it
+/// inside the server's runtime: preempting rounds time their deadline on it.
 pub fn spawn(
     assembler: BatchAssembler,
-    round: Option<Round>,
+    rounds: Rounds,
     shared: Arc<Shared>,
     rx: mpsc::Receiver<Work>,
     stop: CancellationToken,
     mut recorder: Option<Recorder>,
 ) -> std::io::Result<JoinHandle<Result<(), Error>>> {
+    let rt = Handle::current();
     std::thread::Builder::new()
         .name("stride-update".into())
         .spawn(move || {
-            let result = run(assembler, round, &shared, rx, &stop, recorder.as_mut());
+            let result = run(
+                assembler,
+                rounds,
+                &shared,
+                rx,
+                &stop,
+                &rt,
+                recorder.as_mut(),
+            );
             if let Err(e) = &result {
                 error!("update thread failed, stopping the learner: {e}");
                 stop.cancel();
@@ -66,15 +143,48 @@ pub fn spawn(
         })
 }
 
+/// The next message, or `Err(())` once the open preempting round's deadline has passed.
+fn next_work(
+    rx: &mut mpsc::Receiver<Work>,
+    deadline: Option<Instant>,
+    rt: &Handle,
+) -> Result<Option<Work>, ()> {
+    match deadline {
+        None => Ok(rx.blocking_recv()),
+        // The timer is made inside the runtime, whose time driver runs it.
+        Some(at) => rt
+            .block_on(async { tokio::time::timeout_at(at.into(), rx.recv()).await })
+            .map_err(|_elapsed| ()),
+    }
+}
+
 fn run(
     mut asm: BatchAssembler,
-    mut round: Option<Round>,
+    mut rounds: Rounds,
     shared: &Shared,
     mut rx: mpsc::Receiver<Work>,
     stop: &CancellationToken,
+    rt: &Handle,
     mut recorder: Option<&mut Recorder>,
 ) -> Result<(), Error> {
-    while let Some(work) = rx.blocking_recv() {
+    loop {
+        let deadline = match &rounds {
+            Rounds::Preempting(p) => p.deadline(),
+            _ => None,
+        };
+        let Ok(work) = next_work(&mut rx, deadline, rt) else {
+            // The deadline passed: the round closes on what it holds.
+            if let Rounds::Preempting(p) = &mut rounds {
+                debug!(fresh = p.fresh, "a round closed at its deadline");
+                p.reset();
+            }
+            if !stop.is_cancelled() && asm.pending() > 0 {
+                update_and_publish(&mut asm, shared, recorder.as_deref_mut())?;
+            }
+            note_finished(&asm, shared);
+            continue;
+        };
+        let Some(work) = work else { break };
         // The permit frees the fragment's room in the queue at the end of this iteration.
         let (f, _room) = match work {
             Work::Stop => break,
@@ -87,15 +197,19 @@ fn run(
         if stop.is_cancelled() || asm.finished() {
             continue;
         }
-        if let Some(round) = round.as_mut() {
+        if let Rounds::Reproducible(round) = &mut rounds {
             play_round(&mut asm, round, &f, shared, stop, recorder.as_deref_mut())?;
             continue;
         }
         match asm.add(&f) {
             Ok(Verdict::Accepted { steps, lag }) => {
+                let now = Instant::now();
+                if let Rounds::Preempting(p) = &mut rounds {
+                    p.took(steps, lag, now);
+                }
                 shared
                     .board()
-                    .record_accepted(f.actor_id, steps, lag, &f.episodes, Instant::now());
+                    .record_accepted(f.actor_id, steps, lag, &f.episodes, now);
                 if let Some(r) = recorder.as_deref_mut() {
                     r.episodes(asm.env_steps(), asm.version(), f.actor_id, &f.episodes);
                 }
@@ -119,7 +233,18 @@ fn run(
                 continue;
             }
         }
-        if asm.ready() {
+        let close = match &mut rounds {
+            Rounds::Preempting(p) => {
+                let owed = shared.board().round_owed(p.rule.deadline, Instant::now());
+                let close = asm.ready() || (asm.pending() > 0 && p.enough(owed));
+                if close {
+                    p.reset();
+                }
+                close
+            }
+            _ => asm.ready(),
+        };
+        if close {
             update_and_publish(&mut asm, shared, recorder.as_deref_mut())?;
         }
         note_finished(&asm, shared);
@@ -198,8 +323,9 @@ fn update_and_publish(
     // fragments come from the future.
     let (books, sps, recent, actors) = {
         let mut board = shared.board();
-        board.record_update(version, UpdateReport { stats, seconds });
-        let status = board.snapshot(Instant::now());
+        let now = Instant::now();
+        board.record_update(version, UpdateReport { stats, seconds }, now);
+        let status = board.snapshot(now);
         let recent = status
             .episodes
             .filter(|e| e.count > 0)
