@@ -367,3 +367,128 @@ fn sigterm_stops_actors_and_the_learner_cleanly() {
     );
     staying.terminate("actor", Duration::from_secs(15));
 }
+
+/// The actor named `name` in a status.
+fn actor_named<'a>(s: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
+    s["actors"]
+        .as_array()
+        .and_then(|a| a.iter().rev().find(|a| a["name"] == name))
+        .unwrap_or_else(|| panic!("no actor {name} in {s}"))
+}
+
+/// Proves: in preempting synchronous rounds (`--round-share 0.75`) with four actors, one of
+/// them slowed to a fragment in over half a second (20 ms per step), rounds close on the
+/// three fast actors' fragments: updates come several times faster than the slow actor
+/// delivers, the slow actor's share of the batches stays below its quarter, and the fast
+/// actors wait between rounds (idle time), as synchronous actors do.
+#[test]
+fn preempting_rounds_do_not_wait_for_a_slow_actor() {
+    let dir = Scratch::new("preempt-slow");
+    let config = dir.write("tiny.toml", stride_e2e::TINY_CONFIG);
+    let (_l, url) = learner(
+        &config,
+        "127.0.0.1:0",
+        &["--round-share", "0.75", "--max-policy-lag", "1"],
+    );
+    let _fast: Vec<Process> = (0..3)
+        .map(|i| actor(&url, &format!("fast-{i}"), &[]))
+        .collect();
+    let _slow = actor(&url, "slow", &["--step-delay-ms", "20"]);
+    let s = wait_until(&url, 60, "four actors connected", |s| {
+        connected_actors(s).len() == 4 && field(s, "updates") >= 2
+    });
+    let (updates, slow_fragments, started) = (
+        field(&s, "updates"),
+        field(actor_named(&s, "slow"), "fragments_accepted")
+            + field(actor_named(&s, "slow"), "fragments_dropped"),
+        Instant::now(),
+    );
+    let s = wait_until(&url, 60, "the slow actor to deliver 3 more", |s| {
+        let slow = actor_named(s, "slow");
+        field(slow, "fragments_accepted") + field(slow, "fragments_dropped") >= slow_fragments + 3
+    });
+    let elapsed = started.elapsed().as_secs_f64();
+    let rounds = field(&s, "updates") - updates;
+    let slow = actor_named(&s, "slow");
+    assert!(
+        rounds >= 12,
+        "{rounds} rounds while the slow actor sent 3 fragments in {elapsed:.1} s: {s}"
+    );
+    assert!(
+        slow["batch_share"].as_f64().unwrap_or(1.0) < 0.25,
+        "the slow actor's share: {slow}"
+    );
+    let fast_idle: f64 = (0..3)
+        .map(|i| {
+            actor_named(&s, &format!("fast-{i}"))["idle_seconds"]
+                .as_f64()
+                .unwrap_or(0.0)
+        })
+        .sum();
+    assert!(fast_idle > 0.0, "fast actors wait between rounds: {s}");
+}
+
+/// Proves: a preempting round waits for a hung actor (SIGSTOP, its stream still open) no
+/// longer than `--round-deadline` (1 s here): rounds go on about a second apart; once the
+/// actor is SIGKILLed (its stream ends) it is no longer waited for and rounds come fast
+/// again; and an actor that joins mid-run gets its share of the rounds.
+#[test]
+fn preempting_rounds_wait_out_a_hung_actor_for_the_deadline_and_take_in_new_ones() {
+    let dir = Scratch::new("preempt-deadline");
+    let config = dir.write("tiny.toml", stride_e2e::TINY_CONFIG);
+    let deadline = 1.0;
+    let (_l, url) = learner(
+        &config,
+        "127.0.0.1:0",
+        &["--round-deadline", "1", "--max-policy-lag", "1"],
+    );
+    let _steady = actor(&url, "steady", &[]);
+    let mut victim = actor(&url, "victim", &[]);
+    let s = wait_until(&url, 60, "two actors training", |s| {
+        connected_actors(s).len() == 2 && field(s, "updates") >= 3
+    });
+    // Hung: every round waits for it until its deadline.
+    victim.signal("STOP");
+    let from = field(&s, "updates") + 1;
+    wait_until(&url, 30, "a round without the hung actor", |s| {
+        field(s, "updates") >= from
+    });
+    let started = Instant::now();
+    wait_until(&url, 30, "three rounds at the deadline", |s| {
+        field(s, "updates") >= from + 3
+    });
+    let gap = started.elapsed().as_secs_f64() / 3.0;
+    assert!(
+        gap > 0.7 * deadline && gap < deadline + 1.0,
+        "rounds {gap:.2} s apart for a deadline of {deadline} s"
+    );
+    // Dead: its stream ends and nobody waits for it.
+    victim.signal("KILL");
+    victim
+        .wait_timeout(Duration::from_secs(5))
+        .expect("a killed actor exits");
+    let s = wait_until(&url, 30, "the dead actor disconnected", |s| {
+        connected_actors(s).len() == 1
+    });
+    let (from, started) = (field(&s, "updates") + 1, Instant::now());
+    wait_until(&url, 30, "five fast rounds", |s| {
+        field(s, "updates") >= from + 5
+    });
+    assert!(
+        started.elapsed().as_secs_f64() < 5.0 * 0.7 * deadline,
+        "five rounds took {:?} after the kill",
+        started.elapsed()
+    );
+    // Joining mid-run: the newcomer is trained on.
+    let _joiner = actor(&url, "joiner", &[]);
+    let s = wait_until(&url, 30, "the joiner in the rounds", |s| {
+        s["actors"].as_array().is_some_and(|a| {
+            a.iter().any(|a| {
+                a["name"] == "joiner"
+                    && field(a, "fragments_accepted") >= 3
+                    && a["batch_share"].as_f64().is_some_and(|x| x > 0.0)
+            })
+        })
+    });
+    assert_eq!(connected_actors(&s).len(), 2, "{s}");
+}
