@@ -1,6 +1,7 @@
 //! `stride train`: the main job. Starts a learner in this process and N actor processes (this
-//! same binary, `stride actor`) on loopback, trains in synchronous rounds (or asynchronously
-//! with `--asynchronous`), shows progress, and stops them all cleanly when the step budget is
+//! same binary, `stride actor`) on loopback, trains in synchronous rounds (strict and
+//! reproducible, or preempting with `--round-share`/`--round-deadline`, or asynchronously with
+//! `--asynchronous`), shows progress, and stops them all cleanly when the step budget is
 //! reached or on ctrl-c / SIGTERM; then evaluates the final policy.
 
 use std::io::Read;

@@ -117,9 +117,10 @@ pub struct ServiceArgs {
     /// Preempting synchronous rounds, for fleets with slow or failing actors (not
     /// reproducible): actors still act one fragment per policy version and wait for the
     /// next, but the learner updates as soon as fragments of the current version hold this
-    /// share of a PPO batch (0 < S <= 1), or the batch is full, or --round-deadline has
-    /// passed. Late fragments are trained on in the next round within --max-policy-lag, and
-    /// dropped and counted per actor beyond it.
+    /// share (0 < S <= 1) of what the round is owed (one fragment from each actor that is
+    /// streaming or joining), or the PPO batch is full, or --round-deadline has passed.
+    /// Actors may join and leave. Late fragments are trained on in the next round within
+    /// --max-policy-lag, and dropped and counted per actor beyond it.
     #[arg(long, value_parser = batch_share, conflicts_with = "reproducible")]
     pub round_share: Option<f32>,
     /// Preempting rounds: the most seconds a round waits after its first fragment arrived,
