@@ -364,3 +364,44 @@ fn a_missing_token_is_refused() {
         &["shared token is required"],
     );
 }
+
+/// Preempting rounds: a share outside (0, 1] or a deadline that is not positive is refused
+/// by the argument parser, naming the flag; so is mixing them with --asynchronous or
+/// --reproducible; and `stride train --step-delay-ms` with neither one value nor one per
+/// actor is refused, saying what it needs.
+#[test]
+fn bad_preempting_rounds_and_step_delays_are_refused() {
+    for (k, share) in ["0", "1.5", "-0.2", "half"].into_iter().enumerate() {
+        refused(
+            &format!("round-share-{k}"),
+            &["train", &format!("--round-share={share}")],
+            &["--round-share"],
+        );
+    }
+    refused(
+        "round-deadline",
+        &[
+            "learner",
+            "--listen",
+            "127.0.0.1:0",
+            "--round-deadline",
+            "0",
+        ],
+        &["--round-deadline"],
+    );
+    refused(
+        "round-share-asynchronous",
+        &["train", "--asynchronous", "--round-share", "0.5"],
+        &["--asynchronous", "--round-share"],
+    );
+    refused(
+        "round-deadline-reproducible",
+        &["learner", "--reproducible", "--round-deadline", "5"],
+        &["--reproducible", "--round-deadline"],
+    );
+    refused(
+        "step-delays",
+        &["train", "--actors", "3", "--step-delay-ms", "0,2"],
+        &["--step-delay-ms has 2 values for 3 actors"],
+    );
+}
