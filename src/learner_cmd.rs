@@ -7,7 +7,7 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use clap::Args;
 use stride_common::config::TrainConfig;
-use stride_learner::runs::RunDir;
+use stride_learner::runs::{RunDir, load_init};
 use stride_learner::service::{
     DEFAULT_FRAGMENT_STEPS, DEFAULT_MAX_POLICY_LAG, LearnerConfig, Preemption, TlsPaths,
 };
@@ -64,6 +64,17 @@ pub struct RunArgs {
     /// Keep a checkpoint every this many updates, besides `last` (every update) and `best`.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     pub checkpoint_every: u64,
+    /// Start a fresh run from a trained policy instead of a random one (fine-tuning, e.g.
+    /// Hardcore from a v3 policy): a checkpoint file (runs/NAME/checkpoints/best.ckpt), a run
+    /// directory (its newest good checkpoint) or a policy bundle. Its weights, log-std and
+    /// observation and return statistics are taken over; the config's network and
+    /// normalisation switches must match it. Version, steps, budget, seeds and schedules
+    /// start afresh; a run that resumes ignores it.
+    #[arg(long, conflicts_with = "resume")]
+    pub init_from: Option<PathBuf>,
+    /// With --init-from: keep its Adam moments too, instead of a fresh optimiser.
+    #[arg(long, requires = "init_from")]
+    pub keep_optimizer: bool,
 }
 
 /// A positive, finite number.
@@ -158,6 +169,13 @@ impl LearnerThreads {
 }
 
 impl RunArgs {
+    /// --init-from's path and --keep-optimizer, if a trained policy is to start the run.
+    pub fn init_from(&self) -> Option<(&std::path::Path, bool)> {
+        self.init_from
+            .as_deref()
+            .map(|path| (path, self.keep_optimizer))
+    }
+
     /// The training config: the file (or the embedded preset) with the overrides applied.
     pub fn train_config(&self) -> anyhow::Result<TrainConfig> {
         let saved = self
@@ -189,6 +207,21 @@ impl RunArgs {
             config.seed = seed;
         }
         config.validate().context("invalid training config")?;
+        if let Some((path, keep_optimizer)) = self.init_from() {
+            // Refused here, before any run directory or process exists.
+            let init = load_init(path, keep_optimizer)
+                .with_context(|| format!("--init-from {}", path.display()))?;
+            let (have, want) = (
+                init.bundle.policy.spec(),
+                &config.policy_spec(config.env_id.obs_dim(), config.env_id.act_dim()),
+            );
+            if have != want {
+                bail!(
+                    "--init-from {}: its policy is {have:?}, the config asks for {want:?};                      a policy starts only a run of its own shape",
+                    path.display()
+                );
+            }
+        }
         Ok(config)
     }
 }
@@ -229,6 +262,8 @@ impl ServiceArgs {
         config.max_behaviour_kl = self.max_behaviour_kl;
         config.fragment_steps = fragment_steps;
         config.run_dir = run.run_dir()?;
+        config.init_from.clone_from(&run.init_from);
+        config.keep_optimizer = run.keep_optimizer;
         config.checkpoint_every = run.checkpoint_every;
         config.reproducible = self.reproducible;
         config.preempt = self.preemption();

@@ -58,6 +58,7 @@ pub fn run(args: &SerialArgs) -> anyhow::Result<()> {
         &dir,
         args.run.checkpoint_every,
         args.threads.count(true),
+        args.run.init_from(),
         &mut progress,
     )
     .with_context(|| format!("training in {}", out.display()))?;

@@ -4,6 +4,7 @@
 //! seed give bit-identical weights. [`train_run`] drives it in a run directory, with the
 //! service's recorder: the same metric files and checkpoints, and resume.
 
+use std::path::Path;
 use std::time::Instant;
 
 use stride_common::config::TrainConfig;
@@ -15,9 +16,9 @@ use tracing::warn;
 
 use crate::error::Error;
 use crate::ppo::{BatchAssembler, UpdateStats, Verdict};
-use crate::runs::{Recorder, RunDir, UpdateRecord};
+use crate::runs::{Recorder, RunDir, UpdateRecord, load_init};
 use crate::seeds::{ROUND_ACTOR, round_sampler};
-use crate::training_state::{AssemblerState, Books};
+use crate::training_state::{AssemblerState, Books, InitFrom};
 
 /// What one collect-and-update iteration did.
 #[derive(Clone, Debug, PartialEq)]
@@ -30,6 +31,13 @@ pub struct IterationReport {
     pub update: UpdateStats,
     /// Episodes that finished in the rollout.
     pub episodes: Vec<EpisodeSummary>,
+}
+
+/// How a trainer's policy begins.
+enum Start {
+    Fresh,
+    From(InitFrom),
+    Resume(AssemblerState),
 }
 
 /// Rollouts of all `num_envs` env slots acted by the current policy, and PPO updates on
@@ -45,7 +53,7 @@ pub struct SerialTrainer {
 impl SerialTrainer {
     /// A trainer with a fresh policy for `env`; validates `cfg`.
     pub fn new(env: impl MakeEnv, cfg: &TrainConfig) -> Result<Self, Error> {
-        Self::start(env, cfg, None, 0)
+        Self::start(env, cfg, Start::Fresh, 0)
     }
 
     /// A trainer that continues from a checkpoint's training state, in session
@@ -57,21 +65,27 @@ impl SerialTrainer {
         state: AssemblerState,
         generation: u64,
     ) -> Result<Self, Error> {
-        Self::start(env, cfg, Some(state), generation)
+        Self::start(env, cfg, Start::Resume(state), generation)
+    }
+
+    /// A trainer for a fresh run that starts from a trained policy ([`InitFrom`]).
+    pub fn init_from(env: impl MakeEnv, cfg: &TrainConfig, init: InitFrom) -> Result<Self, Error> {
+        Self::start(env, cfg, Start::From(init), 0)
     }
 
     fn start(
         env: impl MakeEnv,
         cfg: &TrainConfig,
-        state: Option<AssemblerState>,
+        start: Start,
         generation: u64,
     ) -> Result<Self, Error> {
         cfg.validate()?;
         let sampler = Sampler::new(env, round_sampler(cfg, generation))?;
         let (od, ad) = (sampler.obs_dim(), sampler.act_dim());
-        let assembler = match state {
-            None => BatchAssembler::new(cfg, od, ad, 0)?,
-            Some(state) => BatchAssembler::resume(cfg, od, ad, 0, state)?,
+        let assembler = match start {
+            Start::Fresh => BatchAssembler::new(cfg, od, ad, 0)?,
+            Start::From(init) => BatchAssembler::init_from(cfg, od, ad, 0, init)?,
+            Start::Resume(state) => BatchAssembler::resume(cfg, od, ad, 0, state)?,
         };
         let acting = published(&assembler.bundle())?;
         Ok(Self {
@@ -177,13 +191,16 @@ pub struct SessionSummary {
 /// fresh run, or (if `dir` holds a checkpoint of this config) the run resumed from it. After
 /// every update the recorder writes the metric rows and checkpoints exactly as the service's
 /// update thread does (`last` always, `best` on a better recent mean return, a periodic one
-/// every `checkpoint_every` updates); each update runs on `learner_threads` threads;
-/// `on_update` hears of each update.
+/// every `checkpoint_every` updates); each update runs on `learner_threads` threads; a fresh
+/// run starts from the trained policy at `init_from`'s path if given, keeping its optimiser's
+/// moments if its flag says so ([`load_init`]; a resumed run ignores it); `on_update` hears
+/// of each update.
 pub fn train_run(
     cfg: &TrainConfig,
     dir: &RunDir,
     checkpoint_every: u64,
     learner_threads: usize,
+    init_from: Option<(&Path, bool)>,
     on_update: &mut dyn FnMut(&UpdateProgress),
 ) -> Result<SessionSummary, Error> {
     let resumed = dir.prepare(cfg)?;
@@ -196,7 +213,13 @@ pub fn train_run(
             SerialTrainer::resume(env, cfg, c.state, generation)?,
             c.books,
         ),
-        None => (SerialTrainer::new(env, cfg)?, Books::default()),
+        None => match init_from {
+            None => (SerialTrainer::new(env, cfg)?, Books::default()),
+            Some((path, keep_optimizer)) => {
+                let init = load_init(path, keep_optimizer)?;
+                (SerialTrainer::init_from(env, cfg, init)?, Books::default())
+            }
+        },
     };
     trainer.set_learner_threads(learner_threads);
     let start_steps = trainer.env_steps();

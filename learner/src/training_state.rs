@@ -1,7 +1,8 @@
 //! The training state a checkpoint holds, owned here so that the service (which produces it)
 //! and the run directories (which write and read it) both depend on this module rather than
-//! on each other: [`AssemblerState`], what training needs to continue exactly, and [`Books`],
-//! the counters that let a resumed learner report the run as a whole.
+//! on each other: [`AssemblerState`], what training needs to continue exactly, [`Books`],
+//! the counters that let a resumed learner report the run as a whole, and [`InitFrom`], what
+//! a fresh run takes over from a trained policy.
 
 use std::collections::BTreeMap;
 
@@ -26,6 +27,18 @@ pub struct AssemblerState {
     /// Reward scaling's discounted-return streams, by actor (reproducible rounds keep one
     /// per env slot under the round's actor id).
     pub return_streams: BTreeMap<u64, Vec<f64>>,
+}
+
+/// What a fresh run takes over from a trained policy (`--init-from`, fine-tuning): its weights
+/// and log-std, its observation statistics (resetting them under a trained policy is a known
+/// cause of collapse) and its return statistics, and optionally its optimiser's moments. The
+/// run's own version, step count, step budget, seeds and schedules start afresh.
+#[derive(Clone, Debug, PartialEq)]
+pub struct InitFrom {
+    /// The policy and its normalisation statistics.
+    pub bundle: PolicyBundle,
+    /// Adam's steps and moments to keep; `None` starts the optimiser fresh.
+    pub optimizer: Option<OptimizerState>,
 }
 
 /// The counters a checkpoint keeps so that a resumed learner reports the run as a whole:

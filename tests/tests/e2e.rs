@@ -563,6 +563,18 @@ fn six_slot_session(
     steps: u64,
     threads: &str,
 ) -> stride_learner::training_state::AssemblerState {
+    six_slot_session_with(dir, run, serial, steps, threads, &[])
+}
+
+/// [`six_slot_session`] with `extra` arguments.
+fn six_slot_session_with(
+    dir: &Scratch,
+    run: &std::path::Path,
+    serial: bool,
+    steps: u64,
+    threads: &str,
+    extra: &[&str],
+) -> stride_learner::training_state::AssemblerState {
     let config = dir.write("six.toml", &six_slot_config());
     let (steps, path) = (steps.to_string(), run.to_str().expect("utf-8"));
     let mut args = if serial {
@@ -573,6 +585,7 @@ fn six_slot_session(
     args.extend(["--config", &config, "--seed", "7", "--total-steps", &steps]);
     args.extend(["--eval-episodes", "0", "--run-dir", path]);
     args.extend(["--learner-threads", threads]);
+    args.extend_from_slice(extra);
     let output = run_stride(STRIDE, &args);
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(
@@ -621,6 +634,67 @@ fn a_serial_run_trains_exactly_what_a_synchronous_service_run_trains() {
         serial_resumed.bundle.policy.params(),
         serial.bundle.policy.params()
     );
+}
+
+/// `--init-from` starts a fresh run from a trained policy: `stride train-serial` and
+/// synchronous `stride train` started from the same checkpoint train the same bits (so both
+/// take the same state over); the new run's observation statistics continue the trained ones
+/// (their count is the trained run's plus the new run's steps), its version and steps start
+/// at 0 of its own budget, its weights differ from a run started at random, and
+/// `--keep-optimizer` carries the Adam moments over (its Adam has taken the trained run's
+/// steps plus its own).
+#[test]
+fn a_run_started_from_a_trained_policy_continues_its_statistics() {
+    let dir = Scratch::new("init-from");
+    let trained = six_slot_session(&dir, &dir.path().join("trained"), true, 768, "1");
+    let from = RunDir::new(dir.path().join("trained")).last_path();
+    let from = from.to_str().expect("utf-8");
+    let init = ["--init-from", from];
+    let serial = six_slot_session_with(&dir, &dir.path().join("s"), true, 384, "1", &init);
+    let service = six_slot_session_with(&dir, &dir.path().join("t"), false, 384, "1", &init);
+    assert!(serial == service, "serial and service runs started alike");
+    let count = |s: &stride_learner::training_state::AssemblerState| {
+        s.bundle.obs_norm.as_ref().expect("stats").stats().count()
+    };
+    assert_eq!(count(&serial), count(&trained) + 384.0, "statistics go on");
+    assert_eq!((serial.bundle.version, serial.env_steps), (2, 384));
+    let scratch = six_slot_session(&dir, &dir.path().join("scratch"), true, 384, "1");
+    assert_ne!(
+        serial.bundle.policy.params(),
+        scratch.bundle.policy.params()
+    );
+    assert_eq!(count(&scratch), 384.0);
+    let keep = ["--init-from", from, "--keep-optimizer"];
+    let kept = six_slot_session_with(&dir, &dir.path().join("k"), true, 384, "1", &keep);
+    assert_eq!(
+        (serial.optimizer.adam_steps, kept.optimizer.adam_steps),
+        (
+            scratch.optimizer.adam_steps,
+            trained.optimizer.adam_steps + scratch.optimizer.adam_steps
+        )
+    );
+    // Another network shape is refused, naming both.
+    let wide = dir.write(
+        "wide.toml",
+        &six_slot_config().replace("hidden_sizes = [16, 16]", "hidden_sizes = [32]"),
+    );
+    let out = dir.path().join("wide");
+    let output = std::process::Command::new(STRIDE)
+        .args(["train-serial", "--config", &wide, "--eval-episodes", "0"])
+        .args([
+            "--init-from",
+            from,
+            "--run-dir",
+            out.to_str().expect("utf-8"),
+        ])
+        .output()
+        .expect("runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        !output.status.success() && stderr.contains("the config asks for"),
+        "{stderr}"
+    );
+    assert!(!out.exists(), "refused before the run directory was made");
 }
 
 /// `stride train` for `steps` env steps on the tiny config in `run`, resuming it if asked.

@@ -405,3 +405,25 @@ fn bad_preempting_rounds_and_step_delays_are_refused() {
         &["--step-delay-ms has 2 values for 3 actors"],
     );
 }
+
+/// `--init-from` with a path that holds no policy is refused before training, naming the
+/// path, and `--keep-optimizer` without `--init-from` is refused by the argument parser.
+#[test]
+fn a_missing_init_policy_and_a_lone_keep_optimizer_are_refused() {
+    refused(
+        "init-from-missing",
+        &[
+            "train-serial",
+            "--init-from",
+            "/nonexistent/best.ckpt",
+            "--eval-episodes",
+            "0",
+        ],
+        &["/nonexistent/best.ckpt"],
+    );
+    refused(
+        "keep-optimizer-alone",
+        &["train", "--keep-optimizer"],
+        &["--init-from"],
+    );
+}

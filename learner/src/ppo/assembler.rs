@@ -12,9 +12,9 @@ use stride_common::policy::{
 use stride_common::rollout::Fragment;
 
 use super::gae::RHO_BAR;
-use super::{Batch, GaeInputs, PpoLearner, UpdateStats, compute_gae};
+use super::{Batch, GaeInputs, OptimizerState, PpoLearner, UpdateStats, compute_gae};
 use crate::error::Error;
-use crate::training_state::AssemblerState;
+use crate::training_state::{AssemblerState, InitFrom};
 
 /// Reward scaling as SB3's `VecNormalize` does it (each reward divided by the standard
 /// deviation of the discounted return, then clipped), with one discounted-return stream per
@@ -204,21 +204,7 @@ impl BatchAssembler {
             env_steps,
             return_streams,
         } = state;
-        if bundle.policy.spec() != asm.learner.policy().spec() {
-            return Err(Error::StateMismatch(format!(
-                "the saved policy is {:?}, the config asks for {:?}",
-                bundle.policy.spec(),
-                asm.learner.policy().spec()
-            )));
-        }
-        if bundle.obs_norm.is_some() != asm.obs_norm.is_some()
-            || bundle.return_stats.is_some() != asm.rewards.is_some()
-        {
-            return Err(Error::StateMismatch(
-                "observation or reward normalisation is switched differently from the config"
-                    .into(),
-            ));
-        }
+        asm.check_fits(&bundle)?;
         asm.learner = PpoLearner::restore(bundle.policy, cfg.ppo.clone(), optimizer)?;
         if let (Some(norm), Some(saved)) = (asm.obs_norm.as_mut(), bundle.obs_norm) {
             *norm = ObsNormalizer::from_stats(saved.stats().clone(), norm.clip(), norm.epsilon());
@@ -230,6 +216,65 @@ impl BatchAssembler {
         asm.env_steps = env_steps;
         asm.snapshots = VecDeque::from([(asm.version, asm.obs_norm.clone())]);
         Ok(asm)
+    }
+
+    /// A fresh assembler for `cfg` whose policy, normalisation statistics and (if `init`
+    /// keeps them) optimiser moments are taken over from a trained policy; version, steps and
+    /// everything else start as in [`new`](Self::new). The policy must have the shape `cfg`
+    /// asks for and the same normalisation switches.
+    pub fn init_from(
+        cfg: &TrainConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        max_lag: u64,
+        init: InitFrom,
+    ) -> Result<Self, Error> {
+        let mut asm = Self::new(cfg, obs_dim, act_dim, max_lag)?;
+        let InitFrom { bundle, optimizer } = init;
+        asm.check_fits(&bundle)?;
+        asm.learner = match optimizer {
+            None => PpoLearner::new(bundle.policy, cfg.ppo.clone(), cfg.seed)?,
+            Some(saved) => {
+                // The moments carry over; the shuffling generator and the update count are
+                // this run's.
+                let fresh = asm.learner.optimizer_state();
+                let state = OptimizerState {
+                    adam_steps: saved.adam_steps,
+                    adam_m: saved.adam_m,
+                    adam_v: saved.adam_v,
+                    ..fresh
+                };
+                PpoLearner::restore(bundle.policy, cfg.ppo.clone(), state)?
+            }
+        };
+        if let (Some(norm), Some(saved)) = (asm.obs_norm.as_mut(), bundle.obs_norm) {
+            *norm = ObsNormalizer::from_stats(saved.stats().clone(), norm.clip(), norm.epsilon());
+        }
+        if let (Some(r), Some(stats)) = (asm.rewards.as_mut(), bundle.return_stats) {
+            r.restore(stats, BTreeMap::new());
+        }
+        asm.snapshots = VecDeque::from([(0, asm.obs_norm.clone())]);
+        Ok(asm)
+    }
+
+    /// Refuses a saved policy that does not fit this assembler's config.
+    fn check_fits(&self, bundle: &PolicyBundle) -> Result<(), Error> {
+        if bundle.policy.spec() != self.learner.policy().spec() {
+            return Err(Error::StateMismatch(format!(
+                "the saved policy is {:?}, the config asks for {:?}",
+                bundle.policy.spec(),
+                self.learner.policy().spec()
+            )));
+        }
+        if bundle.obs_norm.is_some() != self.obs_norm.is_some()
+            || bundle.return_stats.is_some() != self.rewards.is_some()
+        {
+            return Err(Error::StateMismatch(
+                "observation or reward normalisation is switched differently from the config"
+                    .into(),
+            ));
+        }
+        Ok(())
     }
 
     /// The state a checkpoint keeps. Meant for the moment after an update, when the batch is
@@ -714,6 +759,79 @@ pub(crate) mod tests {
         assert!(matches!(
             BatchAssembler::resume(&other, OD, AD, 0, a.state()),
             Err(Error::StateMismatch(_))
+        ));
+    }
+
+    #[test]
+    fn a_run_started_from_a_trained_policy_takes_over_its_policy_and_statistics_only() {
+        let cfg = config();
+        let mut trained = BatchAssembler::new(&cfg, OD, AD, 0).expect("config");
+        for seed in 0..2 {
+            trained.add(&fragment(1, 0, 2, 4, seed)).expect("valid");
+        }
+        trained.update().expect("update");
+        let saved = trained.state();
+        let mut target = cfg.clone();
+        target.seed = 99;
+        target.total_timesteps = 5000;
+        let start = |keep: bool| {
+            let init = InitFrom {
+                bundle: saved.bundle.clone(),
+                optimizer: keep.then(|| saved.optimizer.clone()),
+            };
+            BatchAssembler::init_from(&target, OD, AD, 0, init).expect("fits")
+        };
+        let fresh = BatchAssembler::new(&target, OD, AD, 0).expect("config");
+        for keep in [false, true] {
+            let asm = start(keep);
+            let state = asm.state();
+            assert_eq!(
+                state.bundle.policy, saved.bundle.policy,
+                "weights and log-std"
+            );
+            assert_eq!(state.bundle.obs_norm, saved.bundle.obs_norm);
+            assert_eq!(state.bundle.return_stats, saved.bundle.return_stats);
+            assert_eq!((state.bundle.version, state.env_steps), (0, 0));
+            assert!(state.return_streams.is_empty(), "streams are per run");
+            let (o, f) = (&state.optimizer, fresh.state().optimizer);
+            assert_eq!((&o.rng, o.updates), (&f.rng, 0), "this run's shuffling");
+            if keep {
+                assert_eq!(
+                    (o.adam_steps, &o.adam_m, &o.adam_v),
+                    (
+                        saved.optimizer.adam_steps,
+                        &saved.optimizer.adam_m,
+                        &saved.optimizer.adam_v
+                    )
+                );
+            } else {
+                assert_eq!((o.adam_steps, &o.adam_m), (0, &f.adam_m), "fresh Adam");
+            }
+        }
+        // The observations of the new run are normalised with the trained statistics.
+        let mut asm = start(false);
+        let f = fragment(1, 0, 2, 4, 5);
+        asm.add(&f).expect("valid");
+        let mut expect = vec![0.0; f.observations.len()];
+        let norm = saved.bundle.obs_norm.as_ref().expect("stats");
+        norm.normalize(&f.observations, &mut expect).expect("shape");
+        assert_eq!(asm.batch.obs, expect);
+
+        let mut other = target.clone();
+        other.policy.hidden_sizes = vec![4];
+        let init = InitFrom {
+            bundle: saved.bundle.clone(),
+            optimizer: None,
+        };
+        assert!(matches!(
+            BatchAssembler::init_from(&other, OD, AD, 0, init.clone()),
+            Err(Error::StateMismatch(m)) if m.contains("config asks for")
+        ));
+        let mut other = target.clone();
+        other.normalize.obs = false;
+        assert!(matches!(
+            BatchAssembler::init_from(&other, OD, AD, 0, init),
+            Err(Error::StateMismatch(m)) if m.contains("normalisation")
         ));
     }
 

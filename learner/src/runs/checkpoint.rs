@@ -30,8 +30,8 @@ use stride_common::policy::{ObsNormalizer, PolicyBundle, PolicyRng, RunningMeanS
 
 use crate::error::Error;
 use crate::ppo::OptimizerState;
-use crate::training_state::AssemblerState;
 use crate::training_state::Books;
+use crate::training_state::{AssemblerState, InitFrom};
 
 /// The checkpoint's magic bytes.
 pub const CHECKPOINT_MAGIC: &[u8; 8] = b"STRIDECK";
@@ -305,6 +305,45 @@ pub fn load_policy(path: &Path) -> Result<PolicyBundle, Error> {
             path: path.to_owned(),
             reason: format!("neither a checkpoint nor a policy bundle: {e}"),
         })
+    }
+}
+
+/// Reads what a fresh run takes over with `--init-from` ([`InitFrom`]): from a checkpoint
+/// file, a run directory (its newest good checkpoint, as [`load_policy`] reads it) or a bare
+/// policy bundle file, which holds no optimiser state, so `keep_optimizer` is refused for one.
+pub fn load_init(path: &Path, keep_optimizer: bool) -> Result<InitFrom, Error> {
+    let checkpoint = if path.is_dir() {
+        match super::RunDir::new(path).latest_checkpoint()? {
+            Some((_, c)) => Some(c),
+            None => {
+                return Err(Error::BadCheckpoint {
+                    path: path.to_owned(),
+                    reason: "the run directory holds no checkpoint yet".into(),
+                });
+            }
+        }
+    } else {
+        let bytes =
+            std::fs::read(path).map_err(Error::io(format!("reading {}", path.display())))?;
+        if bytes.starts_with(CHECKPOINT_MAGIC) {
+            Some(Checkpoint::from_bytes(&bytes, path)?)
+        } else {
+            None
+        }
+    };
+    match checkpoint {
+        Some(c) => Ok(InitFrom {
+            bundle: c.state.bundle,
+            optimizer: keep_optimizer.then_some(c.state.optimizer),
+        }),
+        None if keep_optimizer => Err(Error::BadCheckpoint {
+            path: path.to_owned(),
+            reason: "a policy bundle holds no optimiser state to keep; give a checkpoint".into(),
+        }),
+        None => Ok(InitFrom {
+            bundle: load_policy(path)?,
+            optimizer: None,
+        }),
     }
 }
 

@@ -30,7 +30,7 @@ use tracing::{info, warn};
 pub mod checkpoint;
 pub mod metrics;
 
-pub use checkpoint::{Checkpoint, Progress, load_policy};
+pub use checkpoint::{Checkpoint, Progress, load_init, load_policy};
 
 use crate::error::Error;
 use crate::tfevents::EventWriter;

@@ -104,6 +104,12 @@ pub struct LearnerConfig {
     /// checkpoints are written there, and a run found there is resumed. None keeps nothing
     /// on disk.
     pub run_dir: Option<PathBuf>,
+    /// A fresh run (one the run directory does not resume) starts from this trained policy
+    /// (a checkpoint, run directory or policy bundle; [`crate::runs::load_init`]) instead of
+    /// a random one.
+    pub init_from: Option<PathBuf>,
+    /// With `init_from`: keep its optimiser's moments too, instead of a fresh optimiser.
+    pub keep_optimizer: bool,
     /// Keep a periodic checkpoint every this many updates (besides `last` and `best`).
     pub checkpoint_every: u64,
     /// Threads of each PPO update (1, or 2 for the actor and the critic side by side; the
@@ -144,6 +150,8 @@ impl LearnerConfig {
             actor_steps_per_second: 1_000_000,
             actor_burst_fragments: 64,
             run_dir: None,
+            init_from: None,
+            keep_optimizer: false,
             checkpoint_every: 10,
             learner_threads: 1,
             reproducible: false,

@@ -39,7 +39,7 @@ use tonic::transport::{Identity, Server, ServerTlsConfig};
 use tonic_health::ServingStatus;
 use tracing::info;
 
-use crate::runs::{Recorder, RunDir};
+use crate::runs::{Recorder, RunDir, load_init};
 
 pub mod admission;
 pub mod board;
@@ -103,13 +103,30 @@ pub async fn serve(
             c.state.clone(),
         )
         .context("restoring the checkpoint")?,
-        None => BatchAssembler::new(
-            &config.train,
-            env.id.obs_dim(),
-            env.id.act_dim(),
-            config.max_policy_lag,
-        )?,
+        None => match &config.init_from {
+            None => BatchAssembler::new(
+                &config.train,
+                env.id.obs_dim(),
+                env.id.act_dim(),
+                config.max_policy_lag,
+            )?,
+            Some(path) => {
+                let init = load_init(path, config.keep_optimizer)?;
+                info!(from = %path.display(), keep_optimizer = config.keep_optimizer, "a fresh run starts from a trained policy");
+                BatchAssembler::init_from(
+                    &config.train,
+                    env.id.obs_dim(),
+                    env.id.act_dim(),
+                    config.max_policy_lag,
+                    init,
+                )
+                .with_context(|| format!("starting from {}", path.display()))?
+            }
+        },
     };
+    if resumed.is_some() && config.init_from.is_some() {
+        info!("the run directory holds a checkpoint: resuming it, not starting from --init-from");
+    }
     assembler.set_learner_threads(config.learner_threads);
     assembler.set_max_behaviour_kl(config.max_behaviour_kl);
     let recorder = match run_dir {
