@@ -33,6 +33,22 @@ pub struct TrainConfig {
     pub ppo: PpoConfig,
     /// Observation and reward normalisation.
     pub normalize: NormalizeConfig,
+    /// What training changes about the experience it learns from.
+    pub train_env: TrainEnvConfig,
+}
+
+/// What training changes about the experience it learns from, never the env or the reward a
+/// policy is scored on: `stride eval`, the closing evaluation and the episode returns a run
+/// reports are always the env's own.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainEnvConfig {
+    /// The reward the last step of a fall is trained with, instead of the env's own (−100
+    /// for the walker's fall and the lander's crash): the step that ends an episode the env
+    /// terminated without reaching its goal (outcome `Fell`). Absent: the env's. Hardcore's
+    /// off-policy record-holders train with a smaller one (e.g. −10), so that the critic is
+    /// not dominated by falls. At most 0.
+    pub fall_penalty: Option<f32>,
 }
 
 /// Network shape and initialisation.
@@ -109,6 +125,7 @@ impl Default for TrainConfig {
             policy: PolicyConfig::default(),
             ppo: PpoConfig::default(),
             normalize: NormalizeConfig::default(),
+            train_env: TrainEnvConfig::default(),
         }
     }
 }
@@ -237,7 +254,23 @@ impl TrainConfig {
             ));
         }
         self.ppo.validate(self.batch_size())?;
-        self.normalize.validate()
+        self.normalize.validate()?;
+        self.train_env.validate()
+    }
+}
+
+impl TrainEnvConfig {
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), Error> {
+        if let Some(p) = self.fall_penalty
+            && !(p.is_finite() && p <= 0.0)
+        {
+            return Err(invalid(
+                "train_env.fall_penalty",
+                format!("must be a finite number ≤ 0, got {p}"),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -298,6 +331,17 @@ mod tests {
 
     const WALKER: &str = include_str!("../../deploy/configs/bipedal-walker.toml");
     const HARDCORE: &str = include_str!("../../deploy/configs/bipedal-walker-hardcore.toml");
+
+    #[test]
+    fn a_fall_penalty_is_read_and_a_positive_one_refused() {
+        let c = TrainConfig::from_toml_str("[train_env]\nfall_penalty = -10.0").expect("valid");
+        assert_eq!(c.train_env.fall_penalty, Some(-10.0));
+        assert_eq!(TrainConfig::default().train_env.fall_penalty, None);
+        let err = TrainConfig::from_toml_str("[train_env]\nfall_penalty = 5.0")
+            .expect_err("a reward for falling")
+            .to_string();
+        assert!(err.contains("train_env.fall_penalty"), "{err}");
+    }
 
     #[test]
     fn an_unknown_env_id_is_refused_when_read() {

@@ -1,6 +1,7 @@
 //! Rollout fragments: the experience an actor sends the learner, and its validation.
 
 pub use crate::env::EpisodeSummary;
+use crate::env::Outcome;
 
 /// `num_steps` consecutive steps of each of `num_envs` env copies, all acted by one policy
 /// version. Arrays are flat, step-major: element (t, e, i) of a `[num_steps, num_envs, dim]`
@@ -66,6 +67,30 @@ impl Fragment {
     /// fragment never passes [`Fragment::validate`]).
     pub fn steps(&self) -> usize {
         self.num_steps.saturating_mul(self.num_envs)
+    }
+
+    /// The steps (`t · num_envs + k`) at which an episode ended that way: the i-th end
+    /// (terminated or truncated) of env column k is the i-th of the column's episode
+    /// summaries, in the order the sampler records them. Ends without a summary (a malformed
+    /// fragment) count as no outcome.
+    pub fn ends_with(&self, outcome: Outcome) -> Vec<usize> {
+        let ne = self.num_envs;
+        let mut found = Vec::new();
+        for k in 0..ne {
+            let mut summaries = self.episodes.iter().filter(|e| e.env == k);
+            let ends = (0..self.num_steps).map(|t| t * ne + k).filter(|&i| {
+                self.terminated.get(i) == Some(&true) || self.truncated.get(i) == Some(&true)
+            });
+            for i in ends {
+                match summaries.next() {
+                    Some(e) if e.outcome == outcome => found.push(i),
+                    Some(_) => {}
+                    None => break,
+                }
+            }
+        }
+        found.sort_unstable();
+        found
     }
 
     /// Checks every shape and value against the env's dimensions: array lengths, indices of
@@ -230,6 +255,47 @@ mod tests {
             episodes: vec![],
             slots: vec![],
         }
+    }
+
+    #[test]
+    fn ends_are_matched_to_their_episode_summaries_column_by_column() {
+        use crate::env::Outcome;
+        let summary = |env: usize, outcome: Outcome| EpisodeSummary {
+            env,
+            seed: 0,
+            episode_return: 0.0,
+            length: 1,
+            outcome,
+            final_x: 0.0,
+        };
+        // 2 envs x 4 steps: env 0 falls at step 0 and finishes at step 2; env 1 falls at step
+        // 1 and hits the time limit at step 3.
+        let (ne, t) = (2, 4);
+        let mut f = Fragment {
+            num_envs: ne,
+            num_steps: t,
+            terminated: vec![false; ne * t],
+            truncated: vec![false; ne * t],
+            ..Fragment::default()
+        };
+        for (step, env, term) in [(0, 0, true), (2, 0, true), (1, 1, true), (3, 1, false)] {
+            if term {
+                f.terminated[step * ne + env] = true;
+            } else {
+                f.truncated[step * ne + env] = true;
+            }
+        }
+        f.episodes = vec![
+            summary(0, Outcome::Fell),
+            summary(1, Outcome::Fell),
+            summary(0, Outcome::Finished),
+            summary(1, Outcome::TimeLimit),
+        ];
+        assert_eq!(f.ends_with(Outcome::Fell), [0, 3]);
+        assert_eq!(f.ends_with(Outcome::Finished), [4]);
+        assert_eq!(f.ends_with(Outcome::TimeLimit), [7]);
+        f.episodes.truncate(1);
+        assert_eq!(f.ends_with(Outcome::Fell), [0], "ends without a summary");
     }
 
     #[test]

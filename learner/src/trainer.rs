@@ -391,6 +391,7 @@ mod tests {
                 reward: true,
                 ..NormalizeConfig::default()
             },
+            train_env: Default::default(),
         }
     }
 

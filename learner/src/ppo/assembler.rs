@@ -6,6 +6,7 @@
 use std::collections::{BTreeMap, HashMap, VecDeque};
 
 use stride_common::config::TrainConfig;
+use stride_common::env::Outcome;
 use stride_common::policy::{
     ActorCritic, ObsNormalizer, PolicyBundle, PolicyCache, RunningMeanStd, gaussian,
 };
@@ -136,6 +137,8 @@ pub struct BatchAssembler {
     total_timesteps: u64,
     max_lag: u64,
     max_kl: Option<f32>,
+    /// The reward falls are trained with instead of the env's (`train_env.fall_penalty`).
+    fall_penalty: Option<f32>,
     obs_norm: Option<ObsNormalizer>,
     /// The normaliser each recent version was published with, oldest first: actors acting
     /// with version `v` saw observations normalised by `snapshots[v]`, so the batch stores
@@ -177,6 +180,7 @@ impl BatchAssembler {
             total_timesteps: cfg.total_timesteps,
             max_lag,
             max_kl: None,
+            fall_penalty: cfg.train_env.fall_penalty,
             snapshots: VecDeque::from([(0, obs_norm.clone())]),
             obs_norm,
             rewards,
@@ -430,6 +434,13 @@ impl BatchAssembler {
             norm.update(&f.observations)?;
         }
         let mut rewards = f.rewards.clone();
+        if let Some(penalty) = self.fall_penalty {
+            for i in f.ends_with(Outcome::Fell) {
+                if f.terminated[i] {
+                    rewards[i] = penalty;
+                }
+            }
+        }
         if let Some(scaler) = self.rewards.as_mut() {
             let mut done = vec![false; ne];
             for t in 0..f.num_steps {
@@ -539,6 +550,7 @@ pub(crate) mod tests {
                 reward: true,
                 ..NormalizeConfig::default()
             },
+            train_env: Default::default(),
         }
     }
 
@@ -760,6 +772,43 @@ pub(crate) mod tests {
             BatchAssembler::resume(&other, OD, AD, 0, a.state()),
             Err(Error::StateMismatch(_))
         ));
+    }
+
+    #[test]
+    fn a_fall_is_trained_with_the_configured_penalty_and_nothing_else_changes() {
+        use stride_common::rollout::EpisodeSummary;
+        let summary = |env: usize, outcome: Outcome| EpisodeSummary {
+            env,
+            seed: 0,
+            episode_return: -90.0,
+            length: 2,
+            outcome,
+            final_x: 1.0,
+        };
+        // Env 0 falls at step 1; env 1 reaches the time limit at the last step.
+        let mut f = fragment(1, 0, 2, 4, 3);
+        f.episodes = vec![summary(0, Outcome::Fell), summary(1, Outcome::TimeLimit)];
+        f.rewards[2] = -100.0;
+        let advantages = |penalty: Option<f32>, f: &Fragment| {
+            let mut cfg = config();
+            cfg.normalize.reward = false;
+            cfg.train_env.fall_penalty = penalty;
+            let mut asm = BatchAssembler::new(&cfg, OD, AD, 0).expect("config");
+            asm.add(f).expect("valid");
+            (asm.batch.advantages.clone(), asm.batch.values.clone())
+        };
+        let (plain, values) = advantages(None, &f);
+        let (shrunk, _) = advantages(Some(-10.0), &f);
+        // The fall's own step bootstraps from nothing: its advantage is the reward minus its
+        // value, and only the steps up to it in env 0 see the change.
+        assert!((plain[2] - (-100.0 - values[2])).abs() < 1e-4);
+        assert!((shrunk[2] - (-10.0 - values[2])).abs() < 1e-4);
+        assert_ne!(plain[0], shrunk[0], "the step before the fall");
+        assert_eq!(plain[1..2], shrunk[1..2], "env 1");
+        assert_eq!(plain[3..], shrunk[3..], "after the fall, and env 1");
+        // A termination that reached its goal keeps the env's reward.
+        f.episodes[0].outcome = Outcome::Finished;
+        assert_eq!(advantages(Some(-10.0), &f).0, plain);
     }
 
     #[test]

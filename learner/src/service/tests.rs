@@ -51,6 +51,7 @@ fn train_config(total_timesteps: u64) -> TrainConfig {
             reward: true,
             ..NormalizeConfig::default()
         },
+        train_env: Default::default(),
     }
 }
 
