@@ -21,9 +21,9 @@
 //! update runs on the batch as it stands and the next version is published) once the fresh
 //! fragments hold the configured share of what the round is owed (a fragment from each
 //! streaming or joining actor, [`super::board::Board::round_owed`]), once the batch is full,
-//! or at the deadline after the round's first fragment. Stragglers and dead actors hold a round for at most that
-//! deadline; their late fragments join a later round with the stale-policy correction or are
-//! dropped past the lag limit.
+//! or at the deadline after the round's first fragment. Stragglers and dead actors hold a
+//! round for at most that deadline; their late fragments join a later round with the
+//! stale-policy correction or are dropped past the lag limit.
 
 use std::sync::Arc;
 use std::thread::JoinHandle;
