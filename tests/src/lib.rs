@@ -9,13 +9,18 @@
 //! - [`TINY_CONFIG`]: a training config small enough for tests.
 //! - [`cluster`]: status queries and polling against a running learner, free ports, and
 //!   [`cluster::TwoHosts`], two network namespaces whose link can be cut.
+//! - [`paced`]: paced synthetic actors, each emulating an actor machine of a given stepping
+//!   speed, for the scaling benchmark.
 //! - [`procfs`]: a process's resident memory and per-thread CPU time from `/proc`.
+//! - [`relay`]: a TCP relay that delays each direction by a fixed one-way delay.
 //! - [`synthetic`]: synthetic actors (gRPC clients streaming random valid fragments) for
 //!   load tests.
 //! - [`tfrecord`]: an independent reader of TensorBoard event files.
 
 pub mod cluster;
+pub mod paced;
 pub mod procfs;
+pub mod relay;
 pub mod synthetic;
 pub mod tfrecord;
 
