@@ -22,7 +22,7 @@
 //! [--rate 20000] [--num-steps 512] [--warmup 3] [--window 6] [--out DIR]`
 //! (the defaults). `--rate` is one actor machine's env steps per second; `--num-steps`
 //! replaces the preset's 2048 steps per env per update (the preset's 32 envs, 10 epochs and
-//! minibatch 64 stay). The learner binary is `target/release/stride` beside this example's
+//! minibatch 64 stay; the learning rate is 1e-10, see [`Settings::config`]). The learner binary is `target/release/stride` beside this example's
 //! (or `$STRIDE_BIN`).
 
 use std::io::{Read, Write};
@@ -191,13 +191,20 @@ impl Settings {
         Ok(s)
     }
 
-    /// The preset with `num_steps` replaced.
+    /// The preset with `num_steps` replaced and a learning rate of 1e-10. The synthetic
+    /// fragments' log-probabilities are those of N(0, I), close to the initial policy's; at
+    /// the preset's rate, PPO on random data moves the policy away from that within a few
+    /// dozen updates (approx_kl near 1), the ratios of lagged fragments overflow and the
+    /// learner skips them, and the policy ends up NaN. At 1e-10 the weights stay where they
+    /// started, while an update costs what it always costs.
     fn config(&self) -> Result<String, BoxError> {
-        let from = "num_steps = 2048";
-        if !PRESET.contains(from) || !PRESET.contains("num_envs = 32") {
-            return Err("the preset no longer has 32 envs x 2048 steps".into());
+        let (steps, rate) = ("num_steps = 2048", "learning_rate = 3e-4");
+        if !PRESET.contains(steps) || !PRESET.contains(rate) || !PRESET.contains("num_envs = 32") {
+            return Err("the preset no longer has 32 envs x 2048 steps at rate 3e-4".into());
         }
-        Ok(PRESET.replace(from, &format!("num_steps = {}", self.num_steps)))
+        Ok(PRESET
+            .replace(steps, &format!("num_steps = {}", self.num_steps))
+            .replace(rate, "learning_rate = 1e-10"))
     }
 
     fn batch(&self) -> u64 {
@@ -372,8 +379,8 @@ fn run_matrix(s: &Settings) -> Result<(), BoxError> {
     let mut raw = std::fs::File::create(s.out.join("raw.csv"))?;
     writeln!(raw, "{CSV_HEADER}")?;
     println!(
-        "scaling: {} envs x {} steps per update ({} samples, preset's 10 epochs, minibatch 64); \
-         one actor machine = {} env steps/s; window {} s after a {} s warm-up; {} repeat(s)",
+        "scaling: {} envs x {} steps per update ({} samples, preset's 10 epochs, minibatch 64, \
+         learning rate 1e-10); one actor machine = {} env steps/s; window {} s after a {} s warm-up; {} repeat(s)",
         s.num_envs,
         s.num_steps,
         s.batch(),
