@@ -11,7 +11,8 @@ use tiny_skia::{
 };
 
 /// Something drawn in a panel, in data coordinates.
-pub(super) enum Layer {
+#[allow(missing_docs)] // The fields are what their names say.
+pub enum Layer {
     /// A polyline through the points.
     Line {
         x: Vec<f64>,
@@ -36,39 +37,56 @@ pub(super) enum Layer {
 }
 
 /// A dashed horizontal reference line with a label at its right end.
-pub(super) struct HLine {
+pub struct HLine {
+    /// Its height, in data coordinates.
     pub y: f64,
+    /// Its colour.
     pub color: Color,
+    /// Its label.
     pub label: String,
 }
 
 /// One plot area with its own y axis.
-pub(super) struct Panel {
+pub struct Panel {
+    /// The y axis's label.
     pub y_label: String,
+    /// What is drawn, in order.
     pub layers: Vec<Layer>,
+    /// Reference lines.
     pub hlines: Vec<HLine>,
 }
 
 /// How a legend entry is drawn.
-pub(super) enum Mark {
+pub enum Mark {
+    /// A short line of this colour and width.
+    #[allow(missing_docs)]
     Line { color: Color, width: f32 },
+    /// A dot.
     Point(Color),
+    /// A filled square.
     Patch(Color),
 }
 
 /// A whole image.
-pub(super) struct Figure {
+pub struct Figure {
+    /// Image width in pixels.
     pub width: u32,
+    /// Image height in pixels.
     pub height: u32,
+    /// The title, at the top.
     pub title: String,
+    /// A smaller line under the title.
     pub subtitle: String,
+    /// The shared x axis's label.
     pub x_label: String,
+    /// The panels, top to bottom.
     pub panels: Vec<Panel>,
+    /// Legend entries, right of the panels.
     pub legend: Vec<(String, Mark)>,
 }
 
 /// An 8-bit RGB colour (tiny-skia's `Color` cannot be built in a `const`).
-pub(super) type Rgb = [u8; 3];
+pub type Rgb = [u8; 3];
 
 const TEXT: Rgb = [30, 30, 30];
 const AXIS: Rgb = [90, 90, 90];
@@ -79,12 +97,12 @@ const PANEL_GAP: f32 = 22.0;
 const LEGEND_ROW: i32 = 18;
 
 /// The opaque colour `c`.
-pub(super) fn rgb(c: Rgb) -> Color {
+pub fn rgb(c: Rgb) -> Color {
     Color::from_rgba8(c[0], c[1], c[2], 255)
 }
 
 /// `color` with alpha `a` (0-1).
-pub(super) fn alpha(mut color: Color, a: f32) -> Color {
+pub fn alpha(mut color: Color, a: f32) -> Color {
     color.set_alpha(a);
     color
 }
@@ -302,7 +320,7 @@ fn text_centred(pixmap: &mut Pixmap, cx: f32, y: i32, text: &str, scale: u32) {
 }
 
 /// Draws the figure; `None` if its size is zero or the layout leaves no room to plot.
-pub(super) fn render(fig: &Figure) -> Option<Pixmap> {
+pub fn render(fig: &Figure) -> Option<Pixmap> {
     let mut pixmap = Pixmap::new(fig.width, fig.height)?;
     pixmap.fill(Color::WHITE);
     let (w, h) = (fig.width as f32, fig.height as f32);

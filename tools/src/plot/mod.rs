@@ -10,7 +10,7 @@
 //! [`compare_groups`] draws several groups of runs (e.g. configurations × seeds) as one mean
 //! ± std band per group and tabulates them at checkpoint steps (`compare.csv`).
 
-mod chart;
+pub mod chart;
 mod compare;
 pub mod series;
 
