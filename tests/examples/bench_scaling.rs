@@ -93,10 +93,11 @@ impl Flags {
             .ok_or_else(|| format!("--{key} is required").into())
     }
 
-    fn list<T: std::str::FromStr>(&self, key: &str, default: &[T]) -> Result<Vec<T>, BoxError>
-    where
-        T: Clone,
-    {
+    fn list<T: std::str::FromStr + Clone>(
+        &self,
+        key: &str,
+        default: &[T],
+    ) -> Result<Vec<T>, BoxError> {
         match self.get(key) {
             None => Ok(default.to_vec()),
             Some(v) => v
@@ -185,7 +186,11 @@ impl Settings {
             out: f.get("out").map_or(default_out, PathBuf::from),
             stride: std::env::var_os("STRIDE_BIN").map_or(beside, PathBuf::from),
         };
-        if let Some(n) = s.machines.iter().find(|&&n| n == 0 || s.num_envs % n != 0) {
+        if let Some(n) = s
+            .machines
+            .iter()
+            .find(|&&n| n == 0 || !s.num_envs.is_multiple_of(n))
+        {
             return Err(format!("{n} machines do not divide the {} envs", s.num_envs).into());
         }
         Ok(s)
