@@ -68,10 +68,11 @@ pub struct PacedReport {
 }
 
 /// Whether an actor with this registration waits for a policy version newer than its last
-/// fragment's before it steps the next one: in synchronous rounds it does (the round's
-/// update needs every fragment first, and the next round is acted by its result).
+/// fragment's before it steps the next one: in synchronous rounds, reproducible or
+/// preempting, it does (the round's update waits for the fragments, and the next round is
+/// acted by its result).
 pub fn waits_for_new_version(reply: &pb::RegisterReply) -> bool {
-    reply.reproducible
+    reply.reproducible || reply.synchronous
 }
 
 /// Emulated stepping time of one fragment of `steps` env steps at `steps_per_second`.
