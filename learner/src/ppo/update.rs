@@ -56,6 +56,9 @@ pub struct UpdateStats {
     /// Mean estimated KL(μ ‖ π_prox) of those samples' behaviour policies from the updated
     /// one (0 without any).
     pub behaviour_kl: f32,
+    /// Minibatches whose gradient was not finite (an infinite importance ratio, say, from
+    /// log-probs that do not belong to the actions), so no step was taken on them.
+    pub skipped_steps: u32,
 }
 
 /// The learner's optimisation state: the policy, Adam's moments, the shuffling RNG and
@@ -312,13 +315,14 @@ impl PpoLearner {
         };
         let r = report?;
         self.adam.advance(u64::from(r.steps));
-        let (sum, n_mb, steps, norm_sum, epochs, early_stopped) = (
+        let (sum, n_mb, steps, norm_sum, epochs, early_stopped, skipped) = (
             r.stats,
             r.minibatches,
             r.steps,
             r.norm_sum,
             r.epochs,
             r.early_stopped,
+            r.skipped,
         );
         self.updates += 1;
         let k = n_mb.max(1) as f32;
@@ -338,6 +342,7 @@ impl PpoLearner {
             // The assembler knows which samples are stale.
             stale_share: 0.0,
             behaviour_kl: 0.0,
+            skipped_steps: skipped,
         })
     }
 }
@@ -385,6 +390,8 @@ struct SideReport {
     stats: MinibatchStats,
     minibatches: u32,
     steps: u32,
+    /// Minibatches without a step, their gradient not being finite.
+    skipped: u32,
     norm_sum: f64,
     epochs: u32,
     early_stopped: bool,
@@ -507,6 +514,10 @@ fn run_both(
             return Ok(true);
         }
         let (norm, scale) = clip(plan, ss_a, ss_c);
+        if !norm.is_finite() {
+            report.skipped += 1;
+            return Ok(false);
+        }
         report.norm_sum += norm;
         report.steps += 1;
         let adam = plan.adam.step(u64::from(report.steps));
@@ -546,6 +557,11 @@ fn run_side(
         } else {
             clip(plan, other_ss, ss)
         };
+        // Both sides see the same sums, so both skip the same minibatches.
+        if !norm.is_finite() {
+            report.skipped += 1;
+            return Ok(false);
+        }
         report.norm_sum += norm;
         report.steps += 1;
         side.step(scale, &plan.adam.step(u64::from(report.steps)));
@@ -805,6 +821,41 @@ mod tests {
                 assert!(one.2.iter().all(|s| s.grad_norm > 0.05), "clipping ran");
             }
         }
+    }
+
+    /// Log-probs that cannot belong to the actions (a broken or hostile actor's) give some
+    /// minibatches an infinite ratio: those take no step, the others do, the weights stay
+    /// finite, and one and two threads agree.
+    #[test]
+    fn minibatches_with_a_gradient_that_is_not_finite_take_no_step() {
+        let net = ActorCritic::new(PolicySpec::new(6, 2, vec![16, 16]), 3).expect("spec");
+        let mut b = batch(&net, 256, 4);
+        // A bad action (negative advantage) with a ratio of exp(1e30): PPO's clip does not
+        // bound the pessimistic side.
+        b.log_probs[17] = -1e30;
+        b.advantages[17] = -1.0;
+        let c = PpoConfig {
+            n_epochs: 1,
+            minibatch_size: 64,
+            normalize_advantage: false,
+            ..cfg()
+        };
+        let run = |threads| {
+            let mut l = PpoLearner::new(net.clone(), c.clone(), 9).expect("config");
+            l.set_threads(threads);
+            let s = l.update(&b, 1.0).expect("update");
+            (l.policy().params().to_vec(), l.optimizer_state(), s)
+        };
+        let (one, two) = (run(1), run(2));
+        assert_eq!((one.2.skipped_steps, one.2.gradient_steps), (1, 3));
+        assert!(
+            one.0.iter().all(|p| p.is_finite()),
+            "the weights stay finite"
+        );
+        assert_ne!(one.0, net.params(), "the other minibatches stepped");
+        assert_eq!(one.1.adam_steps, 3);
+        assert_eq!(one.0, two.0);
+        assert_eq!(one.1, two.1);
     }
 
     #[test]

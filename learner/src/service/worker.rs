@@ -316,6 +316,12 @@ fn update_and_publish(
     let started = Instant::now();
     let stats = asm.update()?;
     let seconds = started.elapsed().as_secs_f64();
+    if stats.skipped_steps > 0 {
+        warn!(
+            skipped = stats.skipped_steps,
+            "minibatches with a gradient that is not finite took no step (log-probs that do not belong to their actions?)"
+        );
+    }
     let bundle = asm.bundle();
     let bytes = Arc::new(bundle.to_bytes());
     let version = bundle.version;
