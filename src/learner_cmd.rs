@@ -114,9 +114,9 @@ pub struct ServiceArgs {
     #[arg(long, value_parser = positive_f32)]
     pub max_behaviour_kl: Option<f32>,
     /// Steps per env in one rollout fragment [default: 256, or the config's num_steps with
-    /// --reproducible or preempting rounds]. `stride train` uses it only with --asynchronous: its synchronous
-    /// rounds step whole num_steps rollouts, and it refuses another value without
-    /// --asynchronous.
+    /// --reproducible or preempting rounds]. `stride train` uses it only with
+    /// --asynchronous: its synchronous rounds step whole num_steps rollouts, and it refuses
+    /// another value without --asynchronous.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     pub fragment_steps: Option<u32>,
     /// Synchronous, reproducible rounds: the learner hands each actor env slots (the config's
@@ -217,7 +217,8 @@ impl RunArgs {
             );
             if have != want {
                 bail!(
-                    "--init-from {}: its policy is {have:?}, the config asks for {want:?};                      a policy starts only a run of its own shape",
+                    "--init-from {}: its policy is {have:?}, the config asks for {want:?}; a policy \
+                     starts only a run of its own shape",
                     path.display()
                 );
             }

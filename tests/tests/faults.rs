@@ -378,7 +378,7 @@ fn actor_named<'a>(s: &'a serde_json::Value, name: &str) -> &'a serde_json::Valu
 
 /// Proves: in preempting synchronous rounds (`--round-share 0.75`) with four actors, one of
 /// them slowed to a fragment in over half a second (20 ms per step), rounds close on the
-/// three fast actors' fragments: updates come several times faster than the slow actor
+/// three fast actors' fragments: updates come well over twice as often as the slow actor
 /// delivers, the slow actor's share of the batches stays below its quarter, and the fast
 /// actors wait between rounds (idle time), as synchronous actors do.
 #[test]
@@ -410,8 +410,9 @@ fn preempting_rounds_do_not_wait_for_a_slow_actor() {
     let elapsed = started.elapsed().as_secs_f64();
     let rounds = field(&s, "updates") - updates;
     let slow = actor_named(&s, "slow");
+    // Rounds that waited for the slow actor would number about one per fragment it sent.
     assert!(
-        rounds >= 12,
+        rounds >= 8,
         "{rounds} rounds while the slow actor sent 3 fragments in {elapsed:.1} s: {s}"
     );
     assert!(

@@ -112,7 +112,11 @@ pub async fn serve(
             )?,
             Some(path) => {
                 let init = load_init(path, config.keep_optimizer)?;
-                info!(from = %path.display(), keep_optimizer = config.keep_optimizer, "a fresh run starts from a trained policy");
+                info!(
+                    from = %path.display(),
+                    keep_optimizer = config.keep_optimizer,
+                    "a fresh run starts from a trained policy"
+                );
                 BatchAssembler::init_from(
                     &config.train,
                     env.id.obs_dim(),
@@ -125,7 +129,7 @@ pub async fn serve(
         },
     };
     if resumed.is_some() && config.init_from.is_some() {
-        info!("the run directory holds a checkpoint: resuming it, not starting from --init-from");
+        info!("the run directory holds a checkpoint: it resumes, and --init-from is not used");
     }
     assembler.set_learner_threads(config.learner_threads);
     assembler.set_max_behaviour_kl(config.max_behaviour_kl);

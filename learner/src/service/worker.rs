@@ -319,7 +319,8 @@ fn update_and_publish(
     if stats.skipped_steps > 0 {
         warn!(
             skipped = stats.skipped_steps,
-            "minibatches with a gradient that is not finite took no step (log-probs that do not belong to their actions?)"
+            "minibatches with a gradient that is not finite took no step \
+             (log-probs that do not belong to their actions?)"
         );
     }
     let bundle = asm.bundle();
