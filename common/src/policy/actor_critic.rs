@@ -327,15 +327,13 @@ mod tests {
     }
 
     #[test]
-    fn batched_rows_equal_single_rows_only_in_the_small_batch_path() {
-        // Up to the backend's small-batch cut-off every row is a plain dot product, so its
-        // bits do not depend on the batch; above it gemm may round differently. Reproducible
-        // mode therefore runs the actor's inference one row at a time (see stride-actor).
-        for rows in 1..=8 {
+    fn batched_rows_equal_single_rows_bit_for_bit() {
+        // Every output of the backend's products is one fused multiply-add chain in a fixed
+        // order whatever the batch (backend.rs), so a row's bits do not depend on the rows
+        // beside it: reproducible mode acts on all its slots at once.
+        for rows in [1, 2, 3, 5, 8, 16, 17, 37, 64, 100] {
             assert!(rows_match_single_row_passes(rows), "{rows} rows");
         }
-        // (On this machine 64 rows do not match single-row passes bit for bit: gemm's FMA
-        // kernels round differently from the dot-product loop.)
     }
 
     #[test]

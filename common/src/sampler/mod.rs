@@ -72,9 +72,6 @@ pub struct Sampler {
     seed_end: u128,
     /// Distance between consecutive episode seeds of one copy.
     seed_stride: u64,
-    /// Reproducible mode: act one row at a time, so a slot's actions do not depend on which
-    /// other slots share this sampler (batched gemm rounds differently from a single row).
-    row_by_row: bool,
     obs_dim: usize,
     act_dim: usize,
     means: Vec<f32>,
@@ -151,7 +148,6 @@ impl Sampler {
             cache: PolicyCache::default(),
             seed_start: settings.seed_start,
             seed_end,
-            row_by_row: reproducible,
             obs_dim,
             act_dim,
             means: vec![0.0; n * act_dim],
@@ -211,18 +207,11 @@ impl Sampler {
             }
             None => &self.obs,
         };
-        if self.row_by_row {
-            for (row, out) in input
-                .chunks_exact(self.obs_dim)
-                .zip(self.means.chunks_exact_mut(self.act_dim))
-            {
-                bundle.policy.forward_actor(row, &mut self.cache)?;
-                out.copy_from_slice(self.cache.means());
-            }
-        } else {
-            bundle.policy.forward_actor(input, &mut self.cache)?;
-            self.means.copy_from_slice(self.cache.means());
-        }
+        // All rows at once: a row's outputs do not depend on the rows beside it (every
+        // product is one fixed-order chain per output), so in reproducible mode a slot acts
+        // alike whichever slots share this sampler.
+        bundle.policy.forward_actor(input, &mut self.cache)?;
+        self.means.copy_from_slice(self.cache.means());
         let log_std = bundle.policy.log_std();
         for ((rng, mean), out) in self
             .rngs
