@@ -12,16 +12,12 @@
 
 use std::time::Duration;
 
-use stride_proto::PROTOCOL_VERSION;
 use stride_proto::pb;
 use tokio::sync::watch;
 use tokio::time::Instant;
 use tokio_stream::wrappers::ReceiverStream;
 
-use crate::synthetic::{BoxError, connect, fragment};
-
-/// Deadline of the unary calls (connect, register).
-const CALL_DEADLINE: Duration = Duration::from_secs(10);
+use crate::synthetic::{BoxError, connect_and_register, fragment};
 
 /// One emulated actor machine.
 #[derive(Clone, Debug)]
@@ -87,17 +83,8 @@ pub async fn run_paced_actor(
     plan: PacedPlan,
     stop: impl Future<Output = ()>,
 ) -> Result<PacedReport, BoxError> {
-    let mut client =
-        tokio::time::timeout(CALL_DEADLINE, connect(&plan.url, &plan.token, plan.zstd))
-            .await
-            .map_err(|_| "connect timed out")??;
-    let mut request = tonic::Request::new(pb::RegisterRequest {
-        protocol_version: PROTOCOL_VERSION,
-        name: plan.name.clone(),
-        num_envs: plan.envs,
-    });
-    request.set_timeout(CALL_DEADLINE);
-    let reg = client.register(request).await?.into_inner();
+    let (mut client, reg) =
+        connect_and_register(&plan.url, &plan.token, plan.zstd, &plan.name, plan.envs).await?;
     let started = Instant::now();
     let synchronous = waits_for_new_version(&reg);
     let fragment_steps = reg.rollout.map_or(0, |r| r.fragment_steps);

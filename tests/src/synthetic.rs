@@ -139,22 +139,35 @@ pub struct ActorReport {
     pub follower: JoinHandle<()>,
 }
 
+/// Connects to the learner at `url` and registers as `name` with `envs` env copies, each
+/// step within the unary-call deadline.
+pub async fn connect_and_register(
+    url: &str,
+    token: &str,
+    zstd: bool,
+    name: &str,
+    envs: u32,
+) -> Result<(Client, pb::RegisterReply), BoxError> {
+    let mut client = tokio::time::timeout(CALL_DEADLINE, connect(url, token, zstd))
+        .await
+        .map_err(|_| "connect timed out")??;
+    let mut request = tonic::Request::new(pb::RegisterRequest {
+        protocol_version: PROTOCOL_VERSION,
+        name: name.into(),
+        num_envs: envs,
+    });
+    request.set_timeout(CALL_DEADLINE);
+    let reg = client.register(request).await?.into_inner();
+    Ok((client, reg))
+}
+
 /// Registers, follows the weights, and uploads copies of one fragment (sequence advancing,
 /// tagged with the newest version received) on one upload stream until `plan.until`, then
 /// closes the stream and returns the learner's reply. The connection and the weights
 /// subscription stay open in the returned follower.
 pub async fn run_actor(plan: ActorPlan) -> Result<ActorReport, BoxError> {
-    let mut client =
-        tokio::time::timeout(CALL_DEADLINE, connect(&plan.url, &plan.token, plan.zstd))
-            .await
-            .map_err(|_| "connect timed out")??;
-    let mut request = tonic::Request::new(pb::RegisterRequest {
-        protocol_version: PROTOCOL_VERSION,
-        name: "synthetic".into(),
-        num_envs: plan.envs,
-    });
-    request.set_timeout(CALL_DEADLINE);
-    let reg = client.register(request).await?.into_inner();
+    let (mut client, reg) =
+        connect_and_register(&plan.url, &plan.token, plan.zstd, "synthetic", plan.envs).await?;
     let actor_id = reg.actor_id;
     let started = Instant::now();
 
