@@ -357,7 +357,7 @@ mod tests {
     }
 
     #[test]
-    fn walker_preset_parses_to_the_zoo_values() {
+    fn walker_preset_parses_to_the_zoo_values_with_a_smaller_initial_noise() {
         let c = TrainConfig::from_toml_str(WALKER).expect("preset is valid");
         assert_eq!(c.env_id, EnvId::BipedalWalker);
         assert_eq!(
@@ -365,6 +365,7 @@ mod tests {
             (32, 2048, 5_000_000)
         );
         assert_eq!(c.policy.hidden_sizes, vec![64, 64]);
+        assert_eq!(c.policy.log_std_init, -1.0, "stride's one departure from the zoo");
         let p = &c.ppo;
         assert_eq!(
             (p.gamma, p.gae_lambda, p.n_epochs, p.minibatch_size),
