@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use stride_common::env::EnvConfig;
-use stride_tools::eval::{Actor, EvalReport, TEST_SEED, evaluate_episodes};
+use stride_tools::eval::{Actor, EvalRecord, EvalReport, TEST_SEED, evaluate_episodes};
 
 use crate::env_choice::EnvChoice;
 use stride_learner::runs::load_policy;
@@ -44,7 +44,8 @@ pub struct EvalArgs {
     /// Threads to spread the episodes over (default: the number of CPU cores).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Print the report and every episode as JSON.
+    /// Print the report and every episode as JSON (the schema of stride_tools::eval::EvalRecord,
+    /// which the closing evaluation of `stride train` also writes as eval-final.json).
     #[arg(long)]
     pub json: bool,
 }
@@ -72,7 +73,6 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let episodes = usize::try_from(args.episodes).context("--episodes is too large")?;
     let results = evaluate_episodes(actor, &EnvConfig::new(env), episodes, args.seed, threads)
         .context("running the episodes")?;
-    let report = EvalReport::of(&results, env);
     let what = match &bundle {
         Some(b) => format!(
             "policy version {}{}",
@@ -86,27 +86,11 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         None => "random actions".to_owned(),
     };
     if args.json {
-        let episodes: Vec<serde_json::Value> = results
-            .iter()
-            .map(|r| {
-                serde_json::json!({
-                    "seed": r.seed,
-                    "return": r.episode_return,
-                    "length": r.length,
-                    "outcome": r.outcome.name(),
-                })
-            })
-            .collect();
-        let doc = serde_json::json!({
-            "policy": what,
-            "env": env.name(),
-            "first_seed": args.seed,
-            "report": report,
-            "episodes": episodes,
-        });
-        println!("{}", serde_json::to_string_pretty(&doc)?);
+        let mut record = EvalRecord::new(what, env, args.seed, &results);
+        record.version = bundle.as_ref().map(|b| b.version);
+        print!("{}", record.to_json());
     } else {
-        println!("{env} ({what}): {report}");
+        println!("{env} ({what}): {}", EvalReport::of(&results, env));
     }
     Ok(())
 }

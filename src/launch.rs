@@ -2,7 +2,8 @@
 //! same binary, `stride actor`) on loopback, trains in synchronous rounds (strict and
 //! reproducible, or preempting with `--round-share`/`--round-deadline`, or asynchronously with
 //! `--asynchronous`), shows progress, and stops them all cleanly when the step budget is
-//! reached or on ctrl-c / SIGTERM; then evaluates the final policy.
+//! reached or on ctrl-c / SIGTERM; then evaluates the final policy. Besides its printed time
+//! split it records the session in the run's `train-summary.json` (`closing_eval`).
 
 use std::io::Read;
 use std::process::Stdio;
@@ -14,6 +15,7 @@ use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use stride_learner::runs::RunDir;
 use stride_proto::pb;
+use stride_tools::results::summary::TrainSession;
 use tokio::process::{Child, Command};
 use tokio_util::sync::CancellationToken;
 
@@ -192,6 +194,19 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
         println!(
             "{}",
             time_split(&at_start, status, &summaries, wall, actors)
+        );
+        let trained = status.env_steps.saturating_sub(at_start.env_steps);
+        let wall_s = wall.as_secs_f64().max(1e-9);
+        closing_eval::record_session(
+            &RunDir::new(&out),
+            TrainSession {
+                command: "train".to_string(),
+                resumed_at_env_steps: at_start.env_steps,
+                env_steps: trained,
+                wall_seconds: wall_s,
+                steps_per_second: trained as f64 / wall_s,
+                actors: Some(actors),
+            },
         );
         if let Some(lag) = &status.policy_lag {
             let diverged: u64 = status.actors.iter().map(|a| a.fragments_diverged).sum();

@@ -2,8 +2,8 @@
 //! learner service and no actor processes. A sampler holds every env slot of a synchronous
 //! round and the learner's batch assembler trains on it, so a serial run gives the weights of
 //! `stride train` with the same config and seed, bit for bit. It writes the same run
-//! directory (config, metrics, TensorBoard events, checkpoints), resumes the same way, and
-//! ends with the same evaluation.
+//! directory (config, metrics, TensorBoard events, checkpoints, and `train-summary.json`),
+//! resumes the same way, and ends with the same evaluation.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -12,6 +12,7 @@ use anyhow::Context;
 use clap::Args;
 use stride_learner::runs::RunDir;
 use stride_learner::trainer::{UpdateProgress, train_run};
+use stride_tools::results::summary::TrainSession;
 
 use crate::closing_eval;
 use crate::learner_cmd::{LearnerThreads, RunArgs};
@@ -80,6 +81,17 @@ pub fn run(args: &SerialArgs) -> anyhow::Result<()> {
             session.run_env_steps - session.env_steps
         );
     }
+    closing_eval::record_session(
+        &dir,
+        TrainSession {
+            command: "train-serial".to_string(),
+            resumed_at_env_steps: session.run_env_steps.saturating_sub(session.env_steps),
+            env_steps: session.env_steps,
+            wall_seconds: wall,
+            steps_per_second: session.env_steps as f64 / wall,
+            actors: None,
+        },
+    );
     println!("run directory: {}", out.display());
     closing_eval::print(&dir, train.env_id, args.eval_episodes)
 }

@@ -314,6 +314,30 @@ fn stride_train_runs_a_small_job_to_completion() {
         "a header and a row per update"
     );
 
+    // The closing evaluation and the session are kept beside the metrics.
+    let json = |name: &str| -> serde_json::Value {
+        let text =
+            std::fs::read_to_string(out.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        serde_json::from_str(&text).unwrap_or_else(|e| panic!("{name}: {e}"))
+    };
+    let final_eval = json("eval-final.json");
+    assert_eq!(
+        (&final_eval["label"], &final_eval["version"]),
+        (&serde_json::json!("final"), &serde_json::json!(8)),
+        "{final_eval}"
+    );
+    assert_eq!(final_eval["report"]["episodes"], 2, "{final_eval}");
+    assert_eq!(final_eval["episodes"].as_array().map(Vec::len), Some(2));
+    let summary = json("train-summary.json");
+    let session = &summary["sessions"][0];
+    assert_eq!(session["command"], "train", "{summary}");
+    assert_eq!(session["env_steps"], 2048, "{summary}");
+    assert_eq!(session["actors"], 2, "{summary}");
+    assert!(
+        session["wall_seconds"].as_f64().is_some_and(|s| s > 0.0),
+        "{summary}"
+    );
+
     // Evaluating the checkpoint gives the same report however the episodes are spread.
     let last = out.join("checkpoints/last.ckpt");
     let eval = |threads: &str| -> serde_json::Value {

@@ -163,7 +163,7 @@ pub fn evaluate_episodes(
 }
 
 /// Summary of an evaluation.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EvalReport {
     /// Episodes run.
     pub episodes: usize,
@@ -238,6 +238,92 @@ impl std::fmt::Display for EvalReport {
     }
 }
 
+/// One evaluated episode as the JSON of an evaluation lists it.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EpisodeRecord {
+    /// The seed it was reset with.
+    pub seed: u64,
+    /// Undiscounted return.
+    #[serde(rename = "return")]
+    pub episode_return: f64,
+    /// Steps taken.
+    pub length: u32,
+    /// How it ended: `finished`, `fell` or `time_limit` ([`Outcome::name`]).
+    pub outcome: String,
+}
+
+/// An evaluation as JSON: what `stride eval --json` prints and what the closing evaluation
+/// of `stride train` and `stride train-serial` writes into the run directory
+/// (`eval-final.json`, `eval-best.json`). One serialisation for both, so the files and the
+/// command's output share one schema:
+///
+/// ```text
+/// { "env": "BipedalWalker-v3", "episodes": [{"length", "outcome", "return", "seed"}, ...],
+///   "first_seed": N, "label": "final" | "best" (closing evaluation only),
+///   "policy": "policy version 77, mean action" | "random actions", "report": EvalReport,
+///   "version": 77 (when a checkpoint was evaluated) }
+/// ```
+///
+/// Keys are written in that (sorted) order; `label` and `version` are left out when absent.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EvalRecord {
+    /// The env's registered id.
+    pub env: String,
+    /// Every episode, in seed order.
+    pub episodes: Vec<EpisodeRecord>,
+    /// Seed of the first episode (episode i used `first_seed + i`).
+    pub first_seed: u64,
+    /// Which checkpoint of a run the closing evaluation ran: `final` (the last) or `best`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label: Option<String>,
+    /// What acted, in words.
+    pub policy: String,
+    /// The summary.
+    pub report: EvalReport,
+    /// The policy version of the evaluated checkpoint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub version: Option<u64>,
+}
+
+impl EvalRecord {
+    /// The record of `results` (episodes of `env` from `first_seed` on), acted by `policy`.
+    pub fn new(policy: String, env: EnvId, first_seed: u64, results: &[EpisodeSummary]) -> Self {
+        Self {
+            env: env.name().to_string(),
+            episodes: results
+                .iter()
+                .map(|r| EpisodeRecord {
+                    seed: r.seed,
+                    episode_return: r.episode_return,
+                    length: r.length,
+                    outcome: r.outcome.name().to_string(),
+                })
+                .collect(),
+            first_seed,
+            label: None,
+            policy,
+            report: EvalReport::of(results, env),
+            version: None,
+        }
+    }
+
+    /// The record as pretty-printed JSON with every object's keys sorted (as `stride eval
+    /// --json` has always printed them), ending in a newline.
+    pub fn to_json(&self) -> String {
+        // Through a `Value`, whose maps are sorted, so the report's keys are sorted too.
+        let value = serde_json::to_value(self).expect("an evaluation record serialises");
+        let mut text = serde_json::to_string_pretty(&value).expect("a JSON value prints");
+        text.push('\n');
+        text
+    }
+
+    /// Parses a record written by [`EvalRecord::to_json`] (or printed by `stride eval
+    /// --json`).
+    pub fn from_json(text: &str) -> serde_json::Result<Self> {
+        serde_json::from_str(text)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -299,6 +385,39 @@ mod tests {
         // Each env has its own threshold: the lander's is 200.
         let lander = EvalReport::of(&[r(210.0, Outcome::Finished)], EnvId::LunarLanderContinuous);
         assert!(lander.solved && lander.to_string().contains("solved (mean ≥ 200)"));
+    }
+
+    #[test]
+    fn the_json_record_keeps_sorted_keys_and_reads_back() {
+        let results = [EpisodeSummary {
+            env: 0,
+            seed: 9,
+            episode_return: 12.5,
+            length: 40,
+            outcome: Outcome::Fell,
+            final_x: 0.0,
+        }];
+        let mut record = EvalRecord::new(
+            "random actions".to_string(),
+            EnvId::BipedalWalker,
+            9,
+            &results,
+        );
+        let text = record.to_json();
+        let keys: Vec<&str> = text
+            .lines()
+            .filter(|l| l.starts_with("  \""))
+            .map(|l| l.trim().split('"').nth(1).expect("key"))
+            .collect();
+        assert_eq!(keys, ["env", "episodes", "first_seed", "policy", "report"]);
+        assert!(text.contains("\"return\": 12.5") && text.contains("\"outcome\": \"fell\""));
+        assert!(text.contains("\"fell\": 1") && text.contains("\"threshold\": 300.0"));
+        assert_eq!(EvalRecord::from_json(&text).expect("reads back"), record);
+        record.label = Some("final".to_string());
+        record.version = Some(7);
+        let text = record.to_json();
+        assert!(text.contains("\"label\": \"final\"") && text.contains("\"version\": 7"));
+        assert_eq!(EvalRecord::from_json(&text).expect("reads back"), record);
     }
 
     #[test]

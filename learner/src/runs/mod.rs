@@ -6,6 +6,9 @@
 //!   updates.csv            one row per update (losses, KL, SPS, recent return); see metrics
 //!   episodes.csv           one row per finished training episode
 //!   events.out.tfevents.*  the same curves for TensorBoard (one file per session)
+//!   eval-final.json        the closing evaluation of the last checkpoint (`stride train`,
+//!   eval-best.json         `train-serial`), and of the best one where that is another version
+//!   train-summary.json     each session's env steps, wall seconds, steps/s and actors
 //!   checkpoints/
 //!     last.ckpt            after every update
 //!     best.ckpt            the update with the best mean return of the recent episodes
@@ -73,6 +76,19 @@ impl RunDir {
     /// The checkpoint of the best recent mean return.
     pub fn best_path(&self) -> PathBuf {
         self.checkpoints().join("best.ckpt")
+    }
+
+    /// The closing evaluation's JSON of the checkpoint labelled `label` (`final` or `best`):
+    /// `eval-<label>.json`, written by `stride train` and `stride train-serial` (the learner
+    /// itself never writes it).
+    pub fn eval_path(&self, label: &str) -> PathBuf {
+        self.root.join(format!("eval-{label}.json"))
+    }
+
+    /// `train-summary.json`: the env steps and wall time of each session of `stride train`
+    /// and `stride train-serial` in this directory (the learner itself never writes it).
+    pub fn train_summary_path(&self) -> PathBuf {
+        self.root.join("train-summary.json")
     }
 
     /// The periodic checkpoint of `version`.
