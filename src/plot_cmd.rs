@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Args;
-use stride_tools::plot::{DEFAULT_EVERY, RunGroup, compare_groups, plot_runs};
+use stride_tools::plot::{DEFAULT_EVERY, PlotOptions, RunGroup, compare_groups, plot_runs};
 
 /// Arguments of `stride plot`.
 #[derive(Args, Debug)]
@@ -22,8 +22,11 @@ to the last that any run reaches, with env_steps then <label>_mean,<label>_std,<
 group (n: the group's runs covering that step, i.e. between their first and last episode).")]
 pub struct PlotArgs {
     /// Run directories (each holding updates.csv and episodes.csv, as the learner writes
-    /// them). Several runs are drawn as faint lines plus their mean and ± one standard
-    /// deviation over the env steps that all of them cover. Not with --group.
+    /// them), or kept copies of runs (`stride results keep`: updates.csv and
+    /// episodes-summary.csv, whose return curve is updates.csv's mean of the last 100
+    /// episodes at each kept update, as then is every run's drawn beside one). Several runs
+    /// are drawn as faint lines plus their mean and ± one standard deviation over the env
+    /// steps that all of them cover. Not with --group.
     #[arg(required_unless_present = "groups", num_args = 1..)]
     pub runs: Vec<PathBuf>,
     /// A labelled group of run directories to compare, LABEL=DIR,DIR,... (repeat for each
@@ -45,32 +48,44 @@ pub struct PlotArgs {
     /// --group].
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Draw a "solved" line at this return on the return plot too (the env's own threshold,
+    /// from each run's config.toml, is always drawn: 300 for the walker, 200 for the lander).
+    #[arg(long, value_name = "RETURN", allow_hyphen_values = true)]
+    pub solved_line: Option<f64>,
 }
 
-/// Parses `LABEL=DIR,DIR,...`; empty directory names (a trailing comma) are skipped, so
-/// `LABEL=` is a group without runs, which plotting refuses.
-fn parse_group(text: &str) -> Result<RunGroup, String> {
-    let Some((label, dirs)) = text.split_once('=') else {
-        return Err(format!("{text:?} is not LABEL=DIR,DIR,..."));
-    };
-    let label = label.trim();
-    if label.is_empty() {
-        return Err(format!("{text:?} has an empty label (LABEL=DIR,DIR,...)"));
-    }
-    Ok(RunGroup {
-        label: label.to_string(),
-        runs: dirs
-            .split(',')
-            .map(str::trim)
-            .filter(|d| !d.is_empty())
-            .map(PathBuf::from)
-            .collect(),
-    })
+/// What a plot command wrote.
+#[derive(Debug)]
+pub struct Plotted {
+    /// The files, in the order written.
+    pub written: Vec<PathBuf>,
+    /// With --group: the comparison table as printed.
+    pub table: Option<String>,
+}
+
+/// Parses `LABEL=DIR,DIR,...` ([`RunGroup::parse`]).
+pub fn parse_group(text: &str) -> Result<RunGroup, String> {
+    RunGroup::parse(text)
 }
 
 /// Writes return.png, entropy.png, clipfrac.png, approx_kl.png and losses.png and prints
 /// their paths; with groups also compare.csv, after printing its table.
 pub fn run(args: &PlotArgs) -> anyhow::Result<()> {
+    let plotted = plot(args)?;
+    if let Some(table) = &plotted.table {
+        print!("{table}");
+    }
+    for path in plotted.written {
+        println!("{}", path.display());
+    }
+    Ok(())
+}
+
+/// Writes what [`run`] writes, printing nothing.
+pub fn plot(args: &PlotArgs) -> anyhow::Result<Plotted> {
+    let options = PlotOptions {
+        solved_line: args.solved_line,
+    };
     if !args.groups.is_empty() {
         anyhow::ensure!(
             args.runs.is_empty(),
@@ -81,13 +96,12 @@ pub fn run(args: &PlotArgs) -> anyhow::Result<()> {
             .as_ref()
             .context("--group needs --out, the directory for the comparison")?;
         let every = args.every.unwrap_or(DEFAULT_EVERY);
-        let compared = compare_groups(&args.groups, out, every)
+        let compared = compare_groups(&args.groups, out, every, &options)
             .with_context(|| format!("comparing groups into {}", out.display()))?;
-        print!("{}", compared.table.to_text());
-        for path in compared.written {
-            println!("{}", path.display());
-        }
-        return Ok(());
+        return Ok(Plotted {
+            written: compared.written,
+            table: Some(compared.table.to_text()),
+        });
     }
     anyhow::ensure!(args.every.is_none(), "--every needs --group");
     let out = match (&args.out, args.runs.first()) {
@@ -95,12 +109,12 @@ pub fn run(args: &PlotArgs) -> anyhow::Result<()> {
         (None, Some(first)) => first.join("plots"),
         (None, None) => anyhow::bail!("no run directory given"),
     };
-    let written =
-        plot_runs(&args.runs, &out).with_context(|| format!("plotting into {}", out.display()))?;
-    for path in written {
-        println!("{}", path.display());
-    }
-    Ok(())
+    let written = plot_runs(&args.runs, &out, &options)
+        .with_context(|| format!("plotting into {}", out.display()))?;
+    Ok(Plotted {
+        written,
+        table: None,
+    })
 }
 
 #[cfg(test)]
@@ -120,6 +134,9 @@ mod tests {
         let cli = Cli::try_parse_from(["plot", "a", "b", "--out", "o"]).expect("parses");
         assert_eq!(cli.plot.runs, [PathBuf::from("a"), PathBuf::from("b")]);
         assert_eq!(cli.plot.out, Some(PathBuf::from("o")));
+        assert_eq!(cli.plot.solved_line, None);
+        let line = Cli::try_parse_from(["plot", "a", "--solved-line", "-50"]).expect("parses");
+        assert_eq!(line.plot.solved_line, Some(-50.0));
     }
 
     #[test]
@@ -167,6 +184,7 @@ mod tests {
             }],
             every: None,
             out: Some(std::env::temp_dir().join("stride-plot-cmd-unused")),
+            solved_line: None,
         };
         let err = format!("{:#}", run(&args).expect_err("refused"));
         assert!(err.contains("\"empty\" has no run directories"), "{err}");
@@ -193,6 +211,7 @@ mod tests {
             groups: Vec::new(),
             every: None,
             out: None,
+            solved_line: None,
         };
         run(&args).expect("plots");
         assert!(run_dir.join("plots").join("return.png").is_file());
@@ -201,6 +220,7 @@ mod tests {
             groups: Vec::new(),
             every: None,
             out: None,
+            solved_line: None,
         };
         let err = format!("{:#}", run(&missing).expect_err("missing run"));
         assert!(err.contains("nope") && err.contains("updates.csv"), "{err}");

@@ -3,8 +3,9 @@
 //! - [`eval`]: [`eval::evaluate_episodes`], episodes of a policy (mean action, a sample, or
 //!   the random baseline) on any registered env, spread over threads, and [`eval::EvalReport`].
 //! - [`plot`]: learning-curve PNGs of one or several run directories ([`plot::plot_runs`]).
-//! - [`results`]: `train-summary.json` ([`results::summary`]), the sessions that trained a
-//!   run.
+//! - [`results`]: compact copies of runs kept in the repository ([`results::keep`]), the
+//!   markdown tables of them ([`results::table`]), `train-summary.json`
+//!   ([`results::summary`]) and the generated README blocks ([`results::readme`]).
 //! - [`recording`]: [`recording::record_episode`], one walker episode of a policy drawn as an
 //!   animated GIF ([`recording::write_gif`]) with the seed, step and return on every frame.
 //! - [`export`]: [`export::export_safetensors`], the actor, log-std and observation

@@ -3,9 +3,13 @@
 //! same numbers at checkpoint steps.
 //!
 //! The smoothed return is the one the single-group return plot draws: the
-//! [`RETURN_WINDOW`]-episode trailing moving average of a run's episode returns against the
+//! [`RETURN_WINDOW`](super::RETURN_WINDOW)-episode trailing moving average of a run's episode returns against the
 //! env steps at which the episodes ended, linearly interpolated between episodes. A run
-//! *covers* the env steps from its first to its last episode. Standard deviations are
+//! *covers* the env steps from its first to its last episode. When any compared run is a
+//! kept copy (no `episodes.csv`), every run's smoothed return is instead `updates.csv`'s
+//! mean return of the last 100 episodes at each (kept) update, and a run covers the steps
+//! from its first update with a mean return to its last (see `super`'s documentation).
+//! Standard deviations are
 //! population ones (divided by the number of runs, not n − 1), as in [`band`] and the
 //! several-run plots.
 
@@ -16,8 +20,8 @@ use std::path::{Path, PathBuf};
 use super::chart::{Figure, Layer, Mark, Panel, alpha, rgb};
 use super::series::{Band, Series, UpdateRow, band};
 use super::{
-    BAND_POINTS, PlotError, RETURN_WINDOW, Run, SIZE, colour, legend_name, load_run,
-    smoothed_return, solved_lines, write_png,
+    BAND_POINTS, PlotError, PlotOptions, ReturnBasis, Run, SIZE, colour, legend_name, load_run,
+    return_series, solved_lines, write_png,
 };
 
 /// Checkpoint spacing of the comparison table when none is given: every million env steps.
@@ -30,6 +34,30 @@ pub struct RunGroup {
     pub label: String,
     /// Its run directories.
     pub runs: Vec<PathBuf>,
+}
+
+impl RunGroup {
+    /// Parses `LABEL=DIR,DIR,...` (the command lines' form); empty directory names (a
+    /// trailing comma) are skipped, so `LABEL=` is a group without runs, which plotting and
+    /// tabulating refuse.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let Some((label, dirs)) = text.split_once('=') else {
+            return Err(format!("{text:?} is not LABEL=DIR,DIR,..."));
+        };
+        let label = label.trim();
+        if label.is_empty() {
+            return Err(format!("{text:?} has an empty label (LABEL=DIR,DIR,...)"));
+        }
+        Ok(Self {
+            label: label.to_string(),
+            runs: dirs
+                .split(',')
+                .map(str::trim)
+                .filter(|d| !d.is_empty())
+                .map(PathBuf::from)
+                .collect(),
+        })
+    }
 }
 
 /// One group's columns of the comparison table.
@@ -139,7 +167,8 @@ pub struct Compared {
     pub written: Vec<PathBuf>,
 }
 
-/// Reads every group's run directories and writes into `out` (created if needed):
+/// Reads every group's run directories (or kept copies) and writes into `out` (created if
+/// needed):
 /// `return.png` (each group's mean smoothed return ± one population standard deviation over
 /// the env steps all its runs cover, one colour per group), `entropy.png`, `clipfrac.png`,
 /// `approx_kl.png` and `losses.png` (the same for those `updates.csv` columns), and
@@ -148,7 +177,12 @@ pub struct Compared {
 /// Refused before anything is written: no groups, a group without runs, an empty label or
 /// one with a comma or quote, a label given twice, `every` = 0, an unreadable run, and runs
 /// that reach no common multiple of `every`.
-pub fn compare_groups(groups: &[RunGroup], out: &Path, every: u64) -> Result<Compared, PlotError> {
+pub fn compare_groups(
+    groups: &[RunGroup],
+    out: &Path,
+    every: u64,
+    options: &PlotOptions,
+) -> Result<Compared, PlotError> {
     if groups.is_empty() {
         return Err(PlotError::NoRuns);
     }
@@ -177,9 +211,10 @@ pub fn compare_groups(groups: &[RunGroup], out: &Path, every: u64) -> Result<Com
         .iter()
         .map(|g| g.runs.iter().map(|r| load_run(r)).collect())
         .collect::<Result<_, _>>()?;
+    let basis = ReturnBasis::of(loaded.iter().flatten());
     let returns: Vec<Vec<Series>> = loaded
         .iter()
-        .map(|runs| runs.iter().map(smoothed_return).collect())
+        .map(|runs| runs.iter().map(|r| return_series(r, basis)).collect())
         .collect();
     let table = comparison_table(groups, &returns, every)?;
     std::fs::create_dir_all(out).map_err(|source| PlotError::Io {
@@ -188,7 +223,10 @@ pub fn compare_groups(groups: &[RunGroup], out: &Path, every: u64) -> Result<Com
     })?;
     let labels: Vec<&str> = groups.iter().map(|g| g.label.as_str()).collect();
     let figures = [
-        ("return.png", return_figure(&labels, &loaded, &returns)),
+        (
+            "return.png",
+            return_figure(&labels, &loaded, &returns, basis, options),
+        ),
         (
             "entropy.png",
             metric_figure(&labels, &loaded, "Policy entropy", "entropy", |u| u.entropy),
@@ -342,18 +380,24 @@ fn subtitle(labels: &[&str], what: &str) -> String {
     )
 }
 
-fn return_figure(labels: &[&str], runs: &[Vec<Run>], returns: &[Vec<Series>]) -> Figure {
+fn return_figure(
+    labels: &[&str],
+    runs: &[Vec<Run>],
+    returns: &[Vec<Series>],
+    basis: ReturnBasis,
+    options: &PlotOptions,
+) -> Figure {
     let (layers, legend) = group_layers(labels, returns);
     Figure {
         width: SIZE.0,
         height: SIZE.1,
         title: "Episodic return".to_string(),
-        subtitle: subtitle(labels, &format!("{RETURN_WINDOW}-episode moving average")),
+        subtitle: subtitle(labels, &basis.describe()),
         x_label: "env steps".to_string(),
         panels: vec![Panel {
             y_label: "episodic return".to_string(),
             layers,
-            hlines: solved_lines(runs.iter().flatten()),
+            hlines: solved_lines(runs.iter().flatten(), options.solved_line),
         }],
         legend,
     }
@@ -473,7 +517,8 @@ mod tests {
         let root = temp_dir("table");
         let groups = two_groups(&root);
         let out = root.join("out");
-        let compared = compare_groups(&groups, &out, 1000).expect("compares");
+        let compared =
+            compare_groups(&groups, &out, 1000, &PlotOptions::default()).expect("compares");
         // The latest first episode is b1's at 1500, the latest last one 6000.
         let csv = std::fs::read_to_string(out.join("compare.csv")).expect("compare.csv");
         assert_eq!(csv, compared.table.to_csv());
@@ -550,8 +595,13 @@ mod tests {
             100,
             |k| if k % 2 == 0 { 100.0 } else { 0.0 },
         );
-        let compared =
-            compare_groups(&[group("z", &[&run])], &root.join("out"), 1000).expect("compares");
+        let compared = compare_groups(
+            &[group("z", &[&run])],
+            &root.join("out"),
+            1000,
+            &PlotOptions::default(),
+        )
+        .expect("compares");
         let table = &compared.table;
         assert_eq!(table.steps, (1..=10).map(|k| k * 1000).collect::<Vec<_>>());
         let z = &table.groups[0];
@@ -570,9 +620,20 @@ mod tests {
             .collect();
         let returns: Vec<Vec<Series>> = runs
             .iter()
-            .map(|g| g.iter().map(smoothed_return).collect())
+            .map(|g| {
+                g.iter()
+                    .map(|r| return_series(r, ReturnBasis::Episodes))
+                    .collect()
+            })
             .collect();
-        let figure = return_figure(&["a", "b"], &runs, &returns);
+        let options = PlotOptions::default();
+        let figure = return_figure(
+            &["a", "b"],
+            &runs,
+            &returns,
+            ReturnBasis::Episodes,
+            &options,
+        );
         let layers = &figure.panels[0].layers;
         assert_eq!(layers.len(), 4);
         let expect = [
@@ -615,7 +676,7 @@ mod tests {
         let groups = two_groups(&root);
         let out = root.join("out");
         let refused = |groups: &[RunGroup], every: u64| {
-            compare_groups(groups, &out, every).expect_err("refused")
+            compare_groups(groups, &out, every, &PlotOptions::default()).expect_err("refused")
         };
         assert!(matches!(refused(&[], 1000), PlotError::NoRuns));
         let err = refused(&groups, 0);

@@ -3,12 +3,24 @@
 //!
 //! A run directory holds `updates.csv` (one row per PPO update) and `episodes.csv` (one row
 //! per finished training episode); [`series`] reads them. [`plot_runs`] writes `return.png`
-//! (episode returns and their 50-episode moving average, with the 300 "solved" line),
+//! (episode returns and their 50-episode moving average, with a "solved" line at the env's
+//! threshold from the run's `config.toml`, 300 for the walker and 200 for the lander, and at
+//! [`PlotOptions::solved_line`] if given),
 //! `entropy.png`, `clipfrac.png`, `approx_kl.png` and `losses.png` (policy and value loss in
 //! two panels), all against env steps. With several runs each run is a faint line and the
 //! mean ± one standard deviation across runs is drawn over the env steps that all runs cover.
 //! [`compare_groups`] draws several groups of runs (e.g. configurations × seeds) as one mean
 //! ± std band per group and tabulates them at checkpoint steps (`compare.csv`).
+//!
+//! **Kept copies.** A kept copy of a run (`crate::results::keep`: `updates.csv` with every
+//! Nth row, `episodes-summary.csv` instead of `episodes.csv`) has no episode rows, so no
+//! 50-episode moving average can be computed from it. Its return curve is the learner's own
+//! `mean_return` column of `updates.csv`: the mean return of the last 100 episodes
+//! (`EPISODE_WINDOW`) at each kept update. Whenever one run of a plot or comparison is a
+//! kept copy, every run's return curve (and `compare.csv`) is that column, so that the curves
+//! drawn together are the same statistic, and the subtitle says so; a run *covers* the steps
+//! from its first update with a mean return to its last update then. The other plots are of
+//! `updates.csv` columns either way (every Nth update for a kept copy).
 
 pub mod chart;
 mod compare;
@@ -24,6 +36,7 @@ use series::{Band, EpisodeRow, Series, UpdateRow, band, moving_average};
 use tiny_skia::Color;
 
 use stride_common::config::TrainConfig;
+use stride_learner::training_state::EPISODE_WINDOW;
 
 /// Episodes in the moving average of the return plot.
 pub const RETURN_WINDOW: usize = 50;
@@ -41,7 +54,10 @@ pub enum PlotError {
     #[error("no run directories to plot")]
     NoRuns,
     /// A run directory lacks one of its CSV files.
-    #[error("{path} not found: a run directory holds updates.csv and episodes.csv")]
+    #[error(
+        "{path} not found: a run directory holds updates.csv and episodes.csv (a kept copy \
+         updates.csv and episodes-summary.csv)"
+    )]
     Missing {
         /// The file looked for.
         path: PathBuf,
@@ -119,18 +135,58 @@ pub enum PlotError {
     },
 }
 
+/// Options of the plots beyond the runs.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PlotOptions {
+    /// A "solved" line to draw on the return plot besides those of the runs' envs (for runs
+    /// without a readable `config.toml`, or another threshold).
+    pub solved_line: Option<f64>,
+}
+
 /// One run directory's data.
 struct Run {
     name: String,
     updates: Vec<UpdateRow>,
-    episodes: Vec<EpisodeRow>,
+    /// Its training episodes; `None` for a kept copy, which has only their summary.
+    episodes: Option<Vec<EpisodeRow>>,
     /// The env's solved threshold, from the run's `config.toml` (none if it is unreadable).
     solved: Option<f64>,
+}
+
+/// What a return curve is computed from (see the module documentation).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum ReturnBasis {
+    /// The [`RETURN_WINDOW`]-episode moving average of `episodes.csv`.
+    Episodes,
+    /// `updates.csv`'s `mean_return`: the mean of the last 100 episodes at each update.
+    Updates,
+}
+
+impl ReturnBasis {
+    /// The basis for runs plotted together: episodes unless one of them is a kept copy.
+    fn of<'a>(runs: impl IntoIterator<Item = &'a Run>) -> Self {
+        if runs.into_iter().all(|r| r.episodes.is_some()) {
+            Self::Episodes
+        } else {
+            Self::Updates
+        }
+    }
+
+    /// The subtitle's words for the curve.
+    fn describe(self) -> String {
+        match self {
+            Self::Episodes => format!("{RETURN_WINDOW}-episode moving average"),
+            Self::Updates => {
+                format!("mean of the last {EPISODE_WINDOW} episodes per update (updates.csv)")
+            }
+        }
+    }
 }
 
 fn load_run(dir: &Path) -> Result<Run, PlotError> {
     let updates_path = dir.join("updates.csv");
     let episodes_path = dir.join("episodes.csv");
+    let summary_path = dir.join(crate::results::keep::EPISODES_SUMMARY);
     let updates = series::read_updates(&updates_path)?;
     if updates.is_empty() {
         return Err(PlotError::NoData {
@@ -138,13 +194,25 @@ fn load_run(dir: &Path) -> Result<Run, PlotError> {
             what: "the run has not finished a PPO update yet",
         });
     }
-    let episodes = series::read_episodes(&episodes_path)?;
-    if episodes.is_empty() {
-        return Err(PlotError::NoData {
-            path: episodes_path,
-            what: "no training episode has ended yet",
-        });
-    }
+    let episodes = if !episodes_path.exists() && summary_path.is_file() {
+        // A kept copy: its return curve is updates.csv's mean return.
+        if !updates.iter().any(|u| u.mean_return.is_finite()) {
+            return Err(PlotError::NoData {
+                path: updates_path,
+                what: "no kept update records a mean return (no episode had ended)",
+            });
+        }
+        None
+    } else {
+        let episodes = series::read_episodes(&episodes_path)?;
+        if episodes.is_empty() {
+            return Err(PlotError::NoData {
+                path: episodes_path,
+                what: "no training episode has ended yet",
+            });
+        }
+        Some(episodes)
+    };
     let name = dir
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -161,10 +229,14 @@ fn load_run(dir: &Path) -> Result<Run, PlotError> {
     })
 }
 
-/// Reads every run directory in `runs` and writes the learning-curve PNGs into `out`
-/// (created if needed), returning their paths: `return.png`, `entropy.png`, `clipfrac.png`,
-/// `approx_kl.png` and `losses.png`.
-pub fn plot_runs(runs: &[PathBuf], out: &Path) -> Result<Vec<PathBuf>, PlotError> {
+/// Reads every run directory (or kept copy) in `runs` and writes the learning-curve PNGs
+/// into `out` (created if needed), returning their paths: `return.png`, `entropy.png`,
+/// `clipfrac.png`, `approx_kl.png` and `losses.png`.
+pub fn plot_runs(
+    runs: &[PathBuf],
+    out: &Path,
+    options: &PlotOptions,
+) -> Result<Vec<PathBuf>, PlotError> {
     if runs.is_empty() {
         return Err(PlotError::NoRuns);
     }
@@ -174,7 +246,7 @@ pub fn plot_runs(runs: &[PathBuf], out: &Path) -> Result<Vec<PathBuf>, PlotError
         source,
     })?;
     let figures = [
-        ("return.png", return_figure(&runs)),
+        ("return.png", return_figure(&runs, options)),
         (
             "entropy.png",
             metric_figure(&runs, "Policy entropy", "entropy", |u| u.entropy),
@@ -309,23 +381,39 @@ fn legend_name(name: &str) -> String {
     }
 }
 
-/// A run's smoothed return: the [`RETURN_WINDOW`]-episode moving average of its episode
-/// returns against the env steps at which the episodes ended.
-fn smoothed_return(run: &Run) -> Series {
-    let returns: Vec<f64> = run.episodes.iter().map(|e| e.ret).collect();
-    let ma = moving_average(&returns, RETURN_WINDOW);
-    Series::from_points(
-        run.episodes
-            .iter()
-            .zip(ma)
-            .map(|(e, m)| (e.env_steps as f64, m)),
-    )
+/// A run's return curve on `basis`: the [`RETURN_WINDOW`]-episode moving average of its
+/// episode returns against the env steps at which the episodes ended, or `updates.csv`'s
+/// mean return against the updates' env steps (also for a run that has episodes, when it is
+/// drawn beside a kept copy).
+fn return_series(run: &Run, basis: ReturnBasis) -> Series {
+    match (&run.episodes, basis) {
+        (Some(episodes), ReturnBasis::Episodes) => {
+            let returns: Vec<f64> = episodes.iter().map(|e| e.ret).collect();
+            let ma = moving_average(&returns, RETURN_WINDOW);
+            Series::from_points(
+                episodes
+                    .iter()
+                    .zip(ma)
+                    .map(|(e, m)| (e.env_steps as f64, m)),
+            )
+        }
+        _ => Series::from_points(
+            run.updates
+                .iter()
+                .map(|u| (u.env_steps as f64, u.mean_return)),
+        ),
+    }
 }
 
-fn return_figure(runs: &[Run]) -> Figure {
-    let averaged: Vec<Series> = runs.iter().map(smoothed_return).collect();
-    let (layers, legend) = if runs.len() == 1 {
-        let raw = Series::from_points(runs[0].episodes.iter().map(|e| (e.env_steps as f64, e.ret)));
+fn return_figure(runs: &[Run], options: &PlotOptions) -> Figure {
+    let basis = ReturnBasis::of(runs);
+    let averaged: Vec<Series> = runs.iter().map(|r| return_series(r, basis)).collect();
+    let lone_episodes = match runs {
+        [run] => run.episodes.as_ref(),
+        _ => None,
+    };
+    let (layers, legend) = if let Some(episodes) = lone_episodes {
+        let raw = Series::from_points(episodes.iter().map(|e| (e.env_steps as f64, e.ret)));
         let dot = alpha(colour(0), 0.3);
         let bold = rgb([15, 60, 130]);
         let layers = vec![
@@ -363,20 +451,24 @@ fn return_figure(runs: &[Run]) -> Figure {
         width: SIZE.0,
         height: SIZE.1,
         title: "Episodic return".to_string(),
-        subtitle: subtitle(runs, &format!("{RETURN_WINDOW}-episode moving average")),
+        subtitle: subtitle(runs, &basis.describe()),
         x_label: "env steps".to_string(),
         panels: vec![Panel {
             y_label: "episodic return".to_string(),
             layers,
-            hlines: solved_lines(runs),
+            hlines: solved_lines(runs, options.solved_line),
         }],
         legend,
     }
 }
 
-/// A "solved" line at each distinct threshold of the runs' envs.
-fn solved_lines<'a>(runs: impl IntoIterator<Item = &'a Run>) -> Vec<HLine> {
-    let mut thresholds: Vec<f64> = runs.into_iter().filter_map(|r| r.solved).collect();
+/// A "solved" line at each distinct threshold of the runs' envs and at `extra`.
+fn solved_lines<'a>(runs: impl IntoIterator<Item = &'a Run>, extra: Option<f64>) -> Vec<HLine> {
+    let mut thresholds: Vec<f64> = runs
+        .into_iter()
+        .filter_map(|r| r.solved)
+        .chain(extra.filter(|y| y.is_finite()))
+        .collect();
     thresholds.sort_by(f64::total_cmp);
     thresholds.dedup();
     thresholds
@@ -560,7 +652,7 @@ mod tests {
             (vec![a.clone()], root.join("one")),
             (vec![a, b], root.join("two")),
         ] {
-            let written = plot_runs(&runs, &out).expect("plots");
+            let written = plot_runs(&runs, &out, &PlotOptions::default()).expect("plots");
             let names: Vec<String> = written
                 .iter()
                 .map(|p| p.file_name().expect("name").to_string_lossy().into_owned())
@@ -596,7 +688,7 @@ mod tests {
         fake_run(&b, 20, 3.0);
         std::fs::write(a.join("config.toml"), "env_id = \"BipedalWalker-v3\"\n").expect("config");
         let runs = [load_run(&a).expect("a"), load_run(&b).expect("b")];
-        let figure = return_figure(&runs);
+        let figure = return_figure(&runs, &PlotOptions::default());
         let layers = &figure.panels[0].layers;
         assert!(layers.iter().any(|l| matches!(l, Layer::Band { .. })));
         // Two faint run lines, the band and the mean line.
@@ -617,7 +709,7 @@ mod tests {
         )
         .expect("config");
         let runs = [load_run(&a).expect("a"), load_run(&b).expect("b")];
-        let figure = return_figure(&runs);
+        let figure = return_figure(&runs, &PlotOptions::default());
         let lines: Vec<&str> = figure.panels[0]
             .hlines
             .iter()
@@ -628,16 +720,68 @@ mod tests {
     }
 
     #[test]
+    fn a_kept_copy_plots_from_the_updates_mean_return_and_so_do_runs_beside_it() {
+        let root = temp_dir("kept");
+        let (full, kept) = (root.join("full"), root.join("kept"));
+        fake_run(&full, 30, 0.0);
+        std::fs::write(full.join("config.toml"), "env_id = \"BipedalWalker-v3\"\n")
+            .expect("config");
+        crate::results::keep::keep_run(&full, &kept, Some(4), 1_000_000).expect("kept");
+        let k = load_run(&kept).expect("the kept copy loads");
+        assert!(k.episodes.is_none());
+        let f = load_run(&full).expect("the run loads");
+        // Alone, a run's curve is the 50-episode moving average of its episodes.
+        assert_eq!(ReturnBasis::of([&f]), ReturnBasis::Episodes);
+        let runs = [f, k];
+        assert_eq!(ReturnBasis::of(&runs), ReturnBasis::Updates);
+        // Beside a kept copy both curves are updates.csv's mean return: every update of the
+        // run (the first has none), and the kept rows 1, 5, ..., 29 and 30 of the copy.
+        let full_curve = return_series(&runs[0], ReturnBasis::Updates);
+        let kept_curve = return_series(&runs[1], ReturnBasis::Updates);
+        assert_eq!((full_curve.x.len(), kept_curve.x.len()), (29, 8));
+        for (x, y) in kept_curve.x.iter().zip(&kept_curve.y) {
+            assert_eq!(full_curve.interpolate(*x), Some(*y), "at {x}");
+        }
+        let figure = return_figure(
+            &runs,
+            &PlotOptions {
+                solved_line: Some(250.0),
+            },
+        );
+        assert!(
+            figure.subtitle.contains("updates.csv"),
+            "{}",
+            figure.subtitle
+        );
+        let lines: Vec<&str> = figure.panels[0]
+            .hlines
+            .iter()
+            .map(|h| h.label.as_str())
+            .collect();
+        assert_eq!(lines, ["solved 250", "solved 300"]);
+        let written =
+            plot_runs(&[kept], &root.join("out"), &PlotOptions::default()).expect("plots");
+        assert_eq!(written.len(), 5);
+        check_png(&written[0], SIZE);
+        // A directory with neither episodes.csv nor episodes-summary.csv is refused.
+        std::fs::remove_file(full.join("episodes.csv")).expect("remove");
+        let err = load_run(&full).err().expect("refused");
+        assert!(err.to_string().contains("episodes-summary.csv"), "{err}");
+        std::fs::remove_dir_all(&root).ok();
+    }
+
+    #[test]
     fn missing_and_empty_runs_are_explained() {
         let root = temp_dir("errors");
-        let err = plot_runs(&[root.join("nope")], &root.join("out")).expect_err("missing");
+        let none = PlotOptions::default();
+        let err = plot_runs(&[root.join("nope")], &root.join("out"), &none).expect_err("missing");
         assert!(matches!(err, PlotError::Missing { .. }), "{err}");
         assert!(err.to_string().contains("updates.csv"), "{err}");
         let empty = root.join("empty");
         fake_run(&empty, 2, 0.0);
         std::fs::write(empty.join("episodes.csv"), format!("{EPISODES_HEADER}\n")).expect("write");
-        let err =
-            plot_runs(std::slice::from_ref(&empty), &root.join("out")).expect_err("no episodes");
+        let err = plot_runs(std::slice::from_ref(&empty), &root.join("out"), &none)
+            .expect_err("no episodes");
         assert!(matches!(err, PlotError::NoData { .. }), "{err}");
         assert!(
             err.to_string().contains("episodes.csv")
@@ -645,9 +789,12 @@ mod tests {
             "{err}"
         );
         std::fs::write(empty.join("updates.csv"), format!("{UPDATES_HEADER}\n")).expect("write");
-        let err = plot_runs(&[empty], &root.join("out")).expect_err("no updates");
+        let err = plot_runs(&[empty], &root.join("out"), &none).expect_err("no updates");
         assert!(err.to_string().contains("updates.csv has no rows"), "{err}");
-        assert!(matches!(plot_runs(&[], &root), Err(PlotError::NoRuns)));
+        assert!(matches!(
+            plot_runs(&[], &root, &none),
+            Err(PlotError::NoRuns)
+        ));
         assert!(
             !root.join("out").exists(),
             "nothing is written when a run is unreadable"
