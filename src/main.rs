@@ -10,6 +10,7 @@ mod launch;
 mod learner_cmd;
 mod plot_cmd;
 mod render_cmd;
+mod results_cmd;
 mod serial_cmd;
 mod service_cli;
 mod status_cmd;
@@ -57,6 +58,10 @@ enum Command {
     Render(render_cmd::RenderArgs),
     /// Export a trained policy's actor and normalisation as safetensors.
     Export(export_cmd::ExportArgs),
+    /// Results a reader can check: keep a compact copy of a run in the repository, print
+    /// the markdown table of kept runs, regenerate (or --check) the README's tables and plots.
+    #[command(subcommand)]
+    Results(results_cmd::ResultsCommand),
 }
 
 #[derive(Args)]
@@ -115,6 +120,7 @@ fn main() -> anyhow::Result<()> {
         Command::Export(args) => export_cmd::run(&args),
         Command::Plot(args) => plot_cmd::run(&args),
         Command::Eval(args) => eval_cmd::run(&args),
+        Command::Results(command) => results_cmd::run(&command),
         Command::Bench(BenchCommand::Env(args)) => {
             bench::env(&args);
             Ok(())

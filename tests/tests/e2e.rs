@@ -51,6 +51,7 @@ fn help_lists_the_commands() {
         "render",
         "plot",
         "export",
+        "results",
     ] {
         let listed = text
             .lines()
@@ -313,7 +314,6 @@ fn stride_train_runs_a_small_job_to_completion() {
         1 + 8,
         "a header and a row per update"
     );
-
     // The closing evaluation and the session are kept beside the metrics.
     let json = |name: &str| -> serde_json::Value {
         let text =
@@ -1248,6 +1248,93 @@ fn stride_train_fails_when_every_actor_exits() {
         stderr.contains("num_envs"),
         "the actors' own errors are shown: {stderr}"
     );
+}
+
+/// `stride train-serial` keeps its closing evaluation (`eval-final.json`, and `eval-best.json`
+/// where the best checkpoint is another version) and its session (`train-summary.json`) in
+/// the run directory; `stride results keep` copies the run compactly, and `stride results
+/// table` and `stride plot` read the copy.
+#[test]
+fn a_run_is_kept_compactly_and_tabulated_and_plotted_from_the_copy() {
+    let dir = Scratch::new("results");
+    let config = dir.write("tiny.toml", stride_e2e::TINY_CONFIG);
+    let run = dir.path().join("serial-s7");
+    let path = run.to_str().expect("utf-8");
+    let stdout =
+        |args: &[&str]| String::from_utf8_lossy(&run_stride(STRIDE, args).stdout).into_owned();
+    // 4 envs x 64 steps per update: 1024 steps are 4 updates.
+    let trained = stdout(&[
+        "train-serial",
+        "--config",
+        &config,
+        "--total-steps",
+        "1024",
+        "--eval-episodes",
+        "2",
+        "--run-dir",
+        path,
+    ]);
+    assert!(trained.contains("eval final (version 4)"), "{trained}");
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(run.join("train-summary.json")).expect("summary"),
+    )
+    .expect("json");
+    let session = &summary["sessions"][0];
+    assert_eq!(
+        (
+            &session["command"],
+            &session["env_steps"],
+            &session["actors"]
+        ),
+        (
+            &serde_json::json!("train-serial"),
+            &serde_json::json!(1024),
+            &serde_json::Value::Null
+        ),
+        "{summary}"
+    );
+    let best = trained.lines().find(|l| l.starts_with("eval best"));
+    assert_eq!(
+        run.join("eval-best.json").exists(),
+        best.is_some(),
+        "eval-best.json exactly when a best line is printed: {trained}"
+    );
+
+    let kept = dir.path().join("kept").join("serial-s7");
+    let kept_path = kept.to_str().expect("utf-8");
+    let keep = stdout(&["results", "keep", path, "--out", kept_path, "--every", "3"]);
+    assert!(
+        keep.contains("kept 2 of 4 updates.csv rows (every 3)"),
+        "{keep}"
+    );
+    for file in [
+        "config.toml",
+        "updates.csv",
+        "episodes-summary.csv",
+        "eval-final.json",
+        "train-summary.json",
+        "kept.json",
+    ] {
+        assert!(kept.join(file).is_file(), "{file} kept: {keep}");
+    }
+    assert!(!kept.join("episodes.csv").exists());
+    let table = stdout(&["results", "table", &format!("tiny={kept_path},{path}")]);
+    let rows: Vec<&str> = table.lines().collect();
+    assert_eq!(rows.len(), 2 + 2 + 1, "{table}");
+    assert!(rows[2].starts_with("| tiny | serial-s7 | 7 | "), "{table}");
+    assert!(
+        rows[2].contains("(v4; ") && rows[2].contains(" | 1,024 | "),
+        "{table}"
+    );
+    assert_eq!(
+        rows[2], rows[3],
+        "the kept copy tabulates as the run: {table}"
+    );
+    assert!(rows[4].starts_with("| tiny | mean of 2 | | "), "{table}");
+    let plots = dir.path().join("plots");
+    let plotted = stdout(&["plot", kept_path, "--out", plots.to_str().expect("utf-8")]);
+    assert!(plotted.contains("return.png"), "{plotted}");
+    assert!(plots.join("return.png").is_file());
 }
 
 /// The figures of `stride train`'s time-split line: this session's env steps, wall seconds,

@@ -427,3 +427,89 @@ fn a_missing_init_policy_and_a_lone_keep_optimizer_are_refused() {
         &["--init-from"],
     );
 }
+
+/// `stride results` names what is wrong with the directories and files it is given: a
+/// missing directory, one that is not a run, an `--out` that is the run, a missing README,
+/// and a README block that does not close.
+#[test]
+fn results_commands_refuse_missing_and_non_run_directories_clearly() {
+    refused(
+        "results-keep-missing",
+        &["results", "keep", "no-such-run", "--out", "kept"],
+        &["no-such-run: no such directory"],
+    );
+    // The case's scratch directory (the working directory) is not a run.
+    refused(
+        "results-keep-not-a-run",
+        &["results", "keep", ".", "--out", "kept"],
+        &["is not a run directory: it has no config.toml"],
+    );
+    refused(
+        "results-keep-every-0",
+        &["results", "keep", ".", "--out", "kept", "--every", "0"],
+        &["--every"],
+    );
+    refused(
+        "results-table-missing",
+        &["results", "table", "sync=no-such-run"],
+        &["no-such-run: no such directory"],
+    );
+    refused(
+        "results-table-no-label",
+        &["results", "table", "no-such-run"],
+        &["is not LABEL=DIR,DIR,..."],
+    );
+    refused(
+        "results-readme-missing",
+        &["results", "readme", "--check", "NO-README.md"],
+        &["reading NO-README.md"],
+    );
+}
+
+/// A README block that disagrees with its kept data, or does not close, fails the check
+/// with the file and line of the block.
+#[test]
+fn a_readme_block_that_disagrees_with_its_data_fails_the_check() {
+    let dir = Scratch::new("refusal-readme-blocks");
+    let run = dir.path().join("run");
+    std::fs::create_dir_all(&run).expect("dir");
+    std::fs::write(run.join("config.toml"), "seed = 5\n").expect("config");
+    let readme = dir.write(
+        "README.md",
+        "# r\n\n<!-- results table: a=run -->\n| stale |\n<!-- /results -->\n",
+    );
+    let check = || {
+        Command::new(STRIDE)
+            .args(["results", "readme", "--check", &readme])
+            .output()
+            .expect("runs")
+    };
+    let out = check();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(
+        stderr
+            .contains("README.md:3: results table block differs from `stride results table a=run`")
+            && stderr.contains("line 1 of the block is \"| stale |\""),
+        "{stderr}"
+    );
+    // Regenerating writes the table; the check passes then.
+    let out = Command::new(STRIDE)
+        .args(["results", "readme", &readme])
+        .output()
+        .expect("runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&readme).expect("readme");
+    assert!(text.contains("| a | run | 5 | not evaluated |"), "{text}");
+    assert!(check().status.success());
+    std::fs::write(&readme, "<!-- results table: a=run -->\n").expect("write");
+    let stderr = String::from_utf8_lossy(&check().stderr).into_owned();
+    assert!(
+        stderr.contains("README.md:1: the results table block is not closed"),
+        "{stderr}"
+    );
+}
