@@ -105,3 +105,45 @@ fn every_path_the_docs_cite_exists() {
         "only {checked} cited paths found: the scan is broken"
     );
 }
+
+/// The markdown files' generated results blocks agree with the kept data they are generated
+/// from: `stride results readme --check` on README.md and docs/*.md regenerates every
+/// `<!-- results table: ARGS -->` block from the files under docs/results/ and fails, naming
+/// the block, where the committed table differs; each `<!-- results plot: ARGS -->` block's
+/// plot must draw from its data and embed an image the plot writes (no image bytes are
+/// compared).
+#[test]
+fn the_generated_results_blocks_agree_with_their_kept_data() {
+    let mut files = vec!["README.md".to_owned()];
+    for entry in std::fs::read_dir(Path::new(ROOT).join("docs")).expect("docs/") {
+        let path = entry.expect("entry").path();
+        if path.extension().is_some_and(|e| e == "md") {
+            files.push(format!(
+                "docs/{}",
+                path.file_name().expect("name").to_string_lossy()
+            ));
+        }
+    }
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_stride"))
+        .args(["results", "readme", "--check"])
+        .args(&files)
+        .current_dir(ROOT)
+        .output()
+        .expect("running stride results readme --check");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "the generated results blocks are out of date (run `stride results readme` on the \
+         file named):\n{stderr}\n{stdout}"
+    );
+    let tables: usize = stdout
+        .lines()
+        .filter_map(|l| l.split("checked ").nth(1))
+        .filter_map(|rest| rest.split(' ').next()?.parse::<usize>().ok())
+        .sum();
+    assert!(
+        tables >= 1,
+        "no results table block found: the scan is broken\n{stdout}"
+    );
+}
