@@ -16,7 +16,9 @@
 //!   standard deviation, minimum and maximum return (3 decimals), the mean length (1 decimal)
 //!   and the outcomes `finished`, `fell` and `time_limit` as episodes.csv names them; a bucket
 //!   without episodes has a count of 0 and empty statistics;
-//! - `eval-final.json`, `eval-best.json` and `train-summary.json` where the run has them
+//! - `eval-final.json`, `eval-best.json`, `gymnasium-final.json`, `gymnasium-best.json` (the
+//!   same checkpoints run in Gymnasium by `tools/gym-reference/eval_policy.py --json`) and
+//!   `train-summary.json` where the run has them
 //!   (copied as they are; a stale one in the copy that the run no longer has is removed);
 //! - `kept.json`: the run's name, N, the rows and episodes of the run and of the copy, and B.
 //!
@@ -42,8 +44,13 @@ pub const EPISODES_SUMMARY: &str = "episodes-summary.csv";
 pub const EPISODES_SUMMARY_HEADER: &str = "env_steps_end,episodes,mean_return,std_return,\
 min_return,max_return,mean_length,finished,fell,time_limit";
 /// The files copied unchanged when the run has them.
-pub const COPIED_IF_PRESENT: [&str; 3] =
-    ["eval-final.json", "eval-best.json", "train-summary.json"];
+pub const COPIED_IF_PRESENT: [&str; 5] = [
+    "eval-final.json",
+    "eval-best.json",
+    "gymnasium-final.json",
+    "gymnasium-best.json",
+    "train-summary.json",
+];
 /// The note on how the copy was made.
 pub const KEPT_NOTE: &str = "kept.json";
 

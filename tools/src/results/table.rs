@@ -4,7 +4,11 @@
 //! ([`super::keep`]); the table reads its `config.toml` (the seed), `eval-final.json` and
 //! `eval-best.json` (the closing evaluation), `train-summary.json` (env steps and wall time)
 //! and, for the env steps and the last version where the summary is missing, `updates.csv`.
-//! One row per run, in the order given:
+//! Where any run of the table also holds `gymnasium-final.json` or `gymnasium-best.json`
+//! (the same checkpoints run in Gymnasium by `tools/gym-reference/eval_policy.py --json`,
+//! the transfer check), two columns follow the best score: `final in Gymnasium` and `best in
+//! Gymnasium`, formatted as the scores (`-` where a run lacks the file; `as final` where the
+//! best checkpoint is the last). One row per run, in the order given:
 //!
 //! ```text
 //! | group | run | seed | final test score | best test score | env steps | wall time | env steps/s |
@@ -49,6 +53,10 @@ pub struct RunResult {
     pub final_eval: Option<EvalRecord>,
     /// The closing evaluation of the best checkpoint, where it is another version.
     pub best_eval: Option<EvalRecord>,
+    /// The last checkpoint run in Gymnasium (`gymnasium-final.json`).
+    pub gym_final: Option<EvalRecord>,
+    /// The best checkpoint run in Gymnasium (`gymnasium-best.json`).
+    pub gym_best: Option<EvalRecord>,
     /// The sessions that trained the run.
     pub summary: Option<TrainSummary>,
     /// The last `updates.csv` row's version and env steps.
@@ -119,6 +127,8 @@ pub fn read_run(dir: &Path) -> Result<RunResult, ResultsError> {
         seed: config.seed,
         final_eval: read_eval(&dir.join("eval-final.json"))?,
         best_eval: read_eval(&dir.join("eval-best.json"))?,
+        gym_final: read_eval(&dir.join("gymnasium-final.json"))?,
+        gym_best: read_eval(&dir.join("gymnasium-best.json"))?,
         summary: TrainSummary::read(&dir.join("train-summary.json"))?,
         last_update,
     })
@@ -174,9 +184,35 @@ pub fn results_table(groups: &[RunGroup]) -> Result<String, ResultsError> {
 pub const TABLE_HEADER: &str = "| group | run | seed | final test score | best test score | \
 env steps | wall time | env steps/s |\n|---|---|---|---|---|---|---|---|\n";
 
+/// The header and separator lines of a table with the Gymnasium columns.
+pub const TABLE_HEADER_WITH_GYMNASIUM: &str = "| group | run | seed | final test score | \
+best test score | final in Gymnasium | best in Gymnasium | env steps | wall time | env steps/s \
+|\n|---|---|---|---|---|---|---|---|---|---|\n";
+
+/// The best checkpoint's cell: its evaluation, else `as final` when the final one exists.
+fn best_cell(best: Option<&EvalRecord>, last: Option<&EvalRecord>) -> String {
+    match (best, last) {
+        (Some(best), _) => score(best, None),
+        (None, Some(last)) => match last.version {
+            Some(v) => format!("as final (v{v})"),
+            None => "as final".to_string(),
+        },
+        (None, None) => "not evaluated".to_string(),
+    }
+}
+
 /// Formats the table of `groups` (see the module documentation), ending in a newline.
 pub fn markdown_table(groups: &[ResultGroup]) -> String {
-    let mut text = TABLE_HEADER.to_string();
+    let with_gym = groups
+        .iter()
+        .flat_map(|g| &g.runs)
+        .any(|r| r.gym_final.is_some() || r.gym_best.is_some());
+    let mut text = if with_gym {
+        TABLE_HEADER_WITH_GYMNASIUM
+    } else {
+        TABLE_HEADER
+    }
+    .to_string();
     for group in groups {
         let label = cell(&group.label);
         for run in &group.runs {
@@ -185,18 +221,20 @@ pub fn markdown_table(groups: &[ResultGroup]) -> String {
                 Some(e) => score(e, last_version),
                 None => "not evaluated".to_string(),
             };
-            let best_cell = match (&run.best_eval, &run.final_eval) {
-                (Some(best), _) => score(best, None),
-                (None, Some(last)) => match last.version {
-                    Some(v) => format!("as final (v{v})"),
-                    None => "as final".to_string(),
-                },
-                (None, None) => "not evaluated".to_string(),
-            };
+            let mut best_cells = best_cell(run.best_eval.as_ref(), run.final_eval.as_ref());
+            if with_gym {
+                let gym_final = run.gym_final.as_ref().map(|e| score(e, None));
+                let gym_best = match (&run.gym_best, &run.gym_final) {
+                    (None, None) => "-".to_string(),
+                    (best, last) => best_cell(best.as_ref(), last.as_ref()),
+                };
+                write!(best_cells, " | {} | {gym_best}", or_dash(gym_final))
+                    .expect("writing to a String");
+            }
             let summary = run.summary.as_ref();
             writeln!(
                 text,
-                "| {label} | {} | {} | {final_cell} | {best_cell} | {} | {} | {} |",
+                "| {label} | {} | {} | {final_cell} | {best_cells} | {} | {} | {} |",
                 cell(&run.name),
                 run.seed,
                 or_dash(run.env_steps().map(thousands)),
@@ -232,12 +270,32 @@ pub fn markdown_table(groups: &[ResultGroup]) -> String {
                 .iter()
                 .filter_map(|s| s.steps_per_second())
                 .collect();
+            let mut best_mean = mean_score(&bests);
+            if with_gym {
+                let gym_finals: Vec<&EvalReport> = group
+                    .runs
+                    .iter()
+                    .filter_map(|r| r.gym_final.as_ref().map(|e| &e.report))
+                    .collect();
+                let gym_bests: Vec<&EvalReport> = group
+                    .runs
+                    .iter()
+                    .filter_map(|r| r.gym_best.as_ref().or(r.gym_final.as_ref()))
+                    .map(|e| &e.report)
+                    .collect();
+                write!(
+                    best_mean,
+                    " | {} | {}",
+                    mean_score(&gym_finals),
+                    mean_score(&gym_bests)
+                )
+                .expect("writing to a String");
+            }
             writeln!(
                 text,
-                "| {label} | mean of {} | | {} | {} | {} | {} | {} |",
+                "| {label} | mean of {} | | {} | {best_mean} | {} | {} | {} |",
                 group.runs.len(),
                 mean_score(&finals),
-                mean_score(&bests),
                 or_dash(mean(&steps).map(|m| thousands(m.round() as u64))),
                 or_dash(mean(&walls).map(|m| wall(m, 1))),
                 or_dash(mean(&rates).map(rate)),
@@ -396,6 +454,8 @@ mod tests {
             seed: 1,
             final_eval: Some(record("final", 77, report(296.84, 1.62, 100, 0))),
             best_eval: Some(record("best", 57, report(295.2, 21.7, 99, 1))),
+            gym_final: None,
+            gym_best: None,
             summary: Some(summary(5_046_272, 48.0)),
             last_update: Some((77, 5_046_272)),
         };
@@ -404,6 +464,8 @@ mod tests {
             seed: 2,
             final_eval: Some(record("final", 77, report(300.6, 1.0, 100, 0))),
             best_eval: None,
+            gym_final: None,
+            gym_best: None,
             summary: None,
             last_update: Some((77, 5_046_272)),
         };
@@ -412,6 +474,8 @@ mod tests {
             seed: 3,
             final_eval: Some(record("final", 70, report(10.0, 2.0, 0, 3))),
             best_eval: None,
+            gym_final: None,
+            gym_best: None,
             summary: Some(TrainSummary {
                 sessions: vec![summary(100, 2.0).sessions[0].clone(), {
                     let mut s = summary(300, 2.0).sessions[0].clone();
@@ -459,6 +523,59 @@ mod tests {
         assert_eq!(thousands(999), "999");
         assert_eq!(thousands(1000), "1,000");
         assert_eq!(thousands(12_345_678), "12,345,678");
+    }
+
+    #[test]
+    fn gymnasium_scores_add_two_columns_beside_the_test_scores() {
+        let with = RunResult {
+            name: "v3-s1".to_string(),
+            seed: 1,
+            final_eval: Some(record("final", 77, report(323.7, 1.3, 100, 0))),
+            best_eval: Some(record("best", 70, report(321.3, 1.5, 100, 0))),
+            gym_final: Some(record("final", 77, report(323.6, 1.3, 100, 0))),
+            gym_best: Some(record("best", 70, report(301.2, 40.0, 99, 1))),
+            summary: None,
+            last_update: Some((77, 5_046_272)),
+        };
+        let only_final = RunResult {
+            name: "v3-s2".to_string(),
+            seed: 2,
+            final_eval: Some(record("final", 77, report(312.0, 2.0, 100, 0))),
+            best_eval: None,
+            gym_final: Some(record("final", 77, report(310.0, 3.0, 100, 0))),
+            gym_best: None,
+            summary: None,
+            last_update: Some((77, 5_046_272)),
+        };
+        let table = markdown_table(&[ResultGroup {
+            label: "v3".to_string(),
+            runs: vec![with, only_final],
+        }]);
+        let lines: Vec<&str> = table.lines().collect();
+        assert_eq!(
+            format!("{}\n{}\n", lines[0], lines[1]),
+            TABLE_HEADER_WITH_GYMNASIUM
+        );
+        assert_eq!(
+            lines[2],
+            "| v3 | v3-s1 | 1 | 323.7 ± 1.3 (v77; 100 finished; solved) | \
+             321.3 ± 1.5 (v70; 100 finished; solved) | 323.6 ± 1.3 (v77; 100 finished; solved) | \
+             301.2 ± 40.0 (v70; 99 finished, 1 fell; solved) | 5,046,272 | - | - |"
+        );
+        assert_eq!(
+            lines[3],
+            "| v3 | v3-s2 | 2 | 312.0 ± 2.0 (v77; 100 finished; solved) | as final (v77) | \
+             310.0 ± 3.0 (v77; 100 finished; solved) | as final (v77) | 5,046,272 | - | - |"
+        );
+        // Gymnasium bests: 301.2 and (as final) 310.0, mean 305.6, std 4.4.
+        assert!(
+            lines[4].contains(
+                "| 316.8 ± 6.8 across runs (200 finished) | 305.6 ± 4.4 across runs (199 finished, 1 fell) |"
+            ),
+            "{}",
+            lines[4]
+        );
+        assert_eq!(lines[4].matches('|').count(), 11, "{}", lines[4]);
     }
 
     #[test]
