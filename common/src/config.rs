@@ -365,7 +365,10 @@ mod tests {
             (32, 2048, 5_000_000)
         );
         assert_eq!(c.policy.hidden_sizes, vec![64, 64]);
-        assert_eq!(c.policy.log_std_init, -1.0, "stride's one departure from the zoo");
+        assert_eq!(
+            c.policy.log_std_init, -1.0,
+            "stride's one departure from the zoo"
+        );
         let p = &c.ppo;
         assert_eq!(
             (p.gamma, p.gae_lambda, p.n_epochs, p.minibatch_size),
