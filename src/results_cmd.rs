@@ -21,8 +21,10 @@ pub enum ResultsCommand {
     ///
     /// The copy holds config.toml, updates.csv (rows 1, 1+N, 1+2N, ... and the last),
     /// episodes-summary.csv (per --bucket-steps env steps: episodes, mean, std, min and max
-    /// return, mean length, finished/fell/time_limit counts), eval-final.json, eval-best.json
-    /// and train-summary.json where the run has them, and kept.json (how the copy was made).
+    /// return, mean length, finished/fell/time_limit counts), eval-final.json, eval-best.json,
+    /// gymnasium-final.json, gymnasium-best.json (the checkpoints run in Gymnasium with
+    /// tools/gym-reference/eval_policy.py --json) and train-summary.json where the run has
+    /// them, and kept.json (how the copy was made).
     /// `stride plot` and `stride results table` read the copy as they read the run; its
     /// return curve is updates.csv's mean of the last 100 episodes per kept update.
     Keep(KeepArgs),
@@ -30,9 +32,11 @@ pub enum ResultsCommand {
     ///
     /// One row per run: its seed, the final and best test scores from eval-final.json and
     /// eval-best.json (mean ± std over the test episodes, the checkpoint's version, outcome
-    /// counts, `as final` where the best checkpoint is the last), the run's env steps, and the
-    /// wall time and env steps/s of train-summary.json; a group of two or more runs ends with
-    /// a mean row (± the std across the runs' means, counts summed).
+    /// counts, `as final` where the best checkpoint is the last), the same checkpoints'
+    /// Gymnasium scores where a run of the table holds gymnasium-final.json or
+    /// gymnasium-best.json, the run's env steps, and the wall time and env steps/s of
+    /// train-summary.json; a group of two or more runs ends with a mean row (± the std across
+    /// the runs' means, counts summed).
     Table(TableArgs),
     /// Regenerate (or --check) the generated table and plot blocks of markdown files.
     ///
