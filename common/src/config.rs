@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::env::EnvId;
 use crate::error::Error;
-use crate::policy::PolicySpec;
+use crate::policy::{MAX_STACK_OR_REPEAT, PolicySpec};
 
 /// One training run's configuration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -59,6 +59,18 @@ pub struct PolicyConfig {
     pub hidden_sizes: Vec<usize>,
     /// Initial value of the state-independent log standard deviation.
     pub log_std_init: f32,
+    /// Observations stacked into the policy's input, 1 to 16 (default 1): the last
+    /// `obs_stack` observations the policy decided on, oldest first, concatenated; at an
+    /// episode's start the stack holds copies of its first observation. Observation
+    /// normalisation covers the whole stacked input. Part of the policy: checkpoints and
+    /// exports keep it, and `stride eval`, `render` and the closing evaluation apply it.
+    pub obs_stack: usize,
+    /// Env frames each decision is applied for, 1 to 16 (default 1); fewer when the episode
+    /// ends first. The decision's reward is the sum of its frames' rewards, `ppo.gamma`
+    /// discounts per decision, and `num_steps` counts decisions; `total_timesteps`, the
+    /// run's env steps and the episode returns and lengths count env frames. Part of the
+    /// policy, like `obs_stack`.
+    pub action_repeat: usize,
 }
 
 /// Hyperparameters of the PPO update.
@@ -135,6 +147,8 @@ impl Default for PolicyConfig {
         Self {
             hidden_sizes: vec![64, 64],
             log_std_init: 0.0,
+            obs_stack: 1,
+            action_repeat: 1,
         }
     }
 }
@@ -223,9 +237,17 @@ impl TrainConfig {
         self.num_envs * self.num_steps
     }
 
-    /// The policy shape for an env with the given widths.
+    /// The policy shape for an env with the given widths: its input is `policy.obs_stack`
+    /// observations of `obs_dim` values, and it repeats each decision `policy.action_repeat`
+    /// times.
     pub fn policy_spec(&self, obs_dim: usize, act_dim: usize) -> PolicySpec {
-        PolicySpec::new(obs_dim, act_dim, self.policy.hidden_sizes.clone())
+        PolicySpec::stacked(
+            obs_dim,
+            act_dim,
+            self.policy.hidden_sizes.clone(),
+            self.policy.obs_stack,
+            self.policy.action_repeat,
+        )
     }
 
     /// Checks every value; the error names the first offending field by its TOML path.
@@ -252,6 +274,17 @@ impl TrainConfig {
                 "policy.log_std_init",
                 format!("must be finite, got {}", self.policy.log_std_init),
             ));
+        }
+        for (field, v) in [
+            ("policy.obs_stack", self.policy.obs_stack),
+            ("policy.action_repeat", self.policy.action_repeat),
+        ] {
+            if !(1..=MAX_STACK_OR_REPEAT).contains(&v) {
+                return Err(invalid(
+                    field,
+                    format!("must be in 1..={MAX_STACK_OR_REPEAT}, got {v}"),
+                ));
+            }
         }
         self.ppo.validate(self.batch_size())?;
         self.normalize.validate()?;
@@ -341,6 +374,32 @@ mod tests {
             .expect_err("a reward for falling")
             .to_string();
         assert!(err.contains("train_env.fall_penalty"), "{err}");
+    }
+
+    #[test]
+    fn obs_stack_and_action_repeat_are_read_into_the_spec_and_range_checked() {
+        let c = TrainConfig::from_toml_str("[policy]\nobs_stack = 3\naction_repeat = 2")
+            .expect("valid");
+        let spec = c.policy_spec(24, 4);
+        assert_eq!(
+            (spec.obs_dim, spec.obs_stack, spec.action_repeat),
+            (72, 3, 2)
+        );
+        let d = TrainConfig::default();
+        assert_eq!((d.policy.obs_stack, d.policy.action_repeat), (1, 1));
+        assert_eq!(d.policy_spec(24, 4), PolicySpec::new(24, 4, vec![64, 64]));
+        for (text, field) in [
+            ("[policy]\nobs_stack = 0", "policy.obs_stack"),
+            ("[policy]\nobs_stack = 17", "policy.obs_stack"),
+            ("[policy]\naction_repeat = 0", "policy.action_repeat"),
+            ("[policy]\naction_repeat = 99", "policy.action_repeat"),
+        ] {
+            assert_eq!(err_field(text), field, "{text}");
+        }
+        let msg = TrainConfig::from_toml_str("[policy]\naction_repeat = 99")
+            .expect_err("out of range")
+            .to_string();
+        assert!(msg.contains("1..=16") && msg.contains("99"), "{msg}");
     }
 
     #[test]

@@ -13,6 +13,8 @@
 //! - [`lidar`]: the ten terrain-only rays, cast against the terrain geometry.
 //! - [`walker`]: [`BipedalWalker`]: observation, reward, termination, time limit.
 //! - [`vec_env`]: [`VecEnv`], N copies of any env with auto-reset and per-episode records.
+//! - [`policy_env`]: [`ObsStack`] and [`PolicyEnv`]: copies as a policy with an observation
+//!   stack and an action repeat sees and steps them.
 //! - [`lander`]: [`LunarLander`], Gymnasium's LunarLanderContinuous-v3 on the same solver.
 //! - [`registry`]: [`EnvId`] and [`EnvConfig`], the registered envs by Gymnasium id.
 
@@ -21,6 +23,7 @@ pub mod lander;
 pub mod lidar;
 pub mod np_random;
 mod physics;
+pub mod policy_env;
 pub mod reference;
 pub mod registry;
 pub mod scene;
@@ -30,6 +33,7 @@ pub mod walker;
 
 pub use constants::{ACT_DIM, OBS_DIM};
 pub use lander::{LanderConfig, LunarLander};
+pub use policy_env::{ObsStack, PolicyEnv, PolicyStep};
 pub use registry::{EnvConfig, EnvId, UnknownEnv};
 pub use scene::PhysicsSettings;
 pub use terrain::{FeatureKind, Obstacle, Terrain};

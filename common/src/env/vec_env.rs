@@ -2,7 +2,7 @@
 //! finished episode.
 
 use super::constants::FINISH_X;
-use super::{Env, EnvError, Observation, Step};
+use super::{Env, EnvError, Observation, Step, validate_action};
 
 /// How an episode ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -110,6 +110,15 @@ pub trait EnvCopies: Send {
     fn reset(&mut self, k: usize, seed: u64) -> Observation;
     /// Steps every copy with its slice of `actions`; nothing moves unless all are valid.
     fn step(&mut self, actions: &[f32]) -> Result<Vec<Step>, EnvError>;
+    /// Steps the copies marked `active` with their slices of `actions` (one slice per copy,
+    /// inactive ones ignored) and leaves the others; `None` for an inactive copy. Nothing
+    /// moves unless every action is valid. The results are those of stepping each active
+    /// copy.
+    fn step_some(
+        &mut self,
+        actions: &[f32],
+        active: &[bool],
+    ) -> Result<Vec<Option<Step>>, EnvError>;
     /// Copy `k`'s steps in its episode, its outcome and its main body's x (read after an
     /// episode's last step).
     fn end_of(&self, k: usize) -> (u32, Outcome, f32);
@@ -130,6 +139,28 @@ impl<E: Env + Send + 'static> EnvCopies for Vec<E> {
     }
     fn step(&mut self, actions: &[f32]) -> Result<Vec<Step>, EnvError> {
         E::step_copies(self, actions)
+    }
+    fn step_some(
+        &mut self,
+        actions: &[f32],
+        active: &[bool],
+    ) -> Result<Vec<Option<Step>>, EnvError> {
+        if active.len() == self.len() && active.iter().all(|&a| a) {
+            return Ok(E::step_copies(self, actions)?
+                .into_iter()
+                .map(Some)
+                .collect());
+        }
+        let width = EnvCopies::act_dim(self);
+        validate_action(actions, self.len() * width)?;
+        if self.iter().zip(active).any(|(e, &on)| on && e.is_done()) {
+            return Err(EnvError::EpisodeOver);
+        }
+        self.iter_mut()
+            .zip(actions.chunks_exact(width.max(1)))
+            .zip(active.iter().chain(std::iter::repeat(&false)))
+            .map(|((env, action), &on)| on.then(|| env.step(action)).transpose())
+            .collect()
     }
     fn end_of(&self, k: usize) -> (u32, Outcome, f32) {
         let e = &self[k];
@@ -221,6 +252,20 @@ impl VecEnv {
     /// Steps every copy with its slice of `actions` (`num_envs × act_dim`). Invalid actions
     /// are refused before any copy moves.
     pub fn step(&mut self, actions: &[f32]) -> Result<VecStep, EnvError> {
+        let steps = self.envs.step(actions)?;
+        Ok(self.record(steps.into_iter().map(Some).collect()))
+    }
+
+    /// Steps the copies marked `active` (one flag per copy) with their slices of `actions`
+    /// (`num_envs × act_dim`) and leaves the others as they are: an inactive copy has reward
+    /// 0, no flags and no final observation in the result. Invalid actions are refused before
+    /// any copy moves.
+    pub fn step_some(&mut self, actions: &[f32], active: &[bool]) -> Result<VecStep, EnvError> {
+        let steps = self.envs.step_some(actions, active)?;
+        Ok(self.record(steps))
+    }
+
+    fn record(&mut self, steps: Vec<Option<Step>>) -> VecStep {
         let n = self.envs.len();
         let d = self.obs_dim;
         let mut out = VecStep {
@@ -231,8 +276,13 @@ impl VecEnv {
             final_obs: vec![None; n],
             episodes: Vec::new(),
         };
-        let steps = self.envs.step(actions)?;
         for (k, step) in steps.into_iter().enumerate() {
+            let Some(step) = step else {
+                out.rewards.push(0.0);
+                out.terminated.push(false);
+                out.truncated.push(false);
+                continue;
+            };
             self.returns[k] += f64::from(step.reward);
             out.rewards.push(step.reward);
             out.terminated.push(step.terminated);
@@ -253,7 +303,7 @@ impl VecEnv {
             }
         }
         out.obs = self.obs.clone();
-        Ok(out)
+        out
     }
 }
 

@@ -16,29 +16,71 @@ pub const POLICY_HEAD_GAIN: f64 = 0.01;
 /// Gain of the value head.
 pub const VALUE_HEAD_GAIN: f64 = 1.0;
 
-/// The structure of a policy: input and output widths and the hidden widths shared by the
-/// actor and the critic (tanh after each hidden layer).
+/// Most observations a policy may stack ([`PolicySpec::obs_stack`]) and most env frames one
+/// decision may be repeated for ([`PolicySpec::action_repeat`]).
+pub const MAX_STACK_OR_REPEAT: usize = 16;
+
+/// The structure of a policy: input and output widths, the hidden widths shared by the actor
+/// and the critic (tanh after each hidden layer), and how the policy meets the env.
+///
+/// The network's input is the last [`obs_stack`](Self::obs_stack) observations the policy
+/// decided on, oldest first, concatenated: `obs_dim = obs_stack × env_obs_dim`. At an
+/// episode's start the stack holds copies of its first observation. Each decision is applied
+/// for [`action_repeat`](Self::action_repeat) env frames (fewer if the episode ends first).
+/// Both are 1 for a policy that acts on each frame's observation alone.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct PolicySpec {
-    /// Observation width.
+    /// Network input width: `obs_stack ×` the env's observation width.
     pub obs_dim: usize,
     /// Action width.
     pub act_dim: usize,
     /// Hidden layer widths, input side first (default `[64, 64]`).
     pub hidden: Vec<usize>,
+    /// Observations stacked into the input, 1 to [`MAX_STACK_OR_REPEAT`].
+    pub obs_stack: usize,
+    /// Env frames each decision is applied for, 1 to [`MAX_STACK_OR_REPEAT`].
+    pub action_repeat: usize,
 }
 
 impl PolicySpec {
-    /// A spec with the given widths.
+    /// A spec with the given widths that acts on one observation per frame (`obs_stack` and
+    /// `action_repeat` 1).
     pub fn new(obs_dim: usize, act_dim: usize, hidden: Vec<usize>) -> Self {
         Self {
             obs_dim,
             act_dim,
             hidden,
+            obs_stack: 1,
+            action_repeat: 1,
         }
     }
 
-    /// Rejects zero widths and an empty hidden list.
+    /// A spec for an env of `env_obs_dim` observations that stacks `obs_stack` of them and
+    /// repeats each decision for `action_repeat` frames.
+    pub fn stacked(
+        env_obs_dim: usize,
+        act_dim: usize,
+        hidden: Vec<usize>,
+        obs_stack: usize,
+        action_repeat: usize,
+    ) -> Self {
+        Self {
+            obs_dim: env_obs_dim.saturating_mul(obs_stack),
+            act_dim,
+            hidden,
+            obs_stack,
+            action_repeat,
+        }
+    }
+
+    /// The env's observation width: `obs_dim / obs_stack`.
+    pub fn env_obs_dim(&self) -> usize {
+        self.obs_dim / self.obs_stack.max(1)
+    }
+
+    /// Rejects zero widths, an empty hidden list, a stack or repeat outside
+    /// 1..=[`MAX_STACK_OR_REPEAT`] and an input width that is not a whole number of stacked
+    /// observations.
     pub fn validate(&self) -> Result<(), Error> {
         if self.obs_dim == 0 || self.act_dim == 0 {
             return Err(Error::InvalidSpec(format!(
@@ -50,6 +92,22 @@ impl PolicySpec {
             return Err(Error::InvalidSpec(format!(
                 "hidden sizes must be a non-empty list of positive widths, got {:?}",
                 self.hidden
+            )));
+        }
+        for (name, v) in [
+            ("obs_stack", self.obs_stack),
+            ("action_repeat", self.action_repeat),
+        ] {
+            if !(1..=MAX_STACK_OR_REPEAT).contains(&v) {
+                return Err(Error::InvalidSpec(format!(
+                    "{name} must be in 1..={MAX_STACK_OR_REPEAT}, got {v}"
+                )));
+            }
+        }
+        if !self.obs_dim.is_multiple_of(self.obs_stack) {
+            return Err(Error::InvalidSpec(format!(
+                "obs_dim {} is not a multiple of obs_stack {}",
+                self.obs_dim, self.obs_stack
             )));
         }
         Ok(())

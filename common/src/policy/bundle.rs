@@ -5,11 +5,12 @@
 //!
 //! ```text
 //! magic        8 bytes  "STRIDEPB"
-//! format       u32      BUNDLE_FORMAT (1)
+//! format       u32      1 or 2 (BUNDLE_FORMAT)
 //! version      u64      policy version (the learner's update counter)
-//! obs_dim      u32
+//! obs_dim      u32      network input width (obs_stack × the env's observation width)
 //! act_dim      u32
 //! n_hidden     u32, then n_hidden × u32 hidden widths
+//! [format 2]   u32 obs_stack, u32 action_repeat
 //! n_tensors    u32, then per tensor: u16 name length, UTF-8 name, u32 rank, rank × u32 dims
 //! n_params     u64, then n_params × f32 parameters in layout order
 //! flags        u8       bit 0: observation statistics follow; bit 1: return statistics follow
@@ -19,6 +20,9 @@
 //!
 //! The tensor table makes a blob readable without this code (e.g. from Python); on decoding it
 //! must equal the layout the spec implies. Statistics are f64 so merged counts stay exact.
+//!
+//! A policy with `obs_stack` and `action_repeat` both 1 is written in format 1, which has
+//! neither field; format 1 reads as 1 and 1. Any other policy is written in format 2.
 
 use super::actor_critic::{ActorCritic, PolicySpec};
 use super::normalize::{ObsNormalizer, RunningMeanStd};
@@ -26,8 +30,9 @@ use crate::error::Error;
 
 /// The bundle's magic bytes.
 pub const BUNDLE_MAGIC: &[u8; 8] = b"STRIDEPB";
-/// The byte format version this code writes and reads.
-pub const BUNDLE_FORMAT: u32 = 1;
+/// The newest byte format version, written for a policy that stacks observations or repeats
+/// actions; format 1 (without those fields) is written otherwise, and both are read.
+pub const BUNDLE_FORMAT: u32 = 2;
 
 /// Everything an actor or an evaluator needs to act like the learner's current policy.
 #[derive(Clone, Debug, PartialEq)]
@@ -109,13 +114,19 @@ impl PolicyBundle {
         let spec = self.policy.spec();
         let mut out = Vec::with_capacity(64 + self.policy.num_params() * 4);
         out.extend_from_slice(BUNDLE_MAGIC);
-        out.extend_from_slice(&BUNDLE_FORMAT.to_le_bytes());
+        let wrapped = (spec.obs_stack, spec.action_repeat) != (1, 1);
+        let format: u32 = if wrapped { BUNDLE_FORMAT } else { 1 };
+        out.extend_from_slice(&format.to_le_bytes());
         out.extend_from_slice(&self.version.to_le_bytes());
         put_u32(&mut out, spec.obs_dim);
         put_u32(&mut out, spec.act_dim);
         put_u32(&mut out, spec.hidden.len());
         for &h in &spec.hidden {
             put_u32(&mut out, h);
+        }
+        if wrapped {
+            put_u32(&mut out, spec.obs_stack);
+            put_u32(&mut out, spec.action_repeat);
         }
         let entries = self.policy.layout().entries();
         put_u32(&mut out, entries.len());
@@ -165,9 +176,9 @@ impl PolicyBundle {
             ));
         }
         let format = r.u32("format")?;
-        if format != BUNDLE_FORMAT {
+        if !(1..=BUNDLE_FORMAT).contains(&format) {
             return Err(Error::BadBundle(format!(
-                "format {format} is not the supported {BUNDLE_FORMAT}"
+                "format {format} is not one of the supported 1..={BUNDLE_FORMAT}"
             )));
         }
         let version = r.u64("version")?;
@@ -182,7 +193,16 @@ impl PolicyBundle {
         let hidden = (0..n_hidden)
             .map(|_| r.usize32("hidden width"))
             .collect::<Result<Vec<_>, _>>()?;
-        let spec = PolicySpec::new(obs_dim, act_dim, hidden);
+        let (obs_stack, action_repeat) = if format >= 2 {
+            (r.usize32("obs_stack")?, r.usize32("action_repeat")?)
+        } else {
+            (1, 1)
+        };
+        let spec = PolicySpec {
+            obs_stack,
+            action_repeat,
+            ..PolicySpec::new(obs_dim, act_dim, hidden)
+        };
         let layout = ActorCritic::layout_for(&spec)?;
         let n_tensors = r.usize32("tensor count")?;
         if n_tensors != layout.entries().len() {
@@ -310,12 +330,59 @@ mod tests {
     }
 
     #[test]
+    fn obs_stack_and_action_repeat_round_trip_and_old_bundles_read_as_one() {
+        let spec = PolicySpec::stacked(24, 4, vec![16], 3, 2);
+        assert_eq!(spec.obs_dim, 72);
+        let mut n = ObsNormalizer::new(72, 10.0, 1e-8);
+        n.update(&[0.5; 72 * 2]).expect("shape");
+        let b = PolicyBundle {
+            version: 3,
+            policy: ActorCritic::new(spec.clone(), 1).expect("spec"),
+            obs_norm: Some(n),
+            return_stats: None,
+        };
+        let bytes = b.to_bytes();
+        assert_eq!(
+            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]),
+            2
+        );
+        let back = PolicyBundle::from_bytes(&bytes).expect("decodes");
+        assert_eq!(back.policy.spec(), &spec);
+        assert_eq!(
+            (
+                back.policy.spec().obs_stack,
+                back.policy.spec().action_repeat
+            ),
+            (3, 2)
+        );
+        assert_eq!(back.policy.spec().env_obs_dim(), 24);
+        assert_eq!(back.policy.params(), b.policy.params());
+        // A plain policy keeps format 1, which reads as a stack of 1 and a repeat of 1.
+        let plain = bundle(false).to_bytes();
+        assert_eq!(
+            u32::from_le_bytes([plain[8], plain[9], plain[10], plain[11]]),
+            1
+        );
+        let spec = PolicyBundle::from_bytes(&plain)
+            .expect("decodes")
+            .policy
+            .spec()
+            .clone();
+        assert_eq!((spec.obs_stack, spec.action_repeat), (1, 1));
+        // A stack outside the range is refused.
+        let mut bad = bytes.clone();
+        // magic 8 + format 4 + version 8 + obs/act 8 + n_hidden 4 + one width 4 = 36.
+        bad[36] = 0;
+        assert!(PolicyBundle::from_bytes(&bad).is_err(), "obs_stack 0");
+    }
+
+    #[test]
     fn header_is_self_describing() {
         let bytes = bundle(false).to_bytes();
         assert_eq!(&bytes[..8], BUNDLE_MAGIC);
         assert_eq!(
             u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]),
-            BUNDLE_FORMAT
+            1
         );
         let text = String::from_utf8_lossy(&bytes);
         assert!(text.contains("actor.0.weight") && text.contains("critic.2.bias"));

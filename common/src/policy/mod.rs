@@ -23,7 +23,7 @@ pub mod mlp;
 pub mod normalize;
 pub mod rng;
 
-pub use actor_critic::{ActOutput, ActorCritic, PolicyCache, PolicySpec};
+pub use actor_critic::{ActOutput, ActorCritic, MAX_STACK_OR_REPEAT, PolicyCache, PolicySpec};
 pub use adam::{Adam, AdamSchedule, AdamStep};
 pub use bundle::PolicyBundle;
 pub use layout::{ParamEntry, ParamLayout};
