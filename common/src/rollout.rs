@@ -38,6 +38,10 @@ pub struct Fragment {
     pub episodes: Vec<EpisodeSummary>,
     /// Reproducible mode: the env slot of each env column (empty otherwise).
     pub slots: Vec<u32>,
+    /// Env frames the fragment's steps took, summed over its copies: each step is one
+    /// decision, applied for the policy's action repeat (fewer frames where an episode
+    /// ended). 0 reads as one frame per step (see [`Fragment::frames`]).
+    pub env_frames: u64,
 }
 
 /// The true last observation of a truncated episode.
@@ -67,6 +71,16 @@ impl Fragment {
     /// fragment never passes [`Fragment::validate`]).
     pub fn steps(&self) -> usize {
         self.num_steps.saturating_mul(self.num_envs)
+    }
+
+    /// Env frames in the fragment: `env_frames`, or one per step when it is 0 (a fragment
+    /// from a sender that does not count frames).
+    pub fn frames(&self) -> u64 {
+        if self.env_frames == 0 {
+            self.steps() as u64
+        } else {
+            self.env_frames
+        }
     }
 
     /// The steps (`t · num_envs + k`) at which an episode ended that way: the i-th end
@@ -143,6 +157,14 @@ impl Fragment {
                     expected.map_or_else(|| "more than can be addressed".into(), |e| e.to_string());
                 return bad(format!("{name} has {got} values, expected {expected}"));
             }
+        }
+        let most = (n as u64).saturating_mul(crate::policy::MAX_STACK_OR_REPEAT as u64);
+        if self.env_frames != 0 && !(n as u64..=most).contains(&self.env_frames) {
+            return bad(format!(
+                "{} env frames for {n} steps (each step is 1 to {} frames)",
+                self.env_frames,
+                crate::policy::MAX_STACK_OR_REPEAT
+            ));
         }
         if !self.slots.is_empty() && self.slots.len() != self.num_envs {
             return bad(format!(
@@ -254,6 +276,23 @@ mod tests {
             bootstrap_observations: vec![0.0; envs * obs],
             episodes: vec![],
             slots: vec![],
+            env_frames: 0,
+        }
+    }
+
+    #[test]
+    fn frames_count_env_frames_and_are_range_checked() {
+        let mut f = valid();
+        assert_eq!(
+            (f.frames(), f.validate(24, 4, 6)),
+            (6, Ok(())),
+            "0 reads as 1 a step"
+        );
+        f.env_frames = 11;
+        assert_eq!((f.frames(), f.validate(24, 4, 6)), (11, Ok(())));
+        for bad in [5, 6 * 16 + 1] {
+            f.env_frames = bad;
+            assert!(f.validate(24, 4, 6).is_err(), "{bad} frames for 6 steps");
         }
     }
 

@@ -125,6 +125,7 @@ fn arbitrary_fragment() -> impl Strategy<Value = Fragment> {
             bootstrap_observations: a.6,
             episodes,
             slots,
+            env_frames: 0,
         },
     )
 }
@@ -247,6 +248,7 @@ fn consistent() -> impl Strategy<Value = Case> {
                         bootstrap_observations: arrays.4,
                         episodes,
                         slots,
+                        env_frames: 0,
                     },
                     obs,
                     act,

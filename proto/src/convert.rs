@@ -102,6 +102,7 @@ pub fn fragment_to_pb(f: &Fragment) -> pb::RolloutFragment {
             })
             .collect(),
         slots: f.slots.clone(),
+        env_frames: f.env_frames,
     }
 }
 
@@ -157,6 +158,7 @@ pub fn fragment_from_pb(m: pb::RolloutFragment) -> Result<Fragment, FragmentErro
         bootstrap_observations: m.bootstrap_observations,
         episodes,
         slots: m.slots,
+        env_frames: m.env_frames,
     })
 }
 
@@ -286,6 +288,7 @@ mod tests {
                 final_x: 4.0,
             }],
             slots: vec![],
+            env_frames: 12,
         };
         assert_eq!(fragment_from_pb(fragment_to_pb(&f)), Ok(f));
     }

@@ -53,6 +53,8 @@ pub struct RolloutFragment {
     pub episodes: Vec<EpisodeSummary>,
     /// Reproducible mode: the env slot of each env column, `[num_envs]`.
     pub slots: Vec<u32>,
+    /// Env frames the fragment's steps took, summed over its copies; 0 reads as one per step.
+    pub env_frames: u64,
 }
 
 const NAME: &str = "RolloutFragment";
@@ -115,6 +117,9 @@ impl Message for RolloutFragment {
         encoding::float::encode_packed(13, &self.bootstrap_observations, buf);
         encoding::message::encode_repeated(14, &self.episodes, buf);
         encoding::uint32::encode_packed(15, &self.slots, buf);
+        if self.env_frames != 0 {
+            encoding::uint64::encode(16, &self.env_frames, buf);
+        }
     }
 
     fn merge_field(
@@ -190,6 +195,10 @@ impl Message for RolloutFragment {
                 "slots",
                 encoding::uint32::merge_repeated(wire_type, &mut self.slots, buf, ctx),
             ),
+            16 => (
+                "env_frames",
+                encoding::uint64::merge(wire_type, &mut self.env_frames, buf, ctx),
+            ),
             _ => return encoding::skip_field(wire_type, tag, buf, ctx),
         };
         result.map_err(|mut e| {
@@ -228,6 +237,7 @@ impl Message for RolloutFragment {
             + encoding::float::encoded_len_packed(13, &self.bootstrap_observations)
             + encoding::message::encoded_len_repeated(14, &self.episodes)
             + encoding::uint32::encoded_len_packed(15, &self.slots)
+            + scalar64(16, &self.env_frames)
     }
 
     fn clear(&mut self) {
@@ -276,6 +286,8 @@ mod tests {
         episodes: Vec<EpisodeSummary>,
         #[prost(uint32, repeated, tag = "15")]
         slots: Vec<u32>,
+        #[prost(uint64, tag = "16")]
+        env_frames: u64,
     }
 
     fn floats(len: usize, scale: f32) -> Vec<f32> {
@@ -311,6 +323,7 @@ mod tests {
                 final_x: 12.5,
             }],
             slots: vec![4, 5],
+            env_frames: 11,
         }
     }
 
@@ -331,6 +344,7 @@ mod tests {
             bootstrap_observations: m.bootstrap_observations.clone(),
             episodes: m.episodes.clone(),
             slots: m.slots.clone(),
+            env_frames: m.env_frames,
         }
     }
 

@@ -74,6 +74,7 @@ fn valid_encoding() -> Vec<u8> {
             final_x: 3.0,
         }],
         slots: vec![],
+        env_frames: 0,
     };
     let bytes = m.encode_to_vec();
     assert_eq!(learner_path(&bytes), Some(m), "the base message is valid");
@@ -165,6 +166,7 @@ fn valid_fragment() -> impl Strategy<Value = Fragment> {
                 bootstrap_observations: a.4,
                 episodes,
                 slots,
+                env_frames: 0,
             };
             (Just(f), Just(finals).prop_shuffle()).prop_map(|(mut f, finals)| {
                 f.final_observations = finals;

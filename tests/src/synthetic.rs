@@ -99,6 +99,7 @@ pub fn fragment(actor_id: u64, envs: u32, steps: u32) -> pb::RolloutFragment {
         bootstrap_observations,
         episodes: Vec::new(),
         slots: Vec::new(),
+        env_frames: 0,
     }
 }
 

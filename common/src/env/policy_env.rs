@@ -105,21 +105,35 @@ impl PolicyEnv {
     /// Wraps `env`, filling each copy's stack with its current observation (the first of its
     /// episode when `env` is fresh). `k` and `r` are at least 1.
     pub fn new(env: VecEnv, k: usize, r: usize) -> Self {
-        let (n, d) = (env.num_envs(), env.obs_dim());
-        let mut stack = ObsStack::new(n, k.max(1), d);
-        for c in 0..n {
-            stack.reset(c, &env.observations()[c * d..(c + 1) * d]);
-        }
-        Self {
+        let mut wrapped = Self {
+            stack: ObsStack::new(0, 1, 0),
             env,
-            stack,
-            repeat: r.max(1),
+            repeat: 1,
+        };
+        wrapped.restack(k, r);
+        wrapped
+    }
+
+    /// Changes the stack to `k` and the repeat to `r` (each at least 1), filling each copy's
+    /// stack with its current observation, as [`PolicyEnv::new`] does.
+    pub fn restack(&mut self, k: usize, r: usize) {
+        let (n, d) = (self.env.num_envs(), self.env.obs_dim());
+        self.stack = ObsStack::new(n, k.max(1), d);
+        for c in 0..n {
+            self.stack
+                .reset(c, &self.env.observations()[c * d..(c + 1) * d]);
         }
+        self.repeat = r.max(1);
     }
 
     /// The wrapped env.
     pub fn vec_env(&self) -> &VecEnv {
         &self.env
+    }
+
+    /// The wrapped env, its stacks dropped.
+    pub fn into_inner(self) -> VecEnv {
+        self.env
     }
 
     /// Number of copies.

@@ -1,21 +1,21 @@
 //! [`FragmentBuilder`]: turns a run of vectorised env steps into a [`Fragment`] that passes
 //! [`Fragment::validate`], numbering fragments 0, 1, 2, ... per registration.
 
-use crate::env::VecStep;
+use crate::env::PolicyStep;
 use crate::rollout::{FinalObservation, Fragment, FragmentError};
 
 /// The inputs of one step of all env copies: what the policy saw and did, and what the env
 /// answered.
 #[derive(Debug, Clone, Copy)]
 pub struct StepRecord<'a> {
-    /// Raw observations the actions were taken on, `num_envs × obs_dim`.
+    /// Raw (stacked) observations the actions were taken on, `num_envs × obs_dim`.
     pub observations: &'a [f32],
     /// Raw Gaussian samples, `num_envs × act_dim`.
     pub actions: &'a [f32],
     /// Their log-probabilities, one per env.
     pub log_probs: &'a [f32],
     /// The env's answer.
-    pub result: &'a VecStep,
+    pub result: &'a PolicyStep,
 }
 
 /// Accumulates `num_steps` steps of `num_envs` copies into a fragment. The sequence number is
@@ -115,6 +115,7 @@ impl FragmentBuilder {
         f.rewards.reserve(n);
         f.terminated.reserve(n);
         f.truncated.reserve(n);
+        f.env_frames = 0;
         f.actor_id = self.actor_id;
         f.policy_version = policy_version;
         f.num_envs = self.num_envs;
@@ -160,7 +161,7 @@ impl FragmentBuilder {
                 self.current.final_observations.push(FinalObservation {
                     step: t,
                     env: e,
-                    observation: obs.to_vec(),
+                    observation: obs.clone(),
                 });
             }
         }
@@ -172,6 +173,7 @@ impl FragmentBuilder {
         f.terminated.extend_from_slice(&r.terminated);
         f.truncated.extend_from_slice(&r.truncated);
         f.episodes.extend_from_slice(&r.episodes);
+        f.env_frames += r.frames;
         self.steps += 1;
         Ok(())
     }
@@ -201,16 +203,13 @@ impl FragmentBuilder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{ACT_DIM, EpisodeSummary, OBS_DIM, Observation, Outcome};
+    use crate::env::{ACT_DIM, EpisodeSummary, OBS_DIM, Outcome};
 
     /// A synthetic step of two envs whose flags are given; every truncated copy gets a
     /// final observation filled with `100 + env`.
-    fn step(terminated: [bool; 2], truncated: [bool; 2], obs_fill: f32) -> VecStep {
+    fn step(terminated: [bool; 2], truncated: [bool; 2], _obs_fill: f32) -> PolicyStep {
         let final_obs = (0..2)
-            .map(|e| {
-                (terminated[e] || truncated[e])
-                    .then_some(Observation::new(&[100.0 + e as f32; OBS_DIM]))
-            })
+            .map(|e| (terminated[e] || truncated[e]).then(|| vec![100.0 + e as f32; OBS_DIM]))
             .collect();
         let episodes = (0..2)
             .filter(|&e| terminated[e] || truncated[e])
@@ -227,17 +226,17 @@ mod tests {
                 final_x: 4.5,
             })
             .collect();
-        VecStep {
-            obs: vec![obs_fill; 2 * OBS_DIM],
+        PolicyStep {
             rewards: vec![0.25, -0.5],
             terminated: terminated.to_vec(),
             truncated: truncated.to_vec(),
             final_obs,
             episodes,
+            frames: 3,
         }
     }
 
-    fn push(b: &mut FragmentBuilder, s: &VecStep, obs_fill: f32) {
+    fn push(b: &mut FragmentBuilder, s: &PolicyStep, obs_fill: f32) {
         b.push(StepRecord {
             observations: &[obs_fill; 2 * OBS_DIM],
             actions: &[0.3; 2 * ACT_DIM],
@@ -278,6 +277,11 @@ mod tests {
         assert_eq!(f.episodes.len(), 4);
         assert_eq!(f.episodes[0].seed, 40);
         assert_eq!(f.episodes[3].outcome, Outcome::TimeLimit);
+        assert_eq!(
+            (f.env_frames, f.frames(), f.steps()),
+            (9, 9, 6),
+            "3 frames a step"
+        );
     }
 
     #[test]

@@ -11,7 +11,7 @@ pub mod builder;
 pub use builder::{FragmentBuilder, StepRecord};
 
 use crate::Error;
-use crate::env::{MakeEnv, SeedStream, VecEnv};
+use crate::env::{MakeEnv, PolicyEnv, SeedStream, VecEnv};
 use crate::policy::{PolicyBundle, PolicyCache, PolicyRng, gaussian, rng_from_seed};
 use crate::rollout::Fragment;
 
@@ -38,33 +38,41 @@ pub struct SamplerSettings {
     pub slot_count: u64,
 }
 
-/// Checks that a policy acts on an env of `obs_dim` observations and `act_dim` actions, and
-/// that its observation statistics (if any) have the observation width.
+/// Checks that a policy acts on an env of `obs_dim` observations and `act_dim` actions (its
+/// input being `obs_stack` of those observations), and that its observation statistics (if
+/// any) have the input's width.
 pub fn check_policy(bundle: &PolicyBundle, obs_dim: usize, act_dim: usize) -> Result<(), Error> {
     let spec = bundle.policy.spec();
-    if (spec.obs_dim, spec.act_dim) != (obs_dim, act_dim) {
+    if (spec.env_obs_dim(), spec.act_dim) != (obs_dim, act_dim)
+        || spec.obs_dim != obs_dim * spec.obs_stack
+    {
         return Err(Error::IncompatiblePolicy(format!(
-            "policy maps {} observations to {} actions, the env has {obs_dim} and {act_dim}",
-            spec.obs_dim, spec.act_dim
+            "policy maps {} observations ({} stacked) to {} actions, the env has {obs_dim} and \
+             {act_dim}",
+            spec.obs_dim, spec.obs_stack, spec.act_dim
         )));
     }
     if let Some(n) = &bundle.obs_norm
-        && n.stats().dim() != obs_dim
+        && n.stats().dim() != spec.obs_dim
     {
         return Err(Error::IncompatiblePolicy(format!(
-            "observation statistics have width {}, expected {obs_dim}",
-            n.stats().dim()
+            "observation statistics have width {}, expected {}",
+            n.stats().dim(),
+            spec.obs_dim
         )));
     }
     Ok(())
 }
 
-/// Env copies with auto-reset, one sampling generator per column, and the fragment being
+/// Env copies with auto-reset, seen through the acting policy's observation stack and
+/// stepped with its action repeat ([`PolicyEnv`]; the first policy acted with sets both, and
+/// a later one must keep them), one sampling generator per column, and the fragment being
 /// built. One fragment is acted by one policy version: [`Sampler::begin`] names it, then
 /// [`Sampler::act`] and [`Sampler::step_env`] alternate until [`Sampler::is_full`], and
 /// [`Sampler::finish`] hands the fragment out ([`Sampler::next_fragment`] does all of it).
 pub struct Sampler {
-    env: VecEnv,
+    env: PolicyEnv,
+    settings: SamplerSettings,
     builder: FragmentBuilder,
     rngs: Vec<PolicyRng>,
     cache: PolicyCache,
@@ -122,8 +130,8 @@ impl Sampler {
                 end: seed_end,
             });
         }
-        let env = VecEnv::with_seeds(env, streams.clone());
-        let (obs_dim, act_dim) = (env.obs_dim(), env.act_dim());
+        let env = PolicyEnv::new(VecEnv::with_seeds(env, streams.clone()), 1, 1);
+        let (obs_dim, act_dim) = (env.vec_env().obs_dim(), env.vec_env().act_dim());
         let builder = FragmentBuilder::new(
             settings.actor_id,
             n,
@@ -157,12 +165,18 @@ impl Sampler {
             log_probs: vec![0.0; n],
             acted: false,
             env_steps: 0,
+            settings,
         })
     }
 
-    /// Values per observation.
+    /// Values per env observation.
     pub fn obs_dim(&self) -> usize {
         self.obs_dim
+    }
+
+    /// Values per policy input: the observation stack's width.
+    pub fn input_dim(&self) -> usize {
+        self.env.input_dim()
     }
 
     /// Values per action.
@@ -175,12 +189,46 @@ impl Sampler {
         self.rngs.len()
     }
 
-    /// Current observations of the copies (what the next step acts on).
+    /// Current (stacked) observations of the copies (what the next step acts on).
     pub fn observations(&self) -> &[f32] {
         self.env.observations()
     }
 
-    /// Env steps taken (copies × steps), including those of discarded fragments.
+    /// Takes on `bundle`'s observation stack and action repeat. Before the first env step
+    /// they may change (the copies' stacks are refilled from their current, first
+    /// observations and the fragment is restarted); after it a policy that differs is refused.
+    fn adopt(&mut self, bundle: &PolicyBundle) -> Result<(), Error> {
+        let spec = bundle.policy.spec();
+        let (k, r) = (spec.obs_stack, spec.action_repeat);
+        if (k, r) == (self.env.obs_stack(), self.env.action_repeat()) {
+            return Ok(());
+        }
+        if self.env_steps > 0 {
+            return Err(Error::IncompatiblePolicy(format!(
+                "the policy stacks {k} observations and repeats actions {r} times, the \
+                 sampler's episodes run with {} and {}",
+                self.env.obs_stack(),
+                self.env.action_repeat()
+            )));
+        }
+        self.env.restack(k, r);
+        let n = self.rngs.len();
+        let d = self.env.input_dim();
+        self.builder = FragmentBuilder::new(
+            self.settings.actor_id,
+            n,
+            self.settings.fragment_steps,
+            d,
+            self.act_dim,
+            self.settings.slots.clone(),
+        )?;
+        self.builder.begin(bundle.version);
+        self.obs = vec![0.0; n * d];
+        self.normalized = vec![0.0; n * d];
+        Ok(())
+    }
+
+    /// Env frames taken (summed over the copies), including those of discarded fragments.
     pub fn env_steps(&self) -> u64 {
         self.env_steps
     }
@@ -197,8 +245,11 @@ impl Sampler {
     }
 
     /// Samples the next actions from `bundle` (checked by [`check_policy`]) on the current
-    /// observations, normalised with the bundle's frozen statistics.
+    /// observations, normalised with the bundle's frozen statistics. Refuses a policy whose
+    /// observation stack or action repeat differs from the one the sampler's episodes have
+    /// been stepped with.
     pub fn act(&mut self, bundle: &PolicyBundle) -> Result<(), Error> {
+        self.adopt(bundle)?;
         self.obs.copy_from_slice(self.env.observations());
         let input = match &bundle.obs_norm {
             Some(norm) => {
@@ -235,7 +286,7 @@ impl Sampler {
             ));
         }
         let result = self.env.step(&self.actions)?;
-        self.env_steps += self.rngs.len() as u64;
+        self.env_steps += result.frames;
         let stride = u128::from(self.seed_stride);
         if result
             .episodes
@@ -265,6 +316,7 @@ impl Sampler {
     /// Steps one whole fragment with `bundle`, stamped with the bundle's version.
     pub fn next_fragment(&mut self, bundle: &PolicyBundle) -> Result<Fragment, Error> {
         check_policy(bundle, self.obs_dim, self.act_dim)?;
+        self.adopt(bundle)?;
         self.begin(bundle.version);
         while !self.is_full() {
             self.act(bundle)?;

@@ -106,8 +106,10 @@ impl ReturnScaler {
 pub enum Verdict {
     /// Its steps joined the batch.
     Accepted {
-        /// Env steps added.
+        /// Samples (policy decisions) added.
         steps: u64,
+        /// Env frames they took ([`Fragment::frames`]): what the step budget counts.
+        frames: u64,
         /// Learner version minus the fragment's.
         lag: u64,
     },
@@ -162,13 +164,17 @@ impl BatchAssembler {
         max_lag: u64,
     ) -> Result<Self, Error> {
         cfg.validate()?;
-        let mut policy = ActorCritic::new(cfg.policy_spec(obs_dim, act_dim), cfg.seed)?;
+        let spec = cfg.policy_spec(obs_dim, act_dim);
+        // The network's input: `policy.obs_stack` stacked observations, which observation
+        // normalisation and the batch hold whole.
+        let input_dim = spec.obs_dim;
+        let mut policy = ActorCritic::new(spec, cfg.seed)?;
         policy.fill_log_std(cfg.policy.log_std_init);
         let learner = PpoLearner::new(policy, cfg.ppo.clone(), cfg.seed)?;
         let nc = &cfg.normalize;
         let obs_norm = nc
             .obs
-            .then(|| ObsNormalizer::new(obs_dim, nc.clip_obs, nc.epsilon));
+            .then(|| ObsNormalizer::new(input_dim, nc.clip_obs, nc.epsilon));
         let rewards = nc
             .reward
             .then(|| ReturnScaler::new(cfg.ppo.gamma, nc.clip_reward, nc.epsilon));
@@ -184,7 +190,7 @@ impl BatchAssembler {
             snapshots: VecDeque::from([(0, obs_norm.clone())]),
             obs_norm,
             rewards,
-            batch: Batch::new(obs_dim, act_dim),
+            batch: Batch::new(input_dim, act_dim),
             version: 0,
             env_steps: 0,
             stale: (0, 0.0),
@@ -484,9 +490,10 @@ impl BatchAssembler {
         b.values.extend_from_slice(&values);
         b.advantages.extend_from_slice(&advantages);
         b.returns.extend_from_slice(&returns);
-        self.env_steps += n as u64;
+        self.env_steps += f.frames();
         Ok(Verdict::Accepted {
             steps: n as u64,
+            frames: f.frames(),
             lag,
         })
     }
@@ -537,6 +544,8 @@ pub(crate) mod tests {
             num_envs: 2,
             num_steps: 8,
             policy: PolicyConfig {
+                obs_stack: 1,
+                action_repeat: 1,
                 hidden_sizes: vec![8],
                 log_std_init: 0.0,
             },
@@ -576,6 +585,7 @@ pub(crate) mod tests {
         terminated[envs] = true;
         truncated[(steps - 1) * envs + 1] = true;
         Fragment {
+            env_frames: 0,
             actor_id: actor,
             sequence: 0,
             policy_version: version,
@@ -646,11 +656,19 @@ pub(crate) mod tests {
         let (f1, f2) = (fragment(1, 0, 2, 4, 1), fragment(1, 0, 2, 4, 2));
         assert_eq!(
             asm.add(&f1).expect("valid"),
-            Verdict::Accepted { steps: 8, lag: 0 }
+            Verdict::Accepted {
+                steps: 8,
+                frames: 8,
+                lag: 0
+            }
         );
         assert_eq!(
             asm.add(&f2).expect("valid"),
-            Verdict::Accepted { steps: 8, lag: 0 }
+            Verdict::Accepted {
+                steps: 8,
+                frames: 8,
+                lag: 0
+            }
         );
         // Version 0's statistics are empty: the stored observations are the raw ones (up to
         // ε), although the running statistics have moved since f1.
@@ -670,7 +688,11 @@ pub(crate) mod tests {
         let f3 = fragment(1, 1, 2, 4, 3);
         assert_eq!(
             asm.add(&f3).expect("valid"),
-            Verdict::Accepted { steps: 8, lag: 0 }
+            Verdict::Accepted {
+                steps: 8,
+                frames: 8,
+                lag: 0
+            }
         );
         let mut norm = vec![0.0; f3.observations.len()];
         want.normalize(&f3.observations, &mut norm).expect("shapes");
@@ -680,7 +702,11 @@ pub(crate) mod tests {
         let f4 = fragment(2, 0, 2, 4, 4);
         assert_eq!(
             asm.add(&f4).expect("valid"),
-            Verdict::Accepted { steps: 8, lag: 1 }
+            Verdict::Accepted {
+                steps: 8,
+                frames: 8,
+                lag: 1
+            }
         );
         for (s, r) in asm.batch.obs[8 * OD..].iter().zip(&f4.observations) {
             assert!((s - r.clamp(-10.0, 10.0)).abs() < 1e-4);
@@ -958,7 +984,11 @@ pub(crate) mod tests {
         asm.set_max_behaviour_kl(Some((kl * 1.1) as f32));
         assert_eq!(
             asm.add(&f).expect("valid"),
-            Verdict::Accepted { steps: 8, lag: 1 }
+            Verdict::Accepted {
+                steps: 8,
+                frames: 8,
+                lag: 1
+            }
         );
         assert_eq!(
             asm.batch.log_probs, prox,

@@ -23,6 +23,8 @@ fn config() -> LearnerConfig {
         num_envs: 2,
         num_steps: 16,
         policy: PolicyConfig {
+            obs_stack: 1,
+            action_repeat: 1,
             hidden_sizes: vec![8],
             log_std_init: 0.0,
         },

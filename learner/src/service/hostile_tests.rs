@@ -74,6 +74,7 @@ fn valid_message() -> impl Strategy<Value = pb::RolloutFragment> {
                         })
                         .collect();
                     pb::RolloutFragment {
+                        env_frames: 0,
                         actor_id: ids.0,
                         sequence: ids.1,
                         policy_version: ids.2,
@@ -364,7 +365,7 @@ proptest! {
         let m = pb::RolloutFragment::decode(m.encode_to_vec().as_slice()).expect("well-formed");
         let domain = fragment_from_pb(m.clone())
             .and_then(|f| f.validate(OBS, ACT, FRAGMENT_STEPS as usize * 4096).map(|()| f));
-        let served = decode_fragment(m.clone(), &env_spec(), FRAGMENT_STEPS);
+        let served = decode_fragment(m.clone(), &env_spec(), FRAGMENT_STEPS, 1);
         match (&expected, domain, served) {
             (Ok(()), Ok(f), Ok(g)) => {
                 prop_assert_eq!(&f, &g);
@@ -760,6 +761,7 @@ fn fragment(actor: u64, sequence: u64, seed: u64) -> pb::RolloutFragment {
         v
     };
     pb::RolloutFragment {
+        env_frames: 0,
         actor_id: actor,
         sequence,
         policy_version: 0,

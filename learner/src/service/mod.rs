@@ -149,7 +149,7 @@ pub async fn serve(
             round::Round::new(
                 config.train.num_envs,
                 config.train.num_steps,
-                env.id.obs_dim(),
+                env.id.obs_dim() * config.train.policy.obs_stack,
                 env.id.act_dim(),
             )
             .starting_at(version),
@@ -196,6 +196,7 @@ pub async fn serve(
         env,
         seed: config.train.seed,
         fragment_steps: config.fragment_steps,
+        obs_stack: config.train.policy.obs_stack,
         max_policy_lag: config.max_policy_lag,
         weights_chunk_bytes: config.weights_chunk_bytes,
         num_slots,

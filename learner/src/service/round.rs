@@ -29,7 +29,7 @@ struct Column {
 pub struct Contribution {
     /// The actor.
     pub actor_id: u64,
-    /// Env steps it sent.
+    /// Env frames it sent ([`Fragment::frames`]).
     pub steps: u64,
     /// Episodes that ended in its columns.
     pub episodes: Vec<EpisodeSummary>,
@@ -151,7 +151,7 @@ impl Round {
         }
         self.contributions.push(Contribution {
             actor_id: f.actor_id,
-            steps: (n * f.num_steps) as u64,
+            steps: f.frames(),
             episodes: f.episodes.clone(),
         });
         Ok(())
@@ -202,6 +202,7 @@ impl Round {
             f.episodes.extend(c.episodes);
         }
         f.final_observations.sort_by_key(|fo| (fo.step, fo.env));
+        f.env_frames = self.contributions.iter().map(|c| c.steps).sum();
         self.version += 1;
         Some((f, std::mem::take(&mut self.contributions)))
     }

@@ -57,15 +57,17 @@ impl LearnerService {
     }
 }
 
-/// Converts and validates one uploaded fragment against the env's widths.
+/// Converts and validates one uploaded fragment against the env's widths, its observations
+/// being `obs_stack` env observations wide.
 pub fn decode_fragment(
     m: pb::RolloutFragment,
     env: &EnvConfig,
     fragment_steps: u32,
+    obs_stack: usize,
 ) -> Result<Fragment, Rejection> {
     let f = fragment_from_pb(m)?;
     let max_steps = fragment_steps as usize * MAX_ENVS_PER_ACTOR as usize;
-    f.validate(env.id.obs_dim(), env.id.act_dim(), max_steps)?;
+    f.validate(env.id.obs_dim() * obs_stack, env.id.act_dim(), max_steps)?;
     Ok(f)
 }
 
@@ -263,7 +265,8 @@ impl pb::learner_server::Learner for LearnerService {
                     }
                 },
             };
-            let f = decode_fragment(m, &s.env, s.fragment_steps).map_err(|r| self.refuse(r))?;
+            let f = decode_fragment(m, &s.env, s.fragment_steps, s.obs_stack)
+                .map_err(|r| self.refuse(r))?;
             let admission = self.shared.board().admit(&f, Instant::now());
             let admission = admission.map_err(|r| self.refuse(r))?;
             // Admitted, even if stale: the actor is connected and streaming.
@@ -372,17 +375,20 @@ mod tests {
     fn decoding_sorts_damage_into_shape_and_value() {
         let env = EnvConfig::new(stride_common::env::EnvId::BipedalWalker);
         let f = valid(2, 3);
-        assert_eq!(decode_fragment(fragment_to_pb(&f), &env, 8), Ok(f.clone()));
+        assert_eq!(
+            decode_fragment(fragment_to_pb(&f), &env, 8, 1),
+            Ok(f.clone())
+        );
         let mut short = fragment_to_pb(&f);
         short.observations.pop();
         assert!(matches!(
-            decode_fragment(short, &env, 8),
+            decode_fragment(short, &env, 8, 1),
             Err(Rejection::BadShape(m)) if m.contains("observations has 143 values")
         ));
         let mut nan = fragment_to_pb(&f);
         nan.log_probs[4] = f32::NAN;
         assert!(matches!(
-            decode_fragment(nan, &env, 8),
+            decode_fragment(nan, &env, 8, 1),
             Err(Rejection::NonFinite(m)) if m.contains("log_probs[4]")
         ));
         let mut outcome = fragment_to_pb(&f);
@@ -391,7 +397,7 @@ mod tests {
             ..Default::default()
         });
         assert!(matches!(
-            decode_fragment(outcome, &env, 8),
+            decode_fragment(outcome, &env, 8, 1),
             Err(Rejection::BadShape(_))
         ));
     }

@@ -29,6 +29,9 @@ pub struct Settings {
     pub seed: u64,
     /// Steps per env in one fragment.
     pub fragment_steps: u32,
+    /// Observations the policy stacks: a fragment's observations are that many env
+    /// observations wide.
+    pub obs_stack: usize,
     /// Fragments older than this many versions are dropped.
     pub max_policy_lag: u64,
     /// Largest weights chunk.

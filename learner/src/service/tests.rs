@@ -38,6 +38,8 @@ fn train_config(total_timesteps: u64) -> TrainConfig {
         num_envs: 2,
         num_steps: 32,
         policy: PolicyConfig {
+            obs_stack: 1,
+            action_repeat: 1,
             hidden_sizes: vec![16],
             log_std_init: 0.0,
         },
@@ -164,6 +166,7 @@ fn fragment(actor: u64, sequence: u64, version: u64, seed: u64) -> pb::RolloutFr
         final_x: 1.0,
     };
     pb::RolloutFragment {
+        env_frames: 0,
         actor_id: actor,
         sequence,
         policy_version: version,

@@ -202,14 +202,14 @@ fn run(
             continue;
         }
         match asm.add(&f) {
-            Ok(Verdict::Accepted { steps, lag }) => {
+            Ok(Verdict::Accepted { steps, frames, lag }) => {
                 let now = Instant::now();
                 if let Rounds::Preempting(p) = &mut rounds {
                     p.took(steps, lag, now);
                 }
                 shared
                     .board()
-                    .record_accepted(f.actor_id, steps, lag, &f.episodes, now);
+                    .record_accepted(f.actor_id, frames, lag, &f.episodes, now);
                 if let Some(r) = recorder.as_deref_mut() {
                     r.episodes(asm.env_steps(), asm.version(), f.actor_id, &f.episodes);
                 }
