@@ -364,7 +364,7 @@ mod tests {
         let ours = full();
         let dynamic = DynamicMessage::decode(desc.clone(), ours.encode_to_vec().as_slice())
             .expect("the contract reads our encoding");
-        assert_eq!(desc.fields().count(), 15, "a field was added to the .proto");
+        assert_eq!(desc.fields().count(), 16, "a field was added to the .proto");
         let floats_of = |name: &str| -> Vec<f32> {
             match &*dynamic.get_field_by_name(name).expect(name) {
                 Value::List(items) => items.iter().map(|v| v.as_f32().expect(name)).collect(),
@@ -383,6 +383,7 @@ mod tests {
         assert_eq!(u64_of("actor_id"), Some(ours.actor_id));
         assert_eq!(u64_of("sequence"), Some(ours.sequence));
         assert_eq!(u64_of("policy_version"), Some(ours.policy_version));
+        assert_eq!(u64_of("env_frames"), Some(ours.env_frames));
         for field in desc.fields() {
             assert!(
                 dynamic.has_field(&field),
