@@ -6,7 +6,7 @@
 use std::thread;
 
 use rand::RngExt;
-use stride_common::env::{EnvConfig, EnvId, EpisodeSummary, Outcome};
+use stride_common::env::{EnvConfig, EnvId, EpisodeSummary, ObsStack, Outcome};
 use stride_common::policy::{ActOutput, PolicyBundle, PolicyCache, PolicyRng, rng_from_seed};
 
 use crate::Error;
@@ -34,11 +34,17 @@ pub enum Actor<'a> {
 /// The sampling stream of episode seeds: evaluation and replays of one seed sample alike.
 const SAMPLING_STREAM: u64 = 0x4556_414c;
 
-/// Chooses one env's actions as evaluation does: frozen observation normalisation, then the
-/// mean action, a sample, or uniform random actions.
+/// Chooses one env's actions, frame by frame, as evaluation does: the policy's observation
+/// stack ([`ObsStack`]: the observations of its last decisions, oldest first, filled with the
+/// episode's first at its start) with frozen observation normalisation, then the mean action,
+/// a sample, or uniform random actions, each decision held for the policy's action repeat.
+/// One chooser serves one episode.
 pub struct Chooser<'a> {
     actor: Actor<'a>,
     rng: PolicyRng,
+    stack: ObsStack,
+    repeat: usize,
+    frame: usize,
     obs: Vec<f32>,
     cache: PolicyCache,
     sampled: ActOutput,
@@ -50,19 +56,25 @@ impl<'a> Chooser<'a> {
     /// A chooser for `env`'s episode of `seed`; refuses a policy not shaped for `env`.
     pub fn new(actor: Actor<'a>, env: EnvId, seed: u64) -> Result<Self, Error> {
         let (obs_dim, act_dim) = (env.obs_dim(), env.act_dim());
+        let (mut k, mut repeat) = (1, 1);
         if let Actor::Policy { bundle, .. } = actor {
             let spec = bundle.policy.spec();
-            if (spec.obs_dim, spec.act_dim) != (obs_dim, act_dim) {
+            if (spec.env_obs_dim(), spec.act_dim) != (obs_dim, act_dim) {
                 return Err(Error::EnvMismatch(format!(
                     "the policy is {}x{}, {env} {obs_dim}x{act_dim}",
-                    spec.obs_dim, spec.act_dim
+                    spec.env_obs_dim(),
+                    spec.act_dim
                 )));
             }
+            (k, repeat) = (spec.obs_stack, spec.action_repeat);
         }
         Ok(Self {
             actor,
             rng: rng_from_seed(seed, SAMPLING_STREAM),
-            obs: vec![0.0; obs_dim],
+            stack: ObsStack::new(1, k, obs_dim),
+            repeat,
+            frame: 0,
+            obs: vec![0.0; k * obs_dim],
             cache: PolicyCache::default(),
             sampled: ActOutput::default(),
             action: Vec::with_capacity(act_dim),
@@ -70,13 +82,26 @@ impl<'a> Chooser<'a> {
         })
     }
 
-    /// The action for raw observation `raw`.
+    /// The action for the episode's next frame, whose raw observation is `raw`: a new
+    /// decision on the first frame and every `action_repeat` frames after it, else the last
+    /// decision's action.
     pub fn action(&mut self, raw: &[f32]) -> Result<&[f32], Error> {
+        let frame = self.frame;
+        self.frame += 1;
+        if !frame.is_multiple_of(self.repeat) {
+            return Ok(&self.action);
+        }
         match self.actor {
             Actor::Policy { bundle, stochastic } => {
+                if frame == 0 {
+                    self.stack.reset(0, raw);
+                } else {
+                    self.stack.push(0, raw);
+                }
+                let input = self.stack.get(0);
                 match &bundle.obs_norm {
-                    Some(norm) => norm.normalize(raw, &mut self.obs)?,
-                    None => self.obs.copy_from_slice(raw),
+                    Some(norm) => norm.normalize(input, &mut self.obs)?,
+                    None => self.obs.copy_from_slice(input),
                 }
                 if stochastic {
                     bundle.policy.act(
@@ -418,6 +443,66 @@ mod tests {
         let text = record.to_json();
         assert!(text.contains("\"label\": \"final\"") && text.contains("\"version\": 7"));
         assert_eq!(EvalRecord::from_json(&text).expect("reads back"), record);
+    }
+
+    /// A policy that stacks 2 observations and repeats actions twice, evaluated, against the
+    /// env stepped by hand with the same rule: decide on [previous decision's observation,
+    /// this one] every second frame, hold the action in between.
+    #[test]
+    fn evaluation_feeds_the_stack_and_repeats_actions() {
+        use stride_common::env::Env;
+        let spec = PolicySpec::stacked(24, 4, vec![8], 2, 2);
+        let b = PolicyBundle {
+            version: 1,
+            policy: ActorCritic::new(spec, 5).expect("policy"),
+            obs_norm: None,
+            return_stats: None,
+        };
+        let actor = Actor::Policy {
+            bundle: &b,
+            stochastic: false,
+        };
+        let walker = EnvConfig::new(EnvId::BipedalWalker);
+        let got = run_episode(actor, &walker, 3).expect("eval");
+        let mut env = walker.make();
+        let first = env.reset(3).to_vec();
+        let (mut prev, mut obs) = (first.clone(), first);
+        let (mut cache, mut action, mut total) = (PolicyCache::default(), Vec::new(), 0.0f64);
+        let mut inputs = 0;
+        for frame in 0.. {
+            if frame % 2 == 0 {
+                let input = [prev.clone(), obs.clone()].concat();
+                b.policy
+                    .act_deterministic(&input, &mut cache, &mut action)
+                    .expect("act");
+                prev.clone_from(&obs);
+                inputs += 1;
+            }
+            let step = env.step(&action).expect("valid");
+            total += f64::from(step.reward);
+            if step.terminated || step.truncated {
+                break;
+            }
+            obs = step.obs.to_vec();
+        }
+        assert_eq!(got.length, env.steps(), "lengths count frames");
+        assert_eq!(got.episode_return, total);
+        assert_eq!(inputs, env.steps().div_ceil(2) as usize);
+        // A plain policy of the same weights sees one observation and differs.
+        let plain = PolicyBundle {
+            policy: ActorCritic::new(PolicySpec::new(24, 4, vec![8]), 5).expect("policy"),
+            ..b.clone()
+        };
+        let other = run_episode(
+            Actor::Policy {
+                bundle: &plain,
+                stochastic: false,
+            },
+            &walker,
+            3,
+        )
+        .expect("eval");
+        assert_ne!(other.episode_return, got.episode_return);
     }
 
     #[test]
