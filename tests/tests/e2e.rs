@@ -1427,3 +1427,88 @@ fn the_time_split_after_a_resume_counts_this_session() {
         "this session's update seconds fit in its wall time: {second:?}"
     );
 }
+
+/// `[policy] obs_stack = 2, action_repeat = 2`: `stride train-serial` counts env frames (each
+/// update's rollout of 4 x 64 decisions takes more than 256 and at most 512 frames) and stops
+/// at the first update that reaches its frame budget; the checkpoint keeps the stack and
+/// repeat, and `stride eval` and `stride export` run it.
+#[test]
+fn a_stacked_repeating_policy_trains_on_frames_and_evaluates_and_exports() {
+    let dir = Scratch::new("stack");
+    let text = stride_e2e::TINY_CONFIG.replace(
+        "log_std_init = 0.0",
+        "log_std_init = 0.0\nobs_stack = 2\naction_repeat = 2",
+    );
+    assert!(text.contains("action_repeat = 2"));
+    let config = dir.write("stack.toml", &text);
+    let run = dir.path().join("run");
+    let path = run.to_str().expect("utf-8");
+    run_stride(
+        STRIDE,
+        &[
+            "train-serial",
+            "--config",
+            &config,
+            "--total-steps",
+            "1024",
+            "--eval-episodes",
+            "1",
+            "--run-dir",
+            path,
+        ],
+    );
+    let updates = std::fs::read_to_string(run.join("updates.csv")).expect("updates.csv");
+    let steps: Vec<u64> = updates
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .nth(1)
+                .expect("env_steps")
+                .parse()
+                .expect("u64")
+        })
+        .collect();
+    let mut before = 0;
+    for (i, &s) in steps.iter().enumerate() {
+        let frames = s - before;
+        assert!(
+            (257..=512).contains(&frames),
+            "update {i}: {frames} frames, {steps:?}"
+        );
+        assert_eq!(before < 1024, true, "an update after the budget: {steps:?}");
+        before = s;
+    }
+    assert!(before >= 1024, "{steps:?}");
+    let last = run.join("checkpoints/last.ckpt");
+    let policy = load_policy(&last).expect("checkpoint");
+    let spec = policy.policy.spec();
+    assert_eq!(
+        (spec.obs_stack, spec.action_repeat, spec.obs_dim),
+        (2, 2, 48)
+    );
+    let last = last.to_str().expect("utf-8");
+    let output = run_stride(
+        STRIDE,
+        &["eval", "--checkpoint", last, "--episodes", "2", "--json"],
+    );
+    let report: serde_json::Value = serde_json::from_slice(&output.stdout).expect("json");
+    assert_eq!(report["report"]["episodes"], 2, "{report}");
+    let exported = dir.path().join("stack.safetensors");
+    run_stride(
+        STRIDE,
+        &[
+            "export",
+            "--checkpoint",
+            last,
+            "--out",
+            exported.to_str().expect("utf-8"),
+        ],
+    );
+    let bytes = std::fs::read(&exported).expect("exported");
+    let header = String::from_utf8_lossy(&bytes[8..bytes.len().min(4096)]).into_owned();
+    assert!(
+        header.contains("\"obs_stack\":\"2\"") && header.contains("\"action_repeat\":\"2\""),
+        "{header}"
+    );
+}

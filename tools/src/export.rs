@@ -176,6 +176,11 @@ fn metadata(bundle: &PolicyBundle, env: EnvId) -> Map<String, Value> {
     put("obs_dim", spec.obs_dim.to_string());
     put("act_dim", spec.act_dim.to_string());
     put("hidden", hidden.join(","));
+    // The input is `obs_stack` observations of the env (the last decisions', oldest first,
+    // the episode's first repeated at its start); each action is applied `action_repeat`
+    // env frames.
+    put("obs_stack", spec.obs_stack.to_string());
+    put("action_repeat", spec.action_repeat.to_string());
     let norm = if bundle.obs_norm.is_some() {
         "running"
     } else {
@@ -192,10 +197,10 @@ fn metadata(bundle: &PolicyBundle, env: EnvId) -> Map<String, Value> {
 /// then the tensors' data back to back.
 pub fn to_safetensors(bundle: &PolicyBundle, env: EnvId) -> Result<(Vec<u8>, Vec<String>), Error> {
     let spec = bundle.policy.spec();
-    if (spec.obs_dim, spec.act_dim) != (env.obs_dim(), env.act_dim()) {
+    if (spec.env_obs_dim(), spec.act_dim) != (env.obs_dim(), env.act_dim()) {
         return Err(Error::EnvMismatch(format!(
             "the policy is {}x{}, {env} {}x{}",
-            spec.obs_dim,
+            spec.env_obs_dim(),
             spec.act_dim,
             env.obs_dim(),
             env.act_dim()
