@@ -1476,7 +1476,7 @@ fn a_stacked_repeating_policy_trains_on_frames_and_evaluates_and_exports() {
             (257..=512).contains(&frames),
             "update {i}: {frames} frames, {steps:?}"
         );
-        assert_eq!(before < 1024, true, "an update after the budget: {steps:?}");
+        assert!(before < 1024, "an update after the budget: {steps:?}");
         before = s;
     }
     assert!(before >= 1024, "{steps:?}");

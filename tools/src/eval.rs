@@ -450,7 +450,6 @@ mod tests {
     /// this one] every second frame, hold the action in between.
     #[test]
     fn evaluation_feeds_the_stack_and_repeats_actions() {
-        use stride_common::env::Env;
         let spec = PolicySpec::stacked(24, 4, vec![8], 2, 2);
         let b = PolicyBundle {
             version: 1,

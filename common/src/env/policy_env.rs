@@ -181,8 +181,8 @@ impl PolicyEnv {
             } else {
                 self.env.step_some(actions, &active)?
             };
-            for k in 0..n {
-                if !active[k] {
+            for (k, on) in active.iter_mut().enumerate() {
+                if !*on {
                     continue;
                 }
                 out.frames += 1;
@@ -198,7 +198,7 @@ impl PolicyEnv {
                     out.truncated[k] = step.truncated[k];
                     out.final_obs[k] = Some(self.stack.pushed(k, last));
                     self.stack.reset(k, &step.obs[k * d..(k + 1) * d]);
-                    active[k] = false;
+                    *on = false;
                 } else if frame + 1 == self.repeat {
                     self.stack.push(k, &step.obs[k * d..(k + 1) * d]);
                 }
