@@ -88,6 +88,19 @@ class Policy:
             self.act_dim = int(meta["act_dim"])
         except (KeyError, ValueError):
             raise PolicyError(f"{path}: metadata obs_dim / act_dim missing or not integers")
+        try:
+            # The input is the last obs_stack observations decided on, oldest first (the
+            # episode's first repeated at its start); each action holds for action_repeat
+            # frames (exports written before these were recorded have 1 and 1).
+            self.obs_stack = int(meta.get("obs_stack", "1"))
+            self.action_repeat = int(meta.get("action_repeat", "1"))
+        except ValueError:
+            raise PolicyError(f"{path}: metadata obs_stack / action_repeat not integers")
+        if self.obs_stack < 1 or self.action_repeat < 1 or self.obs_dim % self.obs_stack:
+            raise PolicyError(
+                f"{path}: obs_stack {self.obs_stack} and action_repeat {self.action_repeat} "
+                f"do not fit obs_dim {self.obs_dim}"
+            )
         self.version = meta.get("version", "?")
         # Exports written before the env was recorded are walker policies.
         self.env_id = meta.get("env_id", "BipedalWalker-v3")
@@ -143,16 +156,21 @@ class Policy:
 def run_episode(env, policy, seed):
     """One episode with the mean action: (return, length, outcome name)."""
     obs, _ = env.reset(seed=seed)
+    stack = [obs] * policy.obs_stack
     total, length = 0.0, 0
-    while True:
-        action = policy.act(obs)
+    terminated = truncated = False
+    while not (terminated or truncated):
+        action = policy.act(np.concatenate(stack))
         if not np.all(np.isfinite(action)):
             raise PolicyError(f"the policy gave a non-finite action {action.tolist()} (seed {seed})")
-        obs, reward, terminated, truncated, _ = env.step(np.clip(action, -1.0, 1.0).astype(np.float32))
-        total += float(reward)
-        length += 1
-        if terminated or truncated:
-            break
+        clipped = np.clip(action, -1.0, 1.0).astype(np.float32)
+        for _ in range(policy.action_repeat):
+            obs, reward, terminated, truncated, _ = env.step(clipped)
+            total += float(reward)
+            length += 1
+            if terminated or truncated:
+                break
+        stack = stack[1:] + [obs]
     # As stride's Env::outcome: the time limit unless terminated, then the goal or not.
     u = env.unwrapped
     if not terminated:
@@ -298,7 +316,7 @@ def main(argv=None):
         env = gym.make(env_id)
         threshold = float(env.spec.reward_threshold)
         obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
-        if (policy.obs_dim, policy.act_dim) != (obs_dim, act_dim):
+        if (policy.obs_dim, policy.act_dim) != (obs_dim * policy.obs_stack, act_dim):
             raise PolicyError(
                 f"the policy is {policy.obs_dim}x{policy.act_dim}, {env_id} {obs_dim}x{act_dim}"
             )

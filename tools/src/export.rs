@@ -32,8 +32,15 @@
 //! The safetensors `__metadata__` (strings only): `format` = [`EXPORT_FORMAT`], `env_id` (the
 //! Gymnasium id of the env the policy acts on), `version` (the policy version), `activation` =
 //! `tanh`, `obs_dim`, `act_dim`, `hidden` (comma
-//! separated widths, e.g. `64,64`), `obs_norm` (`running` or `identity`), and `forward`, the
-//! formula in [`FORWARD_FORMULA`]:
+//! separated widths, e.g. `64,64`), `obs_norm` (`running` or `identity`), `obs_stack` and
+//! `action_repeat` (both `1` unless the config's `[policy]` set them), and `forward`, the
+//! formula in [`FORWARD_FORMULA`].
+//!
+//! With `obs_stack = k`, `obs_dim` is k times the env's width and `obs` below is the last k
+//! observations the policy decided on, oldest first, concatenated; at an episode's start the
+//! stack holds k copies of its first observation. With `action_repeat = r` each action is
+//! applied for r env frames (fewer when the episode ends), and the next decision sees the
+//! observation after the last of them (`tools/gym-reference/eval_policy.py` does both):
 //!
 //! ```text
 //! x = clip((obs - mean) / sqrt(var + epsilon), -clip, clip)
