@@ -64,6 +64,23 @@ pub fn check_policy(bundle: &PolicyBundle, obs_dim: usize, act_dim: usize) -> Re
     Ok(())
 }
 
+/// The builder of the fragments a sampler with `settings` steps, for policy inputs of
+/// `input_dim` values and `act_dim` actions.
+fn fragment_builder(
+    settings: &SamplerSettings,
+    input_dim: usize,
+    act_dim: usize,
+) -> Result<FragmentBuilder, Error> {
+    Ok(FragmentBuilder::new(
+        settings.actor_id,
+        settings.num_envs,
+        settings.fragment_steps,
+        input_dim,
+        act_dim,
+        settings.slots.clone(),
+    )?)
+}
+
 /// Env copies with auto-reset, seen through the acting policy's observation stack and
 /// stepped with its action repeat ([`PolicyEnv`]; the first policy acted with sets both, and
 /// a later one must keep them), one sampling generator per column, and the fragment being
@@ -132,14 +149,7 @@ impl Sampler {
         }
         let env = PolicyEnv::new(VecEnv::with_seeds(env, streams.clone()), 1, 1);
         let (obs_dim, act_dim) = (env.vec_env().obs_dim(), env.vec_env().act_dim());
-        let builder = FragmentBuilder::new(
-            settings.actor_id,
-            n,
-            settings.fragment_steps,
-            obs_dim,
-            act_dim,
-            settings.slots.clone(),
-        )?;
+        let builder = fragment_builder(&settings, obs_dim, act_dim)?;
         // One sampling stream per env column (per slot in reproducible mode), so an env's
         // actions do not depend on how many copies share the batch.
         let rngs = (0..n)
@@ -214,14 +224,7 @@ impl Sampler {
         self.env.restack(k, r);
         let n = self.rngs.len();
         let d = self.env.input_dim();
-        self.builder = FragmentBuilder::new(
-            self.settings.actor_id,
-            n,
-            self.settings.fragment_steps,
-            d,
-            self.act_dim,
-            self.settings.slots.clone(),
-        )?;
+        self.builder = fragment_builder(&self.settings, d, self.act_dim)?;
         self.builder.begin(bundle.version);
         self.obs = vec![0.0; n * d];
         self.normalized = vec![0.0; n * d];
