@@ -431,19 +431,7 @@ fn stride_train_runs_the_lander_and_eval_export_and_render_take_its_env_from_the
         "{stderr}"
     );
 
-    let exported = dir.path().join("lander.safetensors");
-    run_stride(
-        STRIDE,
-        &[
-            "export",
-            "--checkpoint",
-            last,
-            "--out",
-            exported.to_str().expect("utf-8"),
-        ],
-    );
-    let bytes = std::fs::read(&exported).expect("exported");
-    let header = String::from_utf8_lossy(&bytes[8..bytes.len().min(4096)]).into_owned();
+    let header = export_header(last, &dir.path().join("lander.safetensors"));
     assert!(
         header.contains("\"env_id\":\"LunarLanderContinuous-v3\""),
         "{header}"
@@ -1494,21 +1482,26 @@ fn a_stacked_repeating_policy_trains_on_frames_and_evaluates_and_exports() {
     );
     let report: serde_json::Value = serde_json::from_slice(&output.stdout).expect("json");
     assert_eq!(report["report"]["episodes"], 2, "{report}");
-    let exported = dir.path().join("stack.safetensors");
+    let header = export_header(last, &dir.path().join("stack.safetensors"));
+    assert!(
+        header.contains("\"obs_stack\":\"2\"") && header.contains("\"action_repeat\":\"2\""),
+        "{header}"
+    );
+}
+
+/// Exports `checkpoint` to `out` with `stride export` and returns the start of the file's
+/// safetensors header (its JSON, metadata included).
+fn export_header(checkpoint: &str, out: &std::path::Path) -> String {
     run_stride(
         STRIDE,
         &[
             "export",
             "--checkpoint",
-            last,
+            checkpoint,
             "--out",
-            exported.to_str().expect("utf-8"),
+            out.to_str().expect("utf-8"),
         ],
     );
-    let bytes = std::fs::read(&exported).expect("exported");
-    let header = String::from_utf8_lossy(&bytes[8..bytes.len().min(4096)]).into_owned();
-    assert!(
-        header.contains("\"obs_stack\":\"2\"") && header.contains("\"action_repeat\":\"2\""),
-        "{header}"
-    );
+    let bytes = std::fs::read(out).expect("exported");
+    String::from_utf8_lossy(&bytes[8..bytes.len().min(4096)]).into_owned()
 }
