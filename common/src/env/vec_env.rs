@@ -253,7 +253,7 @@ impl VecEnv {
     /// are refused before any copy moves.
     pub fn step(&mut self, actions: &[f32]) -> Result<VecStep, EnvError> {
         let steps = self.envs.step(actions)?;
-        Ok(self.record(steps.into_iter().map(Some).collect()))
+        Ok(self.record(steps.into_iter().map(Some)))
     }
 
     /// Steps the copies marked `active` (one flag per copy) with their slices of `actions`
@@ -265,7 +265,9 @@ impl VecEnv {
         Ok(self.record(steps))
     }
 
-    fn record(&mut self, steps: Vec<Option<Step>>) -> VecStep {
+    /// Books one step of the copies, in copy order (`None`: the copy did not move): returns,
+    /// episode records, auto-resets and the result.
+    fn record(&mut self, steps: impl IntoIterator<Item = Option<Step>>) -> VecStep {
         let n = self.envs.len();
         let d = self.obs_dim;
         let mut out = VecStep {
