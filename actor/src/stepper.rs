@@ -25,6 +25,9 @@ pub struct PolicyUpdate {
     pub version: u64,
     /// Weights and observation statistics.
     pub bundle: Arc<PolicyBundle>,
+    /// The training difficulty the learner set for this version's episodes (1: the env as
+    /// registered).
+    pub difficulty: f32,
 }
 
 /// The newest policy the actor has received (`None` until the first arrives).
@@ -77,8 +80,10 @@ impl Stepper {
             .ok_or_else(|| ActorError::Stepper("started before the first policy arrived".into()))?;
         let env_id = settings.env.id;
         check_policy(&policy.bundle, env_id)?;
+        let mut sampler = Sampler::new(settings.env, settings.sampler)?;
+        sampler.set_difficulty(policy.difficulty);
         Ok(Self {
-            sampler: Sampler::new(settings.env, settings.sampler)?,
+            sampler,
             env_id,
             policy_rx,
             policy,
@@ -160,6 +165,7 @@ impl Stepper {
         };
         if let Some(update) = newer {
             check_policy(&update.bundle, self.env_id)?;
+            self.sampler.set_difficulty(update.difficulty);
             self.policy = update;
         }
         Ok(())
@@ -247,6 +253,7 @@ mod tests {
         Some(PolicyUpdate {
             version: b.version,
             bundle: Arc::new(b),
+            difficulty: 1.0,
         })
     }
 
@@ -286,6 +293,48 @@ mod tests {
         a.iter()
             .zip(b)
             .all(|(x, y)| (x - y).abs() <= 1e-4 * (1.0 + y.abs()))
+    }
+
+    #[test]
+    fn each_versions_difficulty_reaches_the_envs_it_acts_in() {
+        // Hardcore episodes of 6 steps: an 8-step fragment starts a second episode per copy.
+        let hardcore = || {
+            let mut s = settings(8);
+            s.env.id = EnvId::BipedalWalkerHardcore;
+            s
+        };
+        let fragment_at = |difficulty| {
+            let mut first = update(bundle(1, 5, 0.0)).expect("an update");
+            first.difficulty = difficulty;
+            let (_tx, rx) = watch::channel(Some(first));
+            let mut s = Stepper::new(hardcore(), rx).expect("stepper");
+            s.next_fragment(&mut || true)
+                .expect("steps")
+                .expect("not stopped")
+        };
+        let (full, also_full, none) = (fragment_at(1.0), fragment_at(1.0), fragment_at(0.0));
+        assert_eq!(full.observations, also_full.observations);
+        // The first episodes were reset before any policy spoke; the second ones start on
+        // terrain without obstacles, which the lidar sees.
+        let width = 2 * OBS_DIM;
+        let (first, second) = full.observations.split_at(6 * width);
+        assert_eq!(first, &none.observations[..6 * width]);
+        assert_ne!(second, &none.observations[6 * width..]);
+        // And a later version's difficulty is taken up with it.
+        let (tx, rx) = watch::channel(update(bundle(1, 5, 0.0)));
+        let mut s = Stepper::new(hardcore(), rx).expect("stepper");
+        let mut easier = update(bundle(2, 5, 0.0)).expect("an update");
+        easier.difficulty = 0.0;
+        tx.send_replace(Some(easier));
+        let adopted = s
+            .next_fragment(&mut || true)
+            .expect("steps")
+            .expect("not stopped");
+        assert_eq!(adopted.policy_version, 2);
+        assert_eq!(
+            adopted.observations[6 * width..],
+            none.observations[6 * width..]
+        );
     }
 
     #[test]

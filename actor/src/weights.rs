@@ -13,8 +13,14 @@ use tracing::{debug, info, warn};
 use crate::error::ActorError;
 use crate::stepper::{PolicyUpdate, check_policy};
 
-/// Decodes a reassembled bundle of `version` and checks that it fits `env`.
-pub fn decode_bundle(version: u64, bytes: &[u8], env: EnvId) -> Result<PolicyUpdate, ActorError> {
+/// Decodes a reassembled bundle of `version` and checks that it fits `env`; its episodes are
+/// to start at `difficulty`.
+pub fn decode_bundle(
+    version: u64,
+    bytes: &[u8],
+    env: EnvId,
+    difficulty: f32,
+) -> Result<PolicyUpdate, ActorError> {
     let bundle = PolicyBundle::from_bytes(bytes)
         .map_err(|e| ActorError::BadWeights(format!("version {version}: {e}")))?;
     if bundle.version != version {
@@ -29,6 +35,7 @@ pub fn decode_bundle(version: u64, bytes: &[u8], env: EnvId) -> Result<PolicyUpd
     Ok(PolicyUpdate {
         version,
         bundle: Arc::new(bundle),
+        difficulty,
     })
 }
 
@@ -46,19 +53,20 @@ pub(crate) async fn follow(
             Ok(None) => return ActorError::StreamEnded("SubscribeWeights"),
             Err(status) => return ActorError::rpc("SubscribeWeights", status),
         };
-        let (version, bytes) = match assembler.push(chunk) {
+        let whole = match assembler.push(chunk) {
             Ok(Some(done)) => done,
             Ok(None) => continue,
             Err(e) => return ActorError::BadWeights(e.to_string()),
         };
+        let version = whole.version;
         let newest = policy.borrow().as_ref().map(|p| p.version);
         if newest.is_some_and(|v| version <= v) {
             debug!(version, "ignoring a version that is not newer");
             continue;
         }
-        match decode_bundle(version, &bytes, env) {
+        match decode_bundle(version, &whole.bytes, env, whole.difficulty) {
             Ok(update) => {
-                info!(version, bytes = bytes.len(), "received policy");
+                info!(version, bytes = whole.bytes.len(), "received policy");
                 policy.send_replace(Some(update));
             }
             Err(e) => return e,

@@ -49,6 +49,32 @@ pub struct TrainEnvConfig {
     /// off-policy record-holders train with a smaller one (e.g. −10), so that the critic is
     /// not dominated by falls. At most 0.
     pub fall_penalty: Option<f32>,
+    /// An obstacle curriculum for BipedalWalkerHardcore-v3 (`[train_env.obstacle_curriculum]`):
+    /// training episodes start with fewer obstacles, their share rising with the run's
+    /// progress to Hardcore's own terrain. Absent: Hardcore's terrain throughout.
+    pub obstacle_curriculum: Option<ObstacleCurriculum>,
+}
+
+/// The share of Hardcore's grass stretches followed by an obstacle (stump, stairs or pit) in
+/// training episodes: `start_share` at the run's start, rising linearly with env steps to 1
+/// (Hardcore's terrain, seed for seed Gymnasium's) at `full_at` of `total_timesteps`, and 1
+/// from there on. An episode keeps the share it started with; evaluation always uses 1.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleCurriculum {
+    /// The share at the start, in [0, 1].
+    pub start_share: f32,
+    /// The fraction of `total_timesteps` by which the share has risen to 1, in (0, 1].
+    pub full_at: f64,
+}
+
+impl ObstacleCurriculum {
+    /// The share after `env_steps` of a `total_timesteps` budget.
+    pub fn share_at(&self, env_steps: u64, total_timesteps: u64) -> f32 {
+        let progress = env_steps as f64 / (total_timesteps.max(1) as f64 * self.full_at);
+        let start = f64::from(self.start_share);
+        (start + (1.0 - start) * progress.min(1.0)) as f32
+    }
 }
 
 /// Network shape and initialisation.
@@ -288,7 +314,20 @@ impl TrainConfig {
         }
         self.ppo.validate(self.batch_size())?;
         self.normalize.validate()?;
-        self.train_env.validate()
+        self.train_env.validate()?;
+        if self.train_env.obstacle_curriculum.is_some()
+            && self.env_id != EnvId::BipedalWalkerHardcore
+        {
+            return Err(invalid(
+                "train_env.obstacle_curriculum",
+                format!(
+                    "is for {} (its obstacles), not {}",
+                    EnvId::BipedalWalkerHardcore,
+                    self.env_id
+                ),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -302,6 +341,20 @@ impl TrainEnvConfig {
                 "train_env.fall_penalty",
                 format!("must be a finite number ≤ 0, got {p}"),
             ));
+        }
+        if let Some(c) = &self.obstacle_curriculum {
+            if !(0.0..=1.0).contains(&c.start_share) {
+                return Err(invalid(
+                    "train_env.obstacle_curriculum.start_share",
+                    format!("must be in [0, 1], got {}", c.start_share),
+                ));
+            }
+            if !(c.full_at > 0.0 && c.full_at <= 1.0) {
+                return Err(invalid(
+                    "train_env.obstacle_curriculum.full_at",
+                    format!("must be in (0, 1], got {}", c.full_at),
+                ));
+            }
         }
         Ok(())
     }
@@ -364,6 +417,45 @@ mod tests {
 
     const WALKER: &str = include_str!("../../deploy/configs/bipedal-walker.toml");
     const HARDCORE: &str = include_str!("../../deploy/configs/bipedal-walker-hardcore.toml");
+
+    #[test]
+    fn an_obstacle_curriculum_rises_to_hardcore_and_is_refused_elsewhere_or_out_of_range() {
+        let hardcore = "env_id = \"BipedalWalkerHardcore-v3\"\ntotal_timesteps = 1000\n";
+        let with = |table: &str| {
+            TrainConfig::from_toml_str(&format!(
+                "{hardcore}[train_env.obstacle_curriculum]\n{table}"
+            ))
+        };
+        let c = with("start_share = 0.2\nfull_at = 0.5").expect("valid");
+        let curriculum = c.train_env.obstacle_curriculum.expect("read");
+        let at = |steps| curriculum.share_at(steps, c.total_timesteps);
+        assert_eq!((at(0), at(500), at(1000)), (0.2, 1.0, 1.0));
+        assert!((at(250) - 0.6).abs() < 1e-6, "{}", at(250));
+        let plain = TrainConfig::from_toml_str(hardcore).expect("valid");
+        assert_eq!(plain.train_env.obstacle_curriculum, None);
+        for (table, field) in [
+            ("start_share = 1.5\nfull_at = 0.5", "start_share"),
+            ("start_share = -0.1\nfull_at = 0.5", "start_share"),
+            ("start_share = 0.2\nfull_at = 0.0", "full_at"),
+            ("start_share = 0.2\nfull_at = 2.0", "full_at"),
+        ] {
+            let err = with(table).expect_err(table).to_string();
+            assert!(err.contains(field), "{err}");
+        }
+        let err = with("start_share = 0.2")
+            .expect_err("full_at missing")
+            .to_string();
+        assert!(err.contains("full_at"), "{err}");
+        let err = TrainConfig::from_toml_str(
+            "[train_env.obstacle_curriculum]\nstart_share = 0.2\nfull_at = 0.5",
+        )
+        .expect_err("v3 has no obstacles")
+        .to_string();
+        assert!(
+            err.contains("obstacle_curriculum") && err.contains("BipedalWalker-v3"),
+            "{err}"
+        );
+    }
 
     #[test]
     fn a_fall_penalty_is_read_and_a_positive_one_refused() {

@@ -80,7 +80,7 @@ impl SerialTrainer {
         generation: u64,
     ) -> Result<Self, Error> {
         cfg.validate()?;
-        let sampler = Sampler::new(env, round_sampler(cfg, generation))?;
+        let mut sampler = Sampler::new(env, round_sampler(cfg, generation))?;
         let (od, ad) = (sampler.obs_dim(), sampler.act_dim());
         let assembler = match start {
             Start::Fresh => BatchAssembler::new(cfg, od, ad, 0)?,
@@ -88,6 +88,7 @@ impl SerialTrainer {
             Start::Resume(state) => BatchAssembler::resume(cfg, od, ad, 0, state)?,
         };
         let acting = published(&assembler.bundle())?;
+        sampler.set_difficulty(assembler.difficulty());
         Ok(Self {
             sampler,
             assembler,
@@ -136,6 +137,7 @@ impl SerialTrainer {
     pub fn update(&mut self) -> Result<UpdateStats, Error> {
         let stats = self.assembler.update()?;
         self.acting = published(&self.assembler.bundle())?;
+        self.sampler.set_difficulty(self.assembler.difficulty());
         Ok(stats)
     }
 

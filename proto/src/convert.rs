@@ -162,8 +162,14 @@ pub fn fragment_from_pb(m: pb::RolloutFragment) -> Result<Fragment, FragmentErro
     })
 }
 
-/// Splits a policy bundle's bytes into weight chunks of at most `chunk_size` bytes.
-pub fn weights_to_chunks(version: u64, bundle: &[u8], chunk_size: usize) -> Vec<pb::WeightsChunk> {
+/// Splits a policy bundle's bytes into weight chunks of at most `chunk_size` bytes, each
+/// carrying the training `difficulty` the version is acted with.
+pub fn weights_to_chunks(
+    version: u64,
+    bundle: &[u8],
+    chunk_size: usize,
+    difficulty: f32,
+) -> Vec<pb::WeightsChunk> {
     let chunk_size = chunk_size.max(1);
     let count = bundle.len().div_ceil(chunk_size).max(1);
     (0..count)
@@ -175,8 +181,20 @@ pub fn weights_to_chunks(version: u64, bundle: &[u8], chunk_size: usize) -> Vec<
             data: bundle
                 [(i * chunk_size).min(bundle.len())..((i + 1) * chunk_size).min(bundle.len())]
                 .to_vec(),
+            difficulty: Some(difficulty),
         })
         .collect()
+}
+
+/// A whole version reassembled from its chunks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AssembledWeights {
+    /// Policy version.
+    pub version: u64,
+    /// The bundle's bytes.
+    pub bytes: Vec<u8>,
+    /// The training difficulty its first chunk named (1 when absent).
+    pub difficulty: f32,
 }
 
 /// Reassembles weight chunks into a bundle's bytes, one version at a time.
@@ -187,6 +205,7 @@ pub struct WeightsAssembler {
     total: u64,
     bytes: Vec<u8>,
     next: u32,
+    difficulty: f32,
 }
 
 /// Why a chunk does not fit the version being assembled.
@@ -195,9 +214,12 @@ pub struct WeightsAssembler {
 pub struct ChunkError(pub String);
 
 impl WeightsAssembler {
-    /// Adds a chunk; returns `(version, bytes)` when the chunk completes a version. A chunk 0
-    /// of any version starts over (a newer version replaces an unfinished older one).
-    pub fn push(&mut self, chunk: pb::WeightsChunk) -> Result<Option<(u64, Vec<u8>)>, ChunkError> {
+    /// Adds a chunk; returns the version when the chunk completes it. A chunk 0 of any
+    /// version starts over (a newer version replaces an unfinished older one).
+    pub fn push(
+        &mut self,
+        chunk: pb::WeightsChunk,
+    ) -> Result<Option<AssembledWeights>, ChunkError> {
         if chunk.chunk_index == 0 {
             *self = WeightsAssembler {
                 version: chunk.version,
@@ -205,6 +227,7 @@ impl WeightsAssembler {
                 total: chunk.total_bytes,
                 bytes: Vec::with_capacity(chunk.total_bytes.min(1 << 30) as usize),
                 next: 0,
+                difficulty: chunk.difficulty.unwrap_or(1.0),
             };
         }
         if chunk.version != self.version
@@ -233,7 +256,11 @@ impl WeightsAssembler {
                     self.total
                 )));
             }
-            return Ok(Some((self.version, std::mem::take(&mut self.bytes))));
+            return Ok(Some(AssembledWeights {
+                version: self.version,
+                bytes: std::mem::take(&mut self.bytes),
+                difficulty: self.difficulty,
+            }));
         }
         Ok(None)
     }
@@ -306,22 +333,29 @@ mod tests {
     #[test]
     fn weights_survive_chunking_and_order_is_checked() {
         let bundle: Vec<u8> = (0..1000u32).map(|i| i as u8).collect();
-        let chunks = weights_to_chunks(5, &bundle, 300);
+        let chunks = weights_to_chunks(5, &bundle, 300, 0.25);
         assert_eq!(chunks.len(), 4);
         let mut a = WeightsAssembler::default();
         let mut done = None;
         for c in chunks.clone() {
             done = a.push(c).expect("in order");
         }
-        assert_eq!(done, Some((5, bundle.clone())));
+        let whole = |version, bytes: &[u8], difficulty| AssembledWeights {
+            version,
+            bytes: bytes.to_vec(),
+            difficulty,
+        };
+        assert_eq!(done, Some(whole(5, &bundle, 0.25)));
         let mut b = WeightsAssembler::default();
         b.push(chunks[0].clone()).expect("first");
         assert!(b.push(chunks[2].clone()).is_err());
         // A newer version's first chunk replaces an unfinished older version.
-        let newer = weights_to_chunks(6, &bundle[..10], 300);
+        let mut newer = weights_to_chunks(6, &bundle[..10], 300, 1.0);
+        // A learner that names no difficulty means the env as registered.
+        newer[0].difficulty = None;
         assert_eq!(
             b.push(newer[0].clone()),
-            Ok(Some((6, bundle[..10].to_vec())))
+            Ok(Some(whole(6, &bundle[..10], 1.0)))
         );
     }
 }

@@ -587,7 +587,26 @@ fn six_slot_session_with(
     threads: &str,
     extra: &[&str],
 ) -> stride_learner::training_state::AssemblerState {
-    let config = dir.write("six.toml", &six_slot_config());
+    six_slot_session_of(&six_slot_config(), dir, run, serial, steps, threads, extra)
+}
+
+/// [`six_slot_session_with`] of another config text.
+fn six_slot_session_of(
+    config: &str,
+    dir: &Scratch,
+    run: &std::path::Path,
+    serial: bool,
+    steps: u64,
+    threads: &str,
+    extra: &[&str],
+) -> stride_learner::training_state::AssemblerState {
+    let name = format!(
+        "{}.toml",
+        run.file_name()
+            .and_then(|n| n.to_str())
+            .expect("a run name")
+    );
+    let config = dir.write(&name, config);
     let (steps, path) = (steps.to_string(), run.to_str().expect("utf-8"));
     let mut args = if serial {
         vec!["train-serial"]
@@ -645,6 +664,35 @@ fn a_serial_run_trains_exactly_what_a_synchronous_service_run_trains() {
     assert_ne!(
         serial_resumed.bundle.policy.params(),
         serial.bundle.policy.params()
+    );
+}
+
+/// An obstacle curriculum changes the Hardcore episodes a run trains on, and the serial
+/// trainer and `stride train`'s actors apply the same difficulty at the same versions: with
+/// the curriculum both train the same bits, which differ from the run without it.
+#[test]
+fn an_obstacle_curriculum_is_applied_alike_by_the_serial_trainer_and_the_actors() {
+    let dir = Scratch::new("curriculum");
+    let hardcore = six_slot_config().replace(
+        "env_id = \"BipedalWalker-v3\"",
+        "env_id = \"BipedalWalkerHardcore-v3\"",
+    );
+    let curriculum =
+        format!("{hardcore}\n[train_env.obstacle_curriculum]\nstart_share = 0.0\nfull_at = 1.0\n");
+    let run = |config: &str, name: &str, serial: bool| {
+        six_slot_session_of(config, &dir, &dir.path().join(name), serial, 768, "1", &[])
+    };
+    let serial = run(&curriculum, "serial", true);
+    let service = run(&curriculum, "service", false);
+    let without = run(&hardcore, "without", true);
+    assert_eq!(serial.bundle.version, 4, "four updates");
+    assert!(
+        serial == service,
+        "serial and service runs trained differently"
+    );
+    assert_ne!(
+        serial.bundle.obs_norm, without.bundle.obs_norm,
+        "the curriculum's episodes were not Hardcore's"
     );
 }
 

@@ -148,6 +148,11 @@ pub trait Env {
     /// reaching its goal is [`Outcome::Finished`], any other [`Outcome::Fell`], and an end
     /// without termination [`Outcome::TimeLimit`].
     fn outcome(&self) -> Outcome;
+    /// Sets the training difficulty of the episodes reset from now on, in [0, 1]; 1 (every
+    /// env's start) is the env as registered, the only setting evaluation uses. An env with
+    /// a training curriculum reads it (the Hardcore walker: its share of obstacles); the
+    /// others ignore it.
+    fn set_difficulty(&mut self, _difficulty: f32) {}
     /// Steps several copies once each with their slices of `actions`
     /// (`envs.len() × act_dim`); nothing moves unless every action is valid. Envs that can
     /// solve copies together (the walker's SIMD lanes) override this; the results are those

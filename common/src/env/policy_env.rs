@@ -126,6 +126,11 @@ impl PolicyEnv {
         self.repeat = r.max(1);
     }
 
+    /// Sets the wrapped env's training difficulty ([`VecEnv::set_difficulty`]).
+    pub fn set_difficulty(&mut self, difficulty: f32) {
+        self.env.set_difficulty(difficulty);
+    }
+
     /// The wrapped env.
     pub fn vec_env(&self) -> &VecEnv {
         &self.env

@@ -104,6 +104,21 @@ impl Terrain {
     /// generator of `np_random(seed)` gives Gymnasium's terrain for that seed. The surface is
     /// computed in f64, as the original does, and stored as f32 (as Box2D stores it).
     pub fn generate(rng: &mut NpRandom, hardcore: bool) -> Terrain {
+        Self::build(rng, hardcore.then_some(1.0))
+    }
+
+    /// Hardcore terrain with fewer obstacles, for a training curriculum: each grass stretch
+    /// is followed by an obstacle (stump, stairs or pit, chosen as in Hardcore) with
+    /// probability `obstacle_share`, else by more grass. At 1 or above this is
+    /// [`Terrain::generate`]'s Hardcore terrain, draw for draw; below 1 every choice draws
+    /// one more uniform number first, so the terrain of a seed is no longer Gymnasium's.
+    pub fn generate_with_obstacle_share(rng: &mut NpRandom, obstacle_share: f32) -> Terrain {
+        Self::build(rng, Some(obstacle_share))
+    }
+
+    /// The generator; `obstacle_share` is `None` for BipedalWalker-v3's grass, else the
+    /// share of grass stretches followed by an obstacle.
+    fn build(rng: &mut NpRandom, obstacle_share: Option<f32>) -> Terrain {
         let (ts, th) = (TS, TH);
         let mut state = State::Grass;
         let mut velocity = 0.0f64;
@@ -206,7 +221,13 @@ impl Terrain {
             counter -= 1;
             if counter == 0 {
                 counter = rng.integers(TERRAIN_GRASS as i64 / 2, TERRAIN_GRASS as i64) as usize;
-                state = if state == State::Grass && hardcore {
+                let obstacle = match obstacle_share {
+                    Some(share) if state == State::Grass => {
+                        share >= 1.0 || rng.random() < f64::from(share)
+                    }
+                    _ => false,
+                };
+                state = if obstacle {
                     match rng.integers(1, 4) {
                         1 => State::Stump,
                         2 => State::Stairs,
@@ -337,6 +358,29 @@ mod tests {
         assert!(
             (22.0..36.0).contains(&mean_boxes),
             "{mean_boxes} boxes per episode"
+        );
+    }
+
+    #[test]
+    fn a_full_obstacle_share_is_the_hardcore_terrain_and_a_smaller_one_has_fewer_features() {
+        let with_share = |seed, share| {
+            Terrain::generate_with_obstacle_share(&mut NpRandom::from_seed(seed), share)
+        };
+        let mut features = [0usize; 3];
+        for seed in 0..100 {
+            let full = terrain(seed, true);
+            assert_eq!(with_share(seed, 1.0), full, "seed {seed}");
+            let none = with_share(seed, 0.0);
+            assert!(none.obstacles.is_empty() && none.features.is_empty());
+            features[0] += full.features.len();
+            features[1] += with_share(seed, 0.5).features.len();
+            features[2] += none.features.len();
+        }
+        // Half the grass stretches lead to an obstacle: fewer features, but far from none.
+        let [full, half, none] = features;
+        assert!(
+            none == 0 && half * 4 > full && half * 4 < full * 3,
+            "features over 100 seeds: {full} at share 1, {half} at 0.5"
         );
     }
 

@@ -108,6 +108,8 @@ pub trait EnvCopies: Send {
     }
     /// Resets copy `k` with `seed`.
     fn reset(&mut self, k: usize, seed: u64) -> Observation;
+    /// Sets every copy's training difficulty ([`Env::set_difficulty`]).
+    fn set_difficulty(&mut self, difficulty: f32);
     /// Steps every copy with its slice of `actions`; nothing moves unless all are valid.
     fn step(&mut self, actions: &[f32]) -> Result<Vec<Step>, EnvError>;
     /// Steps the copies marked `active` with their slices of `actions` (one slice per copy,
@@ -136,6 +138,9 @@ impl<E: Env + Send + 'static> EnvCopies for Vec<E> {
     }
     fn reset(&mut self, k: usize, seed: u64) -> Observation {
         self[k].reset(seed)
+    }
+    fn set_difficulty(&mut self, difficulty: f32) {
+        self.iter_mut().for_each(|e| e.set_difficulty(difficulty));
     }
     fn step(&mut self, actions: &[f32]) -> Result<Vec<Step>, EnvError> {
         E::step_copies(self, actions)
@@ -234,6 +239,12 @@ impl VecEnv {
     /// Current observations, `num_envs × obs_dim`.
     pub fn observations(&self) -> &[f32] {
         &self.obs
+    }
+
+    /// Sets the training difficulty ([`Env::set_difficulty`]) of every copy's episodes from
+    /// its next reset on; the episodes under way keep theirs.
+    pub fn set_difficulty(&mut self, difficulty: f32) {
+        self.envs.set_difficulty(difficulty);
     }
 
     fn reset_copy(&mut self, k: usize) {

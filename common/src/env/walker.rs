@@ -64,6 +64,9 @@ impl Default for WalkerConfig {
 /// at each reset, so a reused env and a fresh one give bit-identical episodes.
 pub struct BipedalWalker {
     config: WalkerConfig,
+    /// Hardcore only: the share of grass stretches followed by an obstacle in the episodes
+    /// reset from now on ([`Env::set_difficulty`]); 1 is Gymnasium's terrain.
+    obstacle_share: f32,
     terrain: Terrain,
     scene: Scene,
     steps: u32,
@@ -81,6 +84,7 @@ impl BipedalWalker {
         let scene = Scene::reset(&terrain, 0.0, &config.physics);
         let mut env = BipedalWalker {
             config,
+            obstacle_share: 1.0,
             terrain,
             scene,
             steps: 0,
@@ -206,11 +210,21 @@ impl Env for BipedalWalker {
         step_all(envs, actions)
     }
 
+    /// Hardcore: `difficulty` is the share of grass stretches followed by an obstacle (clamped
+    /// to [0, 1]); 1 is Gymnasium's terrain. BipedalWalker-v3 has no obstacles to share.
+    fn set_difficulty(&mut self, difficulty: f32) {
+        self.obstacle_share = difficulty.clamp(0.0, 1.0);
+    }
+
     fn reset(&mut self, seed: u64) -> Observation {
         // Gymnasium's generator for the seed, drawn in its order: terrain, clouds, then the
         // initial push.
         let mut rng = NpRandom::from_seed(seed);
-        self.terrain = Terrain::generate(&mut rng, self.config.hardcore);
+        self.terrain = if self.config.hardcore && self.obstacle_share < 1.0 {
+            Terrain::generate_with_obstacle_share(&mut rng, self.obstacle_share)
+        } else {
+            Terrain::generate(&mut rng, self.config.hardcore)
+        };
         let push = rng.uniform(-f64::from(INITIAL_RANDOM), f64::from(INITIAL_RANDOM)) as f32;
         // Gymnasium's creation of the walker and its reset step, with this push.
         self.scene = Scene::reset(&self.terrain, push, &self.config.physics);
@@ -426,6 +440,37 @@ mod tests {
         assert_eq!(first, again);
         assert_eq!(first, fresh);
         assert_ne!(first, trajectory(&mut reused, 5));
+    }
+
+    #[test]
+    fn a_lower_difficulty_takes_hardcore_obstacles_away_from_the_next_reset_on() {
+        let obstacles = |env: &BipedalWalker| env.terrain().obstacles.len();
+        let mut env = BipedalWalker::new(WalkerConfig::hardcore());
+        env.reset(3);
+        let full = env.terrain().clone();
+        assert!(obstacles(&env) > 0);
+        env.set_difficulty(0.0);
+        assert_eq!(
+            env.terrain(),
+            &full,
+            "the episode under way keeps its terrain"
+        );
+        env.reset(3);
+        assert_eq!(obstacles(&env), 0);
+        env.set_difficulty(1.0);
+        env.reset(3);
+        assert_eq!(
+            env.terrain(),
+            &full,
+            "difficulty 1 is Gymnasium's terrain again"
+        );
+        // BipedalWalker-v3 has no obstacles to take away: its terrain does not change.
+        let mut normal = BipedalWalker::new(WalkerConfig::normal());
+        normal.reset(3);
+        let grass = normal.terrain().clone();
+        normal.set_difficulty(0.0);
+        normal.reset(3);
+        assert_eq!(normal.terrain(), &grass);
     }
 
     /// Bits of a 200-step random episode, hashed (FNV-1a).

@@ -179,6 +179,13 @@ impl Sampler {
         })
     }
 
+    /// Sets the copies' training difficulty ([`crate::env::Env::set_difficulty`]) from their
+    /// next episodes on; the episodes under way (at the start, the first ones, which are the
+    /// registered env's) keep theirs.
+    pub fn set_difficulty(&mut self, difficulty: f32) {
+        self.env.set_difficulty(difficulty);
+    }
+
     /// Values per env observation.
     pub fn obs_dim(&self) -> usize {
         self.obs_dim

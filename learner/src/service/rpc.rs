@@ -215,7 +215,12 @@ impl pb::learner_server::Learner for LearnerService {
                 if latest.version > have || (first && have == 0) {
                     first = false;
                     have = latest.version;
-                    for chunk in weights_to_chunks(latest.version, &latest.bytes, chunk_bytes) {
+                    for chunk in weights_to_chunks(
+                        latest.version,
+                        &latest.bytes,
+                        chunk_bytes,
+                        latest.difficulty,
+                    ) {
                         tokio::select! {
                             _ = stop.cancelled() => return,
                             sent = tx.send(Ok(chunk)) => if sent.is_err() { return },

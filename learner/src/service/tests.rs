@@ -5,10 +5,12 @@
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use stride_common::config::{NormalizeConfig, PolicyConfig, PpoConfig, TrainConfig};
+use stride_common::config::{
+    NormalizeConfig, ObstacleCurriculum, PolicyConfig, PpoConfig, TrainConfig,
+};
 use stride_common::policy::PolicyBundle;
 use stride_common::policy::rng::{fill_standard_normal, rng_from_seed};
-use stride_proto::convert::WeightsAssembler;
+use stride_proto::convert::{AssembledWeights, WeightsAssembler};
 use stride_proto::pb;
 use stride_proto::pb::learner_client::LearnerClient;
 use tokio::net::TcpListener;
@@ -240,7 +242,7 @@ async fn wait_for(
 }
 
 /// Reads weight chunks until a whole version arrives.
-async fn next_bundle(stream: &mut Streaming<pb::WeightsChunk>) -> PolicyBundle {
+async fn next_weights(stream: &mut Streaming<pb::WeightsChunk>) -> AssembledWeights {
     let mut asm = WeightsAssembler::default();
     loop {
         let chunk = timeout(DEADLINE, stream.message())
@@ -248,12 +250,18 @@ async fn next_bundle(stream: &mut Streaming<pb::WeightsChunk>) -> PolicyBundle {
             .expect("weights in time")
             .expect("stream ok")
             .expect("stream open");
-        if let Some((version, bytes)) = asm.push(chunk).expect("chunks in order") {
-            let bundle = PolicyBundle::from_bytes(&bytes).expect("a valid bundle");
-            assert_eq!(bundle.version, version);
-            return bundle;
+        if let Some(whole) = asm.push(chunk).expect("chunks in order") {
+            return whole;
         }
     }
+}
+
+/// The next whole version's bundle.
+async fn next_bundle(stream: &mut Streaming<pb::WeightsChunk>) -> PolicyBundle {
+    let whole = next_weights(stream).await;
+    let bundle = PolicyBundle::from_bytes(&whole.bytes).expect("a valid bundle");
+    assert_eq!(bundle.version, whole.version);
+    bundle
 }
 
 fn rejections(s: &pb::TrainingStatus) -> pb::RejectionCounts {
@@ -344,6 +352,36 @@ async fn register_hands_out_ids_disjoint_seed_ranges_and_the_env() {
     );
     let r = rejections(&s);
     assert_eq!((r.other, r.unknown_actor), (2, 1));
+    server.stop().await;
+}
+
+#[tokio::test]
+async fn each_version_is_streamed_with_the_obstacle_curriculums_difficulty() {
+    let mut config = learner_config(128);
+    config.train.env_id = stride_common::env::EnvId::BipedalWalkerHardcore;
+    config.train.train_env.obstacle_curriculum = Some(ObstacleCurriculum {
+        start_share: 0.0,
+        full_at: 1.0,
+    });
+    let server = start(config).await;
+    let mut c = client(server.addr).await;
+    let id = register(&mut c, "worker").await.actor_id;
+    let mut weights = c
+        .subscribe_weights(pb::SubscribeWeightsRequest {
+            actor_id: id,
+            have_version: 0,
+        })
+        .await
+        .expect("subscribe")
+        .into_inner();
+    let v0 = next_weights(&mut weights).await;
+    assert_eq!((v0.version, v0.difficulty), (0, 0.0));
+    // One 64-sample batch is half the 128-step budget, so half the way to Hardcore.
+    push(&mut c, vec![fragment(id, 0, 0, 1), fragment(id, 1, 0, 2)])
+        .await
+        .expect("valid fragments");
+    let v1 = next_weights(&mut weights).await;
+    assert_eq!((v1.version, v1.difficulty), (1, 0.5));
     server.stop().await;
 }
 

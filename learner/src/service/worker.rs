@@ -359,6 +359,7 @@ fn update_and_publish(
     shared.weights.send_replace(Published {
         version,
         bytes: Arc::clone(&bytes),
+        difficulty: asm.difficulty(),
     });
     info!(
         version,
@@ -367,6 +368,7 @@ fn update_and_publish(
         policy_loss = stats.policy_loss,
         value_loss = stats.value_loss,
         approx_kl = stats.approx_kl,
+        difficulty = asm.difficulty(),
         stale_share = stats.stale_share,
         behaviour_kl = stats.behaviour_kl,
         "published weights"
