@@ -607,22 +607,27 @@ fn six_slot_session_of(
             .expect("a run name")
     );
     let config = dir.write(&name, config);
-    let (steps, path) = (steps.to_string(), run.to_str().expect("utf-8"));
+    let (budget, path) = (steps.to_string(), run.to_str().expect("utf-8"));
     let mut args = if serial {
         vec!["train-serial"]
     } else {
         vec!["train", "--actors", "1"]
     };
-    args.extend(["--config", &config, "--seed", "7", "--total-steps", &steps]);
+    args.extend(["--config", &config, "--seed", "7", "--total-steps", &budget]);
     args.extend(["--eval-episodes", "0", "--run-dir", path]);
     args.extend(["--learner-threads", threads]);
     args.extend_from_slice(extra);
     let output = run_stride(STRIDE, &args);
     let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(
-        stderr.contains(&format!("steps {steps}/{steps}")),
-        "budget reached: {stderr}"
-    );
+    // With action repeat the last round may pass the budget by some frames.
+    let of_budget = format!("/{budget} ");
+    let reached = stderr.lines().any(|l| {
+        l.strip_prefix("steps ")
+            .and_then(|rest| rest.split_once(&of_budget))
+            .and_then(|(done, _)| done.parse::<u64>().ok())
+            .is_some_and(|done| done >= steps)
+    });
+    assert!(reached, "budget reached: {stderr}");
     let last = RunDir::new(run).last_path();
     Checkpoint::read(&last).expect("a checkpoint written").state
 }
@@ -693,6 +698,60 @@ fn an_obstacle_curriculum_is_applied_alike_by_the_serial_trainer_and_the_actors(
     assert_ne!(
         serial.bundle.obs_norm, without.bundle.obs_norm,
         "the curriculum's episodes were not Hardcore's"
+    );
+}
+
+/// A stacked, repeating policy trains through `stride train`'s actor processes exactly as
+/// through the serial trainer (the actors stack observations, repeat actions and count frames
+/// as it does), and `--init-from` refuses to start an unstacked run from it.
+#[test]
+fn a_stacked_policy_trains_alike_with_actors_and_serially_and_starts_only_stacked_runs() {
+    let dir = Scratch::new("stack-service");
+    let stacked = six_slot_config().replace(
+        "log_std_init = 0.0",
+        "log_std_init = 0.0\nobs_stack = 3\naction_repeat = 2",
+    );
+    assert!(stacked.contains("obs_stack = 3"));
+    let run = |name: &str, serial: bool| {
+        six_slot_session_of(
+            &stacked,
+            &dir,
+            &dir.path().join(name),
+            serial,
+            768,
+            "1",
+            &[],
+        )
+    };
+    let serial = run("serial", true);
+    let service = run("service", false);
+    let spec = serial.bundle.policy.spec();
+    assert_eq!(
+        (spec.obs_stack, spec.action_repeat, spec.obs_dim),
+        (3, 2, 72)
+    );
+    assert!(serial.env_steps >= 768, "{} frames", serial.env_steps);
+    assert!(
+        serial == service,
+        "serial and service runs trained differently"
+    );
+
+    let plain = dir.write("plain.toml", &six_slot_config());
+    let from = dir.path().join("service/checkpoints/last.ckpt");
+    let output = std::process::Command::new(STRIDE)
+        .args(["train-serial", "--config", &plain, "--eval-episodes", "0"])
+        .args([
+            "--run-dir",
+            dir.path().join("plain").to_str().expect("utf-8"),
+        ])
+        .arg("--init-from")
+        .arg(&from)
+        .output()
+        .expect("runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        !output.status.success() && stderr.contains("obs_stack: 3"),
+        "an unstacked run started from a stacked policy: {stderr}"
     );
 }
 
