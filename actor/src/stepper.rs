@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use stride_common::env::{EnvConfig, EnvId};
+use stride_common::env::{EnvConfig, EnvId, Variation};
 use stride_common::policy::PolicyBundle;
 use stride_common::rollout::Fragment;
 use stride_common::sampler::{Sampler, SamplerSettings};
@@ -25,9 +25,9 @@ pub struct PolicyUpdate {
     pub version: u64,
     /// Weights and observation statistics.
     pub bundle: Arc<PolicyBundle>,
-    /// The training difficulty the learner set for this version's episodes (1: the env as
+    /// How the learner has this version's episodes start (the default: the env as
     /// registered).
-    pub difficulty: f32,
+    pub variation: Variation,
 }
 
 /// The newest policy the actor has received (`None` until the first arrives).
@@ -81,7 +81,7 @@ impl Stepper {
         let env_id = settings.env.id;
         check_policy(&policy.bundle, env_id)?;
         let mut sampler = Sampler::new(settings.env, settings.sampler)?;
-        sampler.set_difficulty(policy.difficulty);
+        sampler.set_variation(&policy.variation);
         Ok(Self {
             sampler,
             env_id,
@@ -165,7 +165,7 @@ impl Stepper {
         };
         if let Some(update) = newer {
             check_policy(&update.bundle, self.env_id)?;
-            self.sampler.set_difficulty(update.difficulty);
+            self.sampler.set_variation(&update.variation);
             self.policy = update;
         }
         Ok(())
@@ -253,7 +253,7 @@ mod tests {
         Some(PolicyUpdate {
             version: b.version,
             bundle: Arc::new(b),
-            difficulty: 1.0,
+            variation: Variation::default(),
         })
     }
 
@@ -303,9 +303,13 @@ mod tests {
             s.env.id = EnvId::BipedalWalkerHardcore;
             s
         };
+        let easier = |difficulty| Variation {
+            difficulty,
+            ..Variation::default()
+        };
         let fragment_at = |difficulty| {
             let mut first = update(bundle(1, 5, 0.0)).expect("an update");
-            first.difficulty = difficulty;
+            first.variation = easier(difficulty);
             let (_tx, rx) = watch::channel(Some(first));
             let mut s = Stepper::new(hardcore(), rx).expect("stepper");
             s.next_fragment(&mut || true)
@@ -323,9 +327,9 @@ mod tests {
         // And a later version's difficulty is taken up with it.
         let (tx, rx) = watch::channel(update(bundle(1, 5, 0.0)));
         let mut s = Stepper::new(hardcore(), rx).expect("stepper");
-        let mut easier = update(bundle(2, 5, 0.0)).expect("an update");
-        easier.difficulty = 0.0;
-        tx.send_replace(Some(easier));
+        let mut next = update(bundle(2, 5, 0.0)).expect("an update");
+        next.variation = easier(0.0);
+        tx.send_replace(Some(next));
         let adopted = s
             .next_fragment(&mut || true)
             .expect("steps")

@@ -3,7 +3,7 @@
 
 use std::sync::Arc;
 
-use stride_common::env::EnvId;
+use stride_common::env::{EnvId, Variation};
 use stride_common::policy::PolicyBundle;
 use stride_proto::convert::WeightsAssembler;
 use stride_proto::pb;
@@ -14,12 +14,12 @@ use crate::error::ActorError;
 use crate::stepper::{PolicyUpdate, check_policy};
 
 /// Decodes a reassembled bundle of `version` and checks that it fits `env`; its episodes are
-/// to start at `difficulty`.
+/// to start with `variation`.
 pub fn decode_bundle(
     version: u64,
     bytes: &[u8],
     env: EnvId,
-    difficulty: f32,
+    variation: Variation,
 ) -> Result<PolicyUpdate, ActorError> {
     let bundle = PolicyBundle::from_bytes(bytes)
         .map_err(|e| ActorError::BadWeights(format!("version {version}: {e}")))?;
@@ -35,7 +35,7 @@ pub fn decode_bundle(
     Ok(PolicyUpdate {
         version,
         bundle: Arc::new(bundle),
-        difficulty,
+        variation,
     })
 }
 
@@ -64,7 +64,7 @@ pub(crate) async fn follow(
             debug!(version, "ignoring a version that is not newer");
             continue;
         }
-        match decode_bundle(version, &whole.bytes, env, whole.difficulty) {
+        match decode_bundle(version, &whole.bytes, env, whole.variation) {
             Ok(update) => {
                 info!(version, bytes = whole.bytes.len(), "received policy");
                 policy.send_replace(Some(update));

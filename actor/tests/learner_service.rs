@@ -180,7 +180,7 @@ impl Learner for Fake {
             loop {
                 let (version, bytes) = versions.borrow_and_update().clone();
                 // Small chunks, so that reassembly is exercised.
-                for chunk in weights_to_chunks(version, &bytes, 4096, 1.0) {
+                for chunk in weights_to_chunks(version, &bytes, 4096, &Default::default()) {
                     if tx.send(Ok(chunk)).await.is_err() {
                         return;
                     }

@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::EnvId;
+use crate::env::{EnvId, Randomization, Variation};
 use crate::error::Error;
 use crate::policy::{MAX_STACK_OR_REPEAT, PolicySpec};
 
@@ -53,6 +53,11 @@ pub struct TrainEnvConfig {
     /// training episodes start with fewer obstacles, their share rising with the run's
     /// progress to Hardcore's own terrain. Absent: Hardcore's terrain throughout.
     pub obstacle_curriculum: Option<ObstacleCurriculum>,
+    /// Domain randomisation for the walker envs (`[train_env.randomize]`, keys `mass`,
+    /// `friction`, `torque`, each the half-width of a per-episode uniform scale factor, at
+    /// most 0.5; absent keys 0): each training episode's physics is scaled by factors drawn
+    /// from its seed ([`crate::env::Randomization`]). Absent: Gymnasium's physics throughout.
+    pub randomize: Option<Randomization>,
 }
 
 /// The share of Hardcore's grass stretches followed by an obstacle (stump, stairs or pit) in
@@ -315,6 +320,15 @@ impl TrainConfig {
         self.ppo.validate(self.batch_size())?;
         self.normalize.validate()?;
         self.train_env.validate()?;
+        if self.train_env.randomize.is_some() && self.env_id.walker().is_none() {
+            return Err(invalid(
+                "train_env.randomize",
+                format!(
+                    "is for the walker envs (their physics), not {}",
+                    self.env_id
+                ),
+            ));
+        }
         if self.train_env.obstacle_curriculum.is_some()
             && self.env_id != EnvId::BipedalWalkerHardcore
         {
@@ -331,7 +345,22 @@ impl TrainConfig {
     }
 }
 
+/// The largest half-width of a randomised scale factor: factors stay in [0.5, 1.5].
+const MAX_RANDOMIZATION: f32 = 0.5;
+
 impl TrainEnvConfig {
+    /// How actors' envs start episodes after `env_steps` of a `total_timesteps` budget: the
+    /// obstacle curriculum's share as the difficulty, and the randomisation.
+    pub fn variation_at(&self, env_steps: u64, total_timesteps: u64) -> Variation {
+        Variation {
+            difficulty: self
+                .obstacle_curriculum
+                .as_ref()
+                .map_or(1.0, |c| c.share_at(env_steps, total_timesteps)),
+            randomize: self.randomize.unwrap_or_default(),
+        }
+    }
+
     /// Checks every value.
     pub fn validate(&self) -> Result<(), Error> {
         if let Some(p) = self.fall_penalty
@@ -341,6 +370,20 @@ impl TrainEnvConfig {
                 "train_env.fall_penalty",
                 format!("must be a finite number ≤ 0, got {p}"),
             ));
+        }
+        if let Some(r) = &self.randomize {
+            for (field, w) in [
+                ("train_env.randomize.mass", r.mass),
+                ("train_env.randomize.friction", r.friction),
+                ("train_env.randomize.torque", r.torque),
+            ] {
+                if !(0.0..=MAX_RANDOMIZATION).contains(&w) {
+                    return Err(invalid(
+                        field,
+                        format!("must be in [0, {MAX_RANDOMIZATION}], got {w}"),
+                    ));
+                }
+            }
         }
         if let Some(c) = &self.obstacle_curriculum {
             if !(0.0..=1.0).contains(&c.start_share) {
@@ -455,6 +498,39 @@ mod tests {
             err.contains("obstacle_curriculum") && err.contains("BipedalWalker-v3"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn randomisation_is_read_for_walkers_with_absent_keys_zero_and_checked() {
+        let c = TrainConfig::from_toml_str("[train_env.randomize]\nmass = 0.05\ntorque = 0.1")
+            .expect("valid");
+        let r = c.train_env.randomize.expect("read");
+        assert_eq!((r.mass, r.friction, r.torque), (0.05, 0.0, 0.1));
+        assert_eq!(c.train_env.variation_at(0, 10).randomize, r);
+        assert_eq!(
+            TrainConfig::default().train_env.variation_at(0, 10),
+            Variation::default()
+        );
+        for (text, needle) in [
+            (
+                "[train_env.randomize]\nfriction = 0.6",
+                "train_env.randomize.friction",
+            ),
+            (
+                "[train_env.randomize]\nmass = -0.1",
+                "train_env.randomize.mass",
+            ),
+            ("[train_env.randomize]\ngravity = 0.1", "gravity"),
+            (
+                "env_id = \"LunarLanderContinuous-v3\"\n[train_env.randomize]\nmass = 0.1",
+                "walker envs",
+            ),
+        ] {
+            let err = TrainConfig::from_toml_str(text)
+                .expect_err(text)
+                .to_string();
+            assert!(err.contains(needle), "{text}: {err}");
+        }
     }
 
     #[test]

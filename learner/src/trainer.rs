@@ -88,7 +88,7 @@ impl SerialTrainer {
             Start::Resume(state) => BatchAssembler::resume(cfg, od, ad, 0, state)?,
         };
         let acting = published(&assembler.bundle())?;
-        sampler.set_difficulty(assembler.difficulty());
+        sampler.set_variation(&assembler.variation());
         Ok(Self {
             sampler,
             assembler,
@@ -137,7 +137,7 @@ impl SerialTrainer {
     pub fn update(&mut self) -> Result<UpdateStats, Error> {
         let stats = self.assembler.update()?;
         self.acting = published(&self.assembler.bundle())?;
-        self.sampler.set_difficulty(self.assembler.difficulty());
+        self.sampler.set_variation(&self.assembler.variation());
         Ok(stats)
     }
 

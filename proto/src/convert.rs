@@ -2,7 +2,7 @@
 //! place where `pb` types meet domain types; nothing generated leaks past this crate's API
 //! except through these functions.
 
-use stride_common::env::{EnvConfig, EnvId, Outcome, UnknownEnv};
+use stride_common::env::{EnvConfig, EnvId, Outcome, Randomization, UnknownEnv, Variation};
 use stride_common::rollout::{EpisodeSummary, FinalObservation, Fragment, FragmentError};
 
 use crate::pb;
@@ -162,13 +162,37 @@ pub fn fragment_from_pb(m: pb::RolloutFragment) -> Result<Fragment, FragmentErro
     })
 }
 
+impl From<&Variation> for pb::EnvVariation {
+    fn from(v: &Variation) -> Self {
+        pb::EnvVariation {
+            difficulty: v.difficulty,
+            mass: v.randomize.mass,
+            friction: v.randomize.friction,
+            torque: v.randomize.torque,
+        }
+    }
+}
+
+impl From<&pb::EnvVariation> for Variation {
+    fn from(m: &pb::EnvVariation) -> Self {
+        Variation {
+            difficulty: m.difficulty,
+            randomize: Randomization {
+                mass: m.mass,
+                friction: m.friction,
+                torque: m.torque,
+            },
+        }
+    }
+}
+
 /// Splits a policy bundle's bytes into weight chunks of at most `chunk_size` bytes, each
-/// carrying the training `difficulty` the version is acted with.
+/// carrying the training `variation` the version is acted with.
 pub fn weights_to_chunks(
     version: u64,
     bundle: &[u8],
     chunk_size: usize,
-    difficulty: f32,
+    variation: &Variation,
 ) -> Vec<pb::WeightsChunk> {
     let chunk_size = chunk_size.max(1);
     let count = bundle.len().div_ceil(chunk_size).max(1);
@@ -181,7 +205,7 @@ pub fn weights_to_chunks(
             data: bundle
                 [(i * chunk_size).min(bundle.len())..((i + 1) * chunk_size).min(bundle.len())]
                 .to_vec(),
-            difficulty: Some(difficulty),
+            variation: Some(variation.into()),
         })
         .collect()
 }
@@ -193,8 +217,8 @@ pub struct AssembledWeights {
     pub version: u64,
     /// The bundle's bytes.
     pub bytes: Vec<u8>,
-    /// The training difficulty its first chunk named (1 when absent).
-    pub difficulty: f32,
+    /// The training variation its first chunk named (the env as registered when absent).
+    pub variation: Variation,
 }
 
 /// Reassembles weight chunks into a bundle's bytes, one version at a time.
@@ -205,7 +229,7 @@ pub struct WeightsAssembler {
     total: u64,
     bytes: Vec<u8>,
     next: u32,
-    difficulty: f32,
+    variation: Variation,
 }
 
 /// Why a chunk does not fit the version being assembled.
@@ -227,7 +251,11 @@ impl WeightsAssembler {
                 total: chunk.total_bytes,
                 bytes: Vec::with_capacity(chunk.total_bytes.min(1 << 30) as usize),
                 next: 0,
-                difficulty: chunk.difficulty.unwrap_or(1.0),
+                variation: chunk
+                    .variation
+                    .as_ref()
+                    .map(Variation::from)
+                    .unwrap_or_default(),
             };
         }
         if chunk.version != self.version
@@ -259,7 +287,7 @@ impl WeightsAssembler {
             return Ok(Some(AssembledWeights {
                 version: self.version,
                 bytes: std::mem::take(&mut self.bytes),
-                difficulty: self.difficulty,
+                variation: self.variation,
             }));
         }
         Ok(None)
@@ -333,29 +361,37 @@ mod tests {
     #[test]
     fn weights_survive_chunking_and_order_is_checked() {
         let bundle: Vec<u8> = (0..1000u32).map(|i| i as u8).collect();
-        let chunks = weights_to_chunks(5, &bundle, 300, 0.25);
+        let easier = Variation {
+            difficulty: 0.25,
+            randomize: Randomization {
+                mass: 0.1,
+                friction: 0.2,
+                torque: 0.3,
+            },
+        };
+        let chunks = weights_to_chunks(5, &bundle, 300, &easier);
         assert_eq!(chunks.len(), 4);
         let mut a = WeightsAssembler::default();
         let mut done = None;
         for c in chunks.clone() {
             done = a.push(c).expect("in order");
         }
-        let whole = |version, bytes: &[u8], difficulty| AssembledWeights {
+        let whole = |version, bytes: &[u8], variation| AssembledWeights {
             version,
             bytes: bytes.to_vec(),
-            difficulty,
+            variation,
         };
-        assert_eq!(done, Some(whole(5, &bundle, 0.25)));
+        assert_eq!(done, Some(whole(5, &bundle, easier)));
         let mut b = WeightsAssembler::default();
         b.push(chunks[0].clone()).expect("first");
         assert!(b.push(chunks[2].clone()).is_err());
         // A newer version's first chunk replaces an unfinished older version.
-        let mut newer = weights_to_chunks(6, &bundle[..10], 300, 1.0);
-        // A learner that names no difficulty means the env as registered.
-        newer[0].difficulty = None;
+        let mut newer = weights_to_chunks(6, &bundle[..10], 300, &easier);
+        // A learner that names no variation means the env as registered.
+        newer[0].variation = None;
         assert_eq!(
             b.push(newer[0].clone()),
-            Ok(Some(whole(6, &bundle[..10], 1.0)))
+            Ok(Some(whole(6, &bundle[..10], Variation::default())))
         );
     }
 }

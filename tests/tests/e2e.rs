@@ -672,33 +672,37 @@ fn a_serial_run_trains_exactly_what_a_synchronous_service_run_trains() {
     );
 }
 
-/// An obstacle curriculum changes the Hardcore episodes a run trains on, and the serial
-/// trainer and `stride train`'s actors apply the same difficulty at the same versions: with
-/// the curriculum both train the same bits, which differ from the run without it.
+/// An obstacle curriculum and physics randomisation each change the Hardcore episodes a run
+/// trains on, and the serial trainer and `stride train`'s actors apply the same variation at
+/// the same versions: with both, the two train the same bits.
 #[test]
-fn an_obstacle_curriculum_is_applied_alike_by_the_serial_trainer_and_the_actors() {
+fn training_variations_are_applied_alike_by_the_serial_trainer_and_the_actors() {
     let dir = Scratch::new("curriculum");
     let hardcore = six_slot_config().replace(
         "env_id = \"BipedalWalker-v3\"",
         "env_id = \"BipedalWalkerHardcore-v3\"",
     );
-    let curriculum =
-        format!("{hardcore}\n[train_env.obstacle_curriculum]\nstart_share = 0.0\nfull_at = 1.0\n");
-    let run = |config: &str, name: &str, serial: bool| {
-        six_slot_session_of(config, &dir, &dir.path().join(name), serial, 768, "1", &[])
+    let curriculum = "[train_env.obstacle_curriculum]\nstart_share = 0.0\nfull_at = 1.0\n";
+    let randomize = "[train_env.randomize]\nmass = 0.2\nfriction = 0.2\ntorque = 0.2\n";
+    let run = |sections: &[&str], name: &str, serial: bool| {
+        let config = format!("{hardcore}\n{}", sections.concat());
+        six_slot_session_of(&config, &dir, &dir.path().join(name), serial, 768, "1", &[])
     };
-    let serial = run(&curriculum, "serial", true);
-    let service = run(&curriculum, "service", false);
-    let without = run(&hardcore, "without", true);
+    let serial = run(&[curriculum, randomize], "serial", true);
+    let service = run(&[curriculum, randomize], "service", false);
     assert_eq!(serial.bundle.version, 4, "four updates");
     assert!(
         serial == service,
         "serial and service runs trained differently"
     );
-    assert_ne!(
-        serial.bundle.obs_norm, without.bundle.obs_norm,
-        "the curriculum's episodes were not Hardcore's"
-    );
+    let plain = run(&[], "plain", true).bundle.obs_norm;
+    for (sections, what) in [([curriculum], "curriculum"), ([randomize], "randomisation")] {
+        assert_ne!(
+            run(&sections, what, true).bundle.obs_norm,
+            plain,
+            "the {what} left Hardcore's episodes as they are"
+        );
+    }
 }
 
 /// A stacked, repeating policy trains through `stride train`'s actor processes exactly as

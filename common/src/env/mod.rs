@@ -17,6 +17,8 @@
 //!   stack and an action repeat sees and steps them.
 //! - [`lander`]: [`LunarLander`], Gymnasium's LunarLanderContinuous-v3 on the same solver.
 //! - [`registry`]: [`EnvId`] and [`EnvConfig`], the registered envs by Gymnasium id.
+//! - [`variation`]: [`Variation`], what training changes about the episodes envs start
+//!   (obstacle share, physics randomisation).
 
 pub mod constants;
 pub mod lander;
@@ -28,6 +30,7 @@ pub mod reference;
 pub mod registry;
 pub mod scene;
 pub mod terrain;
+pub mod variation;
 pub mod vec_env;
 pub mod walker;
 
@@ -37,6 +40,7 @@ pub use policy_env::{ObsStack, PolicyEnv, PolicyStep};
 pub use registry::{EnvConfig, EnvId, UnknownEnv};
 pub use scene::PhysicsSettings;
 pub use terrain::{FeatureKind, Obstacle, Terrain};
+pub use variation::{PhysicsScales, Randomization, Variation};
 pub use vec_env::{EnvCopies, EpisodeSummary, MakeEnv, Outcome, SeedStream, VecEnv, VecStep};
 pub use walker::{BipedalWalker, WalkerConfig, play_random};
 
@@ -148,11 +152,11 @@ pub trait Env {
     /// reaching its goal is [`Outcome::Finished`], any other [`Outcome::Fell`], and an end
     /// without termination [`Outcome::TimeLimit`].
     fn outcome(&self) -> Outcome;
-    /// Sets the training difficulty of the episodes reset from now on, in [0, 1]; 1 (every
-    /// env's start) is the env as registered, the only setting evaluation uses. An env with
-    /// a training curriculum reads it (the Hardcore walker: its share of obstacles); the
-    /// others ignore it.
-    fn set_difficulty(&mut self, _difficulty: f32) {}
+    /// Sets the training variation of the episodes reset from now on; every env starts with
+    /// [`Variation::default`], the env as registered and the only one evaluation uses. Envs
+    /// read what applies to them (the walker: its physics scales, and in Hardcore the share
+    /// of obstacles) and ignore the rest.
+    fn set_variation(&mut self, _variation: &Variation) {}
     /// Steps several copies once each with their slices of `actions`
     /// (`envs.len() × act_dim`); nothing moves unless every action is valid. Envs that can
     /// solve copies together (the walker's SIMD lanes) override this; the results are those

@@ -126,9 +126,9 @@ impl PolicyEnv {
         self.repeat = r.max(1);
     }
 
-    /// Sets the wrapped env's training difficulty ([`VecEnv::set_difficulty`]).
-    pub fn set_difficulty(&mut self, difficulty: f32) {
-        self.env.set_difficulty(difficulty);
+    /// Sets the wrapped env's training variation ([`VecEnv::set_variation`]).
+    pub fn set_variation(&mut self, variation: &super::Variation) {
+        self.env.set_variation(variation);
     }
 
     /// The wrapped env.

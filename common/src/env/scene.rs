@@ -12,6 +12,7 @@ use super::physics::math::Vec2;
 use super::physics::shape::Polygon;
 use super::physics::world::{StaticShape, StepSettings, World, step_together};
 use super::terrain::Terrain;
+use super::variation::PhysicsScales;
 
 /// Solver settings of the scene. The defaults are Gymnasium's: `world.Step(1/50, 6·30, 2·30)`
 /// with Box2D's continuous physics on; docs/env-fidelity.md has the trace error and speed of
@@ -148,15 +149,23 @@ pub struct Scene {
     ground_contact: [bool; 2],
     /// Latched: the hull has touched the terrain in this episode (Gymnasium's `game_over`).
     hull_contact: bool,
+    /// The motors' torque budget at |action| = 1, N·m (Gymnasium's 80 unless randomised).
+    motor_torque: f32,
 }
 
 impl Scene {
     /// Gymnasium's reset: the terrain shapes (obstacles, then the surface edges), the walker
     /// created as Gymnasium creates it (hips 0.53 m apart, knees at 0, which is past their
     /// limit), the initial push `push` (N, along x) on the hull, and one step with the motors
-    /// off, which brings the walker together and down onto the start pad.
-    pub fn reset(terrain: &Terrain, push: f32, settings: &PhysicsSettings) -> Scene {
-        let mut scene = Scene::build(terrain, &StartPose::created(), settings);
+    /// off, which brings the walker together and down onto the start pad. `scales` multiply
+    /// the densities, frictions and motor torque (1: Gymnasium's).
+    pub fn reset(
+        terrain: &Terrain,
+        push: f32,
+        settings: &PhysicsSettings,
+        scales: &PhysicsScales,
+    ) -> Scene {
+        let mut scene = Scene::build(terrain, &StartPose::created(), settings, scales);
         scene
             .world
             .apply_force_to_center(HULL, Vec2::new(push, 0.0));
@@ -166,8 +175,20 @@ impl Scene {
     }
 
     /// The terrain shapes and the walker's bodies in the states of `pose`, joined by its
-    /// joints (which `pose` need not satisfy).
-    pub fn build(terrain: &Terrain, pose: &StartPose, settings: &PhysicsSettings) -> Scene {
+    /// joints (which `pose` need not satisfy), with the densities, frictions and motor torque
+    /// multiplied by `scales`.
+    pub fn build(
+        terrain: &Terrain,
+        pose: &StartPose,
+        settings: &PhysicsSettings,
+        scales: &PhysicsScales,
+    ) -> Scene {
+        let terrain_friction = TERRAIN_FRICTION * scales.friction;
+        let (hull_density, leg_density) = (HULL_DENSITY * scales.mass, LEG_DENSITY * scales.mass);
+        let (hull_friction, leg_friction) = (
+            HULL_FRICTION * scales.friction,
+            LEG_FRICTION * scales.friction,
+        );
         let mut world = World::new(StepSettings {
             dt: DT,
             gravity: Vec2::new(0.0, GRAVITY),
@@ -181,11 +202,11 @@ impl Scene {
         // Gymnasium creates the obstacles while it generates the terrain, and the edges after.
         for obstacle in &terrain.obstacles {
             let polygon = Polygon::hull(&obstacle.polygon());
-            world.add_static(StaticShape::Polygon(polygon), TERRAIN_FRICTION);
+            world.add_static(StaticShape::Polygon(polygon), terrain_friction);
         }
         for edge in terrain.points.windows(2) {
             let (a, b) = (Vec2::from_tuple(edge[0]), Vec2::from_tuple(edge[1]));
-            world.add_static(StaticShape::Edge(a, b), TERRAIN_FRICTION);
+            world.add_static(StaticShape::Edge(a, b), terrain_friction);
         }
         let add = |world: &mut World, polygon, density, friction, p: &BodyPose| {
             let b = world.add_body(
@@ -201,16 +222,16 @@ impl Scene {
         add(
             &mut world,
             Polygon::hull(&HULL_POLYGON),
-            HULL_DENSITY,
-            HULL_FRICTION,
+            hull_density,
+            hull_friction,
             &pose.hull,
         );
         for (side, &i) in LEG_SIDES.iter().enumerate() {
             let upper = add(
                 &mut world,
                 Polygon::boxed(LEG_W / 2.0, LEG_H / 2.0),
-                LEG_DENSITY,
-                LEG_FRICTION,
+                leg_density,
+                leg_friction,
                 &pose.legs[2 * side],
             );
             world.add_joint(RevoluteJoint::new(
@@ -222,8 +243,8 @@ impl Scene {
             let lower = add(
                 &mut world,
                 Polygon::boxed(0.8 * LEG_W / 2.0, LEG_H / 2.0),
-                LEG_DENSITY,
-                LEG_FRICTION,
+                leg_density,
+                leg_friction,
                 &pose.legs[2 * side + 1],
             );
             world.add_joint(RevoluteJoint::new(
@@ -237,18 +258,19 @@ impl Scene {
             world,
             ground_contact: [false; 2],
             hull_contact: false,
+            motor_torque: MOTORS_TORQUE * scales.torque,
         }
     }
 
     /// Sets the motors from an action (docs/env-fidelity.md §1, "Actions"): the sign picks
-    /// the target speed ±S_k, the magnitude the torque budget 80·min(|a|, 1); a = 0 leaves
-    /// the joint passive.
+    /// the target speed ±S_k, the magnitude the torque budget 80·min(|a|, 1) (times the
+    /// episode's torque scale); a = 0 leaves the joint passive.
     pub fn set_motors(&mut self, action: &[f32; ACT_DIM]) {
         for (k, &a) in action.iter().enumerate() {
             let speed = if k % 2 == 0 { SPEED_HIP } else { SPEED_KNEE };
             let joint = self.world.joint_mut(k);
             joint.motor_speed = speed * sign(a);
-            joint.max_motor_torque = MOTORS_TORQUE * a.abs().min(1.0);
+            joint.max_motor_torque = self.motor_torque * a.abs().min(1.0);
         }
     }
 
@@ -389,7 +411,12 @@ mod tests {
     fn floating() -> Scene {
         let terrain = Terrain::generate(&mut NpRandom::from_seed(0), false);
         let pose = StartPose::assembled((4.7, 200.0), 0.0, [0.0, -0.8, 0.0, -0.8]);
-        Scene::build(&terrain, &pose, &PhysicsSettings::default())
+        Scene::build(
+            &terrain,
+            &pose,
+            &PhysicsSettings::default(),
+            &PhysicsScales::default(),
+        )
     }
 
     fn drive(scene: &mut Scene, action: [f32; 4], steps: usize) {
@@ -471,7 +498,12 @@ mod tests {
         let mut worst = [0.0f32; 6];
         for s in starts {
             let push = s["push"].as_f64().expect("push") as f32;
-            let scene = Scene::reset(&terrain, push, &PhysicsSettings::default());
+            let scene = Scene::reset(
+                &terrain,
+                push,
+                &PhysicsSettings::default(),
+                &PhysicsScales::default(),
+            );
             let legs = scene.legs();
             let bodies = [scene.hull(), legs[0], legs[1], legs[2], legs[3]];
             let state = s["state"].as_array().expect("state");

@@ -2,7 +2,7 @@
 //! finished episode.
 
 use super::constants::FINISH_X;
-use super::{Env, EnvError, Observation, Step, validate_action};
+use super::{Env, EnvError, Observation, Step, Variation, validate_action};
 
 /// How an episode ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -108,8 +108,8 @@ pub trait EnvCopies: Send {
     }
     /// Resets copy `k` with `seed`.
     fn reset(&mut self, k: usize, seed: u64) -> Observation;
-    /// Sets every copy's training difficulty ([`Env::set_difficulty`]).
-    fn set_difficulty(&mut self, difficulty: f32);
+    /// Sets every copy's training variation ([`Env::set_variation`]).
+    fn set_variation(&mut self, variation: &Variation);
     /// Steps every copy with its slice of `actions`; nothing moves unless all are valid.
     fn step(&mut self, actions: &[f32]) -> Result<Vec<Step>, EnvError>;
     /// Steps the copies marked `active` with their slices of `actions` (one slice per copy,
@@ -139,8 +139,8 @@ impl<E: Env + Send + 'static> EnvCopies for Vec<E> {
     fn reset(&mut self, k: usize, seed: u64) -> Observation {
         self[k].reset(seed)
     }
-    fn set_difficulty(&mut self, difficulty: f32) {
-        self.iter_mut().for_each(|e| e.set_difficulty(difficulty));
+    fn set_variation(&mut self, variation: &Variation) {
+        self.iter_mut().for_each(|e| e.set_variation(variation));
     }
     fn step(&mut self, actions: &[f32]) -> Result<Vec<Step>, EnvError> {
         E::step_copies(self, actions)
@@ -241,10 +241,10 @@ impl VecEnv {
         &self.obs
     }
 
-    /// Sets the training difficulty ([`Env::set_difficulty`]) of every copy's episodes from
+    /// Sets the training variation ([`Env::set_variation`]) of every copy's episodes from
     /// its next reset on; the episodes under way keep theirs.
-    pub fn set_difficulty(&mut self, difficulty: f32) {
-        self.envs.set_difficulty(difficulty);
+    pub fn set_variation(&mut self, variation: &Variation) {
+        self.envs.set_variation(variation);
     }
 
     fn reset_copy(&mut self, k: usize) {

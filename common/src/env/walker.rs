@@ -13,7 +13,7 @@ use super::np_random::NpRandom;
 use super::scene::{PhysicsSettings, Scene};
 use super::terrain::Terrain;
 use super::vec_env::Outcome;
-use super::{Env, EnvError, Observation, Step, validate_action};
+use super::{Env, EnvError, Observation, PhysicsScales, Step, Variation, validate_action};
 
 /// Configuration of one env copy.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -64,9 +64,8 @@ impl Default for WalkerConfig {
 /// at each reset, so a reused env and a fresh one give bit-identical episodes.
 pub struct BipedalWalker {
     config: WalkerConfig,
-    /// Hardcore only: the share of grass stretches followed by an obstacle in the episodes
-    /// reset from now on ([`Env::set_difficulty`]); 1 is Gymnasium's terrain.
-    obstacle_share: f32,
+    /// The training variation of the episodes reset from now on ([`Env::set_variation`]).
+    variation: Variation,
     terrain: Terrain,
     scene: Scene,
     steps: u32,
@@ -81,10 +80,10 @@ impl BipedalWalker {
     /// Creates an env, already reset with seed 0.
     pub fn new(config: WalkerConfig) -> BipedalWalker {
         let terrain = Terrain::generate(&mut NpRandom::from_seed(0), config.hardcore);
-        let scene = Scene::reset(&terrain, 0.0, &config.physics);
+        let scene = Scene::reset(&terrain, 0.0, &config.physics, &PhysicsScales::default());
         let mut env = BipedalWalker {
             config,
-            obstacle_share: 1.0,
+            variation: Variation::default(),
             terrain,
             scene,
             steps: 0,
@@ -210,24 +209,27 @@ impl Env for BipedalWalker {
         step_all(envs, actions)
     }
 
-    /// Hardcore: `difficulty` is the share of grass stretches followed by an obstacle (clamped
-    /// to [0, 1]); 1 is Gymnasium's terrain. BipedalWalker-v3 has no obstacles to share.
-    fn set_difficulty(&mut self, difficulty: f32) {
-        self.obstacle_share = difficulty.clamp(0.0, 1.0);
+    /// The physics scales of each episode are drawn from its seed; in Hardcore the
+    /// difficulty is the share of grass stretches followed by an obstacle (clamped to
+    /// [0, 1]). BipedalWalker-v3 has no obstacles to share.
+    fn set_variation(&mut self, variation: &Variation) {
+        self.variation = *variation;
     }
 
     fn reset(&mut self, seed: u64) -> Observation {
         // Gymnasium's generator for the seed, drawn in its order: terrain, clouds, then the
         // initial push.
         let mut rng = NpRandom::from_seed(seed);
-        self.terrain = if self.config.hardcore && self.obstacle_share < 1.0 {
-            Terrain::generate_with_obstacle_share(&mut rng, self.obstacle_share)
+        let share = self.variation.difficulty.clamp(0.0, 1.0);
+        self.terrain = if self.config.hardcore && share < 1.0 {
+            Terrain::generate_with_obstacle_share(&mut rng, share)
         } else {
             Terrain::generate(&mut rng, self.config.hardcore)
         };
         let push = rng.uniform(-f64::from(INITIAL_RANDOM), f64::from(INITIAL_RANDOM)) as f32;
         // Gymnasium's creation of the walker and its reset step, with this push.
-        self.scene = Scene::reset(&self.terrain, push, &self.config.physics);
+        let scales = self.variation.randomize.draw(seed);
+        self.scene = Scene::reset(&self.terrain, push, &self.config.physics, &scales);
         self.observe();
         self.prev_shaping = self.shaping();
         self.steps = 0;
@@ -373,14 +375,28 @@ mod tests {
     fn walkers_stepped_together_move_bit_for_bit_as_walkers_stepped_alone() {
         // 16 walkers fill the solver's lanes (physics::lanes); 1000 steps with random actions
         // and resets put them through limits held and free, feet on and off the ground, one
-        // and two contact points and time-of-impact sub-steps, each walker at its own moment.
+        // and two contact points and time-of-impact sub-steps, each walker at its own moment;
+        // with randomised physics, each walker with its own masses, frictions and torque.
         const WALKERS: usize = 16;
-        for config in [WalkerConfig::normal(), WalkerConfig::hardcore()] {
+        let randomised = Variation {
+            randomize: crate::env::Randomization {
+                mass: 0.2,
+                friction: 0.2,
+                torque: 0.2,
+            },
+            ..Variation::default()
+        };
+        for (config, variation) in [
+            (WalkerConfig::normal(), Variation::default()),
+            (WalkerConfig::hardcore(), Variation::default()),
+            (WalkerConfig::hardcore(), randomised),
+        ] {
             let mut rng = Pcg64::seed_from_u64(9);
             let start = || -> Vec<BipedalWalker> {
                 (0..WALKERS as u64)
                     .map(|s| {
                         let mut e = BipedalWalker::new(config);
+                        e.set_variation(&variation);
                         e.reset(s);
                         e
                     })
@@ -449,7 +465,11 @@ mod tests {
         env.reset(3);
         let full = env.terrain().clone();
         assert!(obstacles(&env) > 0);
-        env.set_difficulty(0.0);
+        let easiest = Variation {
+            difficulty: 0.0,
+            ..Variation::default()
+        };
+        env.set_variation(&easiest);
         assert_eq!(
             env.terrain(),
             &full,
@@ -457,7 +477,7 @@ mod tests {
         );
         env.reset(3);
         assert_eq!(obstacles(&env), 0);
-        env.set_difficulty(1.0);
+        env.set_variation(&Variation::default());
         env.reset(3);
         assert_eq!(
             env.terrain(),
@@ -468,9 +488,55 @@ mod tests {
         let mut normal = BipedalWalker::new(WalkerConfig::normal());
         normal.reset(3);
         let grass = normal.terrain().clone();
-        normal.set_difficulty(0.0);
+        normal.set_variation(&easiest);
         normal.reset(3);
         assert_eq!(normal.terrain(), &grass);
+    }
+
+    #[test]
+    fn randomised_physics_change_an_episode_as_a_function_of_its_seed_only() {
+        let run = |variation: Option<Variation>, seed| {
+            let mut env = BipedalWalker::new(WalkerConfig::normal());
+            if let Some(v) = variation {
+                env.set_variation(&v);
+            }
+            env.reset(seed);
+            let mut obs = Vec::new();
+            for t in 0..60 {
+                let a = [(t as f32 * 0.3).sin(), 0.8, -(t as f32 * 0.2).cos(), -0.5];
+                let step = env.step(&a).expect("valid");
+                obs.extend(step.obs.iter().copied());
+                if step.terminated {
+                    break;
+                }
+            }
+            obs
+        };
+        let each = |mass, friction, torque| {
+            Some(Variation {
+                randomize: crate::env::Randomization {
+                    mass,
+                    friction,
+                    torque,
+                },
+                ..Variation::default()
+            })
+        };
+        let gymnasium = run(None, 4);
+        assert_eq!(run(each(0.0, 0.0, 0.0), 4), gymnasium);
+        for (name, v) in [
+            ("mass", each(0.3, 0.0, 0.0)),
+            ("friction", each(0.0, 0.3, 0.0)),
+            ("torque", each(0.0, 0.0, 0.3)),
+        ] {
+            let randomised = run(v, 4);
+            assert_ne!(randomised, gymnasium, "{name} changed nothing");
+            assert_eq!(
+                run(v, 4),
+                randomised,
+                "{name}: the same seed, the same episode"
+            );
+        }
     }
 
     /// Bits of a 200-step random episode, hashed (FNV-1a).

@@ -179,11 +179,11 @@ impl Sampler {
         })
     }
 
-    /// Sets the copies' training difficulty ([`crate::env::Env::set_difficulty`]) from their
+    /// Sets the copies' training variation ([`crate::env::Env::set_variation`]) from their
     /// next episodes on; the episodes under way (at the start, the first ones, which are the
     /// registered env's) keep theirs.
-    pub fn set_difficulty(&mut self, difficulty: f32) {
-        self.env.set_difficulty(difficulty);
+    pub fn set_variation(&mut self, variation: &crate::env::Variation) {
+        self.env.set_variation(variation);
     }
 
     /// Values per env observation.

@@ -5,8 +5,8 @@
 
 use std::collections::{BTreeMap, HashMap, VecDeque};
 
-use stride_common::config::{ObstacleCurriculum, TrainConfig};
-use stride_common::env::Outcome;
+use stride_common::config::{TrainConfig, TrainEnvConfig};
+use stride_common::env::{Outcome, Variation};
 use stride_common::policy::{
     ActorCritic, ObsNormalizer, PolicyBundle, PolicyCache, RunningMeanStd, gaussian,
 };
@@ -141,8 +141,8 @@ pub struct BatchAssembler {
     max_kl: Option<f32>,
     /// The reward falls are trained with instead of the env's (`train_env.fall_penalty`).
     fall_penalty: Option<f32>,
-    /// The training difficulty's schedule (`train_env.obstacle_curriculum`).
-    curriculum: Option<ObstacleCurriculum>,
+    /// How actors' envs start episodes (`train_env`'s curriculum and randomisation).
+    train_env: TrainEnvConfig,
     obs_norm: Option<ObsNormalizer>,
     /// The normaliser each recent version was published with, oldest first: actors acting
     /// with version `v` saw observations normalised by `snapshots[v]`, so the batch stores
@@ -189,7 +189,7 @@ impl BatchAssembler {
             max_lag,
             max_kl: None,
             fall_penalty: cfg.train_env.fall_penalty,
-            curriculum: cfg.train_env.obstacle_curriculum.clone(),
+            train_env: cfg.train_env.clone(),
             snapshots: VecDeque::from([(0, obs_norm.clone())]),
             obs_norm,
             rewards,
@@ -326,13 +326,11 @@ impl BatchAssembler {
         self.env_steps
     }
 
-    /// The training difficulty ([`stride_common::env::Env::set_difficulty`]) actors start
-    /// episodes with while they act the current version: the obstacle curriculum's share at
-    /// the env steps so far, or 1 without one.
-    pub fn difficulty(&self) -> f32 {
-        self.curriculum
-            .as_ref()
-            .map_or(1.0, |c| c.share_at(self.env_steps, self.total_timesteps))
+    /// How actors' envs start episodes while they act the current version
+    /// ([`TrainEnvConfig::variation_at`] the env steps so far).
+    pub fn variation(&self) -> Variation {
+        self.train_env
+            .variation_at(self.env_steps, self.total_timesteps)
     }
 
     /// Samples in the batch being filled.
@@ -788,30 +786,29 @@ pub(crate) mod tests {
     #[test]
     fn the_difficulty_follows_the_obstacle_curriculum_with_the_env_steps_trained() {
         let mut cfg = config();
+        let difficulty = |asm: &BatchAssembler| asm.variation().difficulty;
         assert_eq!(
-            BatchAssembler::new(&cfg, OD, AD, 0)
-                .expect("config")
-                .difficulty(),
+            difficulty(&BatchAssembler::new(&cfg, OD, AD, 0).expect("config")),
             1.0
         );
         cfg.env_id = stride_common::env::EnvId::BipedalWalkerHardcore;
         cfg.total_timesteps = 64;
-        cfg.train_env.obstacle_curriculum = Some(ObstacleCurriculum {
+        cfg.train_env.obstacle_curriculum = Some(stride_common::config::ObstacleCurriculum {
             start_share: 0.0,
             full_at: 0.5,
         });
         let mut asm = BatchAssembler::new(&cfg, OD, AD, 0).expect("config");
-        let mut seen = vec![asm.difficulty()];
+        let mut seen = vec![difficulty(&asm)];
         for version in 0..3 {
             asm.add(&fragment(1, version, 2, 8, version))
                 .expect("valid");
             asm.update().expect("update");
-            seen.push(asm.difficulty());
+            seen.push(difficulty(&asm));
         }
         // 16 of the 32 steps it takes to reach Hardcore's terrain per update.
         assert_eq!(seen, [0.0, 0.5, 1.0, 1.0]);
         let resumed = BatchAssembler::resume(&cfg, OD, AD, 0, asm.state()).expect("fits");
-        assert_eq!(resumed.difficulty(), 1.0);
+        assert_eq!(difficulty(&resumed), 1.0);
     }
 
     #[test]

@@ -162,7 +162,7 @@ pub async fn serve(
     let initial = Published {
         version,
         bytes: Arc::new(assembler.bundle().to_bytes()),
-        difficulty: assembler.difficulty(),
+        variation: assembler.variation(),
     };
     // Validation checked that num_envs fits a u32 in reproducible mode.
     let num_slots = if config.reproducible {

@@ -219,7 +219,7 @@ impl pb::learner_server::Learner for LearnerService {
                         latest.version,
                         &latest.bytes,
                         chunk_bytes,
-                        latest.difficulty,
+                        &latest.variation,
                     ) {
                         tokio::select! {
                             _ = stop.cancelled() => return,

@@ -18,9 +18,9 @@ pub struct Published {
     pub version: u64,
     /// [`stride_common::policy::PolicyBundle::to_bytes`] of that version.
     pub bytes: Arc<Vec<u8>>,
-    /// The training difficulty actors start episodes with while acting it
-    /// ([`crate::ppo::BatchAssembler::difficulty`]).
-    pub difficulty: f32,
+    /// How actors' envs start episodes while acting it
+    /// ([`crate::ppo::BatchAssembler::variation`]).
+    pub variation: stride_common::env::Variation,
 }
 
 /// Settings the handlers need at every call.

@@ -375,13 +375,13 @@ async fn each_version_is_streamed_with_the_obstacle_curriculums_difficulty() {
         .expect("subscribe")
         .into_inner();
     let v0 = next_weights(&mut weights).await;
-    assert_eq!((v0.version, v0.difficulty), (0, 0.0));
+    assert_eq!((v0.version, v0.variation.difficulty), (0, 0.0));
     // One 64-sample batch is half the 128-step budget, so half the way to Hardcore.
     push(&mut c, vec![fragment(id, 0, 0, 1), fragment(id, 1, 0, 2)])
         .await
         .expect("valid fragments");
     let v1 = next_weights(&mut weights).await;
-    assert_eq!((v1.version, v1.difficulty), (1, 0.5));
+    assert_eq!((v1.version, v1.variation.difficulty), (1, 0.5));
     server.stop().await;
 }
 

@@ -359,7 +359,7 @@ fn update_and_publish(
     shared.weights.send_replace(Published {
         version,
         bytes: Arc::clone(&bytes),
-        difficulty: asm.difficulty(),
+        variation: asm.variation(),
     });
     info!(
         version,
@@ -368,7 +368,7 @@ fn update_and_publish(
         policy_loss = stats.policy_loss,
         value_loss = stats.value_loss,
         approx_kl = stats.approx_kl,
-        difficulty = asm.difficulty(),
+        difficulty = asm.variation().difficulty,
         stale_share = stats.stale_share,
         behaviour_kl = stats.behaviour_kl,
         "published weights"
