@@ -575,23 +575,11 @@ fn six_slot_session(
     steps: u64,
     threads: &str,
 ) -> stride_learner::training_state::AssemblerState {
-    six_slot_session_with(dir, run, serial, steps, threads, &[])
+    six_slot_session_with(&six_slot_config(), dir, run, serial, steps, threads, &[])
 }
 
-/// [`six_slot_session`] with `extra` arguments.
+/// [`six_slot_session`] of another config text, with `extra` arguments.
 fn six_slot_session_with(
-    dir: &Scratch,
-    run: &std::path::Path,
-    serial: bool,
-    steps: u64,
-    threads: &str,
-    extra: &[&str],
-) -> stride_learner::training_state::AssemblerState {
-    six_slot_session_of(&six_slot_config(), dir, run, serial, steps, threads, extra)
-}
-
-/// [`six_slot_session_with`] of another config text.
-fn six_slot_session_of(
     config: &str,
     dir: &Scratch,
     run: &std::path::Path,
@@ -686,7 +674,7 @@ fn training_variations_are_applied_alike_by_the_serial_trainer_and_the_actors() 
     let randomize = "[train_env.randomize]\nmass = 0.2\nfriction = 0.2\ntorque = 0.2\n";
     let run = |sections: &[&str], name: &str, serial: bool| {
         let config = format!("{hardcore}\n{}", sections.concat());
-        six_slot_session_of(&config, &dir, &dir.path().join(name), serial, 768, "1", &[])
+        six_slot_session_with(&config, &dir, &dir.path().join(name), serial, 768, "1", &[])
     };
     let serial = run(&[curriculum, randomize], "serial", true);
     let service = run(&[curriculum, randomize], "service", false);
@@ -717,7 +705,7 @@ fn a_stacked_policy_trains_alike_with_actors_and_serially_and_starts_only_stacke
     );
     assert!(stacked.contains("obs_stack = 3"));
     let run = |name: &str, serial: bool| {
-        six_slot_session_of(
+        six_slot_session_with(
             &stacked,
             &dir,
             &dir.path().join(name),
@@ -773,8 +761,24 @@ fn a_run_started_from_a_trained_policy_continues_its_statistics() {
     let from = RunDir::new(dir.path().join("trained")).last_path();
     let from = from.to_str().expect("utf-8");
     let init = ["--init-from", from];
-    let serial = six_slot_session_with(&dir, &dir.path().join("s"), true, 384, "1", &init);
-    let service = six_slot_session_with(&dir, &dir.path().join("t"), false, 384, "1", &init);
+    let serial = six_slot_session_with(
+        &six_slot_config(),
+        &dir,
+        &dir.path().join("s"),
+        true,
+        384,
+        "1",
+        &init,
+    );
+    let service = six_slot_session_with(
+        &six_slot_config(),
+        &dir,
+        &dir.path().join("t"),
+        false,
+        384,
+        "1",
+        &init,
+    );
     assert!(serial == service, "serial and service runs started alike");
     let count = |s: &stride_learner::training_state::AssemblerState| {
         s.bundle.obs_norm.as_ref().expect("stats").stats().count()
@@ -788,7 +792,15 @@ fn a_run_started_from_a_trained_policy_continues_its_statistics() {
     );
     assert_eq!(count(&scratch), 384.0);
     let keep = ["--init-from", from, "--keep-optimizer"];
-    let kept = six_slot_session_with(&dir, &dir.path().join("k"), true, 384, "1", &keep);
+    let kept = six_slot_session_with(
+        &six_slot_config(),
+        &dir,
+        &dir.path().join("k"),
+        true,
+        384,
+        "1",
+        &keep,
+    );
     assert_eq!(
         (serial.optimizer.adam_steps, kept.optimizer.adam_steps),
         (

@@ -241,6 +241,17 @@ async fn wait_for(
     }
 }
 
+/// Subscribes actor `id` to the weights from version 0.
+async fn subscribe(c: &mut Client, id: u64) -> Streaming<pb::WeightsChunk> {
+    c.subscribe_weights(pb::SubscribeWeightsRequest {
+        actor_id: id,
+        have_version: 0,
+    })
+    .await
+    .expect("subscribe")
+    .into_inner()
+}
+
 /// Reads weight chunks until a whole version arrives.
 async fn next_weights(stream: &mut Streaming<pb::WeightsChunk>) -> AssembledWeights {
     let mut asm = WeightsAssembler::default();
@@ -366,14 +377,7 @@ async fn each_version_is_streamed_with_the_obstacle_curriculums_difficulty() {
     let server = start(config).await;
     let mut c = client(server.addr).await;
     let id = register(&mut c, "worker").await.actor_id;
-    let mut weights = c
-        .subscribe_weights(pb::SubscribeWeightsRequest {
-            actor_id: id,
-            have_version: 0,
-        })
-        .await
-        .expect("subscribe")
-        .into_inner();
+    let mut weights = subscribe(&mut c, id).await;
     let v0 = next_weights(&mut weights).await;
     assert_eq!((v0.version, v0.variation.difficulty), (0, 0.0));
     // One 64-sample batch is half the 128-step budget, so half the way to Hardcore.
@@ -390,14 +394,7 @@ async fn valid_fragments_train_and_the_new_version_is_streamed() {
     let server = start(learner_config(10_000)).await;
     let mut c = client(server.addr).await;
     let id = register(&mut c, "worker").await.actor_id;
-    let mut weights = c
-        .subscribe_weights(pb::SubscribeWeightsRequest {
-            actor_id: id,
-            have_version: 0,
-        })
-        .await
-        .expect("subscribe")
-        .into_inner();
+    let mut weights = subscribe(&mut c, id).await;
     let v0 = next_bundle(&mut weights).await;
     assert_eq!(v0.version, 0);
     assert_eq!(v0.obs_norm.as_ref().map(|n| n.stats().count()), Some(0.0));
@@ -696,14 +693,7 @@ async fn the_budget_finishes_training_and_shutdown_ends_open_streams() {
     let server = start(learner_config(64)).await;
     let mut c = client(server.addr).await;
     let id = register(&mut c, "last").await.actor_id;
-    let mut weights = c
-        .subscribe_weights(pb::SubscribeWeightsRequest {
-            actor_id: id,
-            have_version: 0,
-        })
-        .await
-        .expect("subscribe")
-        .into_inner();
+    let mut weights = subscribe(&mut c, id).await;
     assert_eq!(next_bundle(&mut weights).await.version, 0);
     let mut watch = c
         .watch_status(pb::WatchStatusRequest { interval_ms: 1 })
