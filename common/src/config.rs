@@ -639,19 +639,27 @@ mod tests {
     }
 
     #[test]
-    fn hardcore_preset_parses() {
+    fn hardcore_preset_is_the_walker_preset_annealed_over_100m_with_a_smaller_fall_penalty() {
         let c = TrainConfig::from_toml_str(HARDCORE).expect("preset is valid");
+        let v3 = TrainConfig::from_toml_str(WALKER).expect("preset is valid");
         assert_eq!(c.env_id, EnvId::BipedalWalkerHardcore);
-        assert_eq!((c.num_envs, c.num_steps), (16, 2048));
+        assert_eq!(c.total_timesteps, 100_000_000);
         assert!(c.ppo.anneal_lr && c.ppo.anneal_clip_range);
+        assert_eq!(c.train_env.fall_penalty, Some(-10.0));
+        let as_v3 = TrainConfig {
+            env_id: v3.env_id,
+            total_timesteps: v3.total_timesteps,
+            ppo: PpoConfig {
+                anneal_lr: false,
+                anneal_clip_range: false,
+                ..c.ppo.clone()
+            },
+            train_env: TrainEnvConfig::default(),
+            ..c.clone()
+        };
         assert_eq!(
-            (
-                c.ppo.learning_rate,
-                c.ppo.clip_range,
-                c.ppo.ent_coef,
-                c.ppo.gamma
-            ),
-            (2.5e-4, 0.2, 0.001, 0.99)
+            as_v3, v3,
+            "the rest is the v3 preset's, which its policies were trained with"
         );
     }
 
