@@ -354,13 +354,25 @@ mod tests {
     use super::*;
     use stride_common::policy::{ActorCritic, PolicySpec};
 
-    fn bundle() -> PolicyBundle {
-        let policy = ActorCritic::new(PolicySpec::new(24, 4, vec![8]), 3).expect("policy");
+    /// Version 1 of a policy of `spec` initialised from `seed`, without statistics.
+    fn bundle_of(spec: PolicySpec, seed: u64) -> PolicyBundle {
         PolicyBundle {
             version: 1,
-            policy,
+            policy: ActorCritic::new(spec, seed).expect("policy"),
             obs_norm: None,
             return_stats: None,
+        }
+    }
+
+    fn bundle() -> PolicyBundle {
+        bundle_of(PolicySpec::new(24, 4, vec![8]), 3)
+    }
+
+    /// The mean action of `bundle`'s policy.
+    fn greedy(bundle: &PolicyBundle) -> Actor<'_> {
+        Actor::Policy {
+            bundle,
+            stochastic: false,
         }
     }
 
@@ -369,10 +381,7 @@ mod tests {
         let b = bundle();
         let walker = EnvConfig::new(EnvId::BipedalWalker);
         for actor in [
-            Actor::Policy {
-                bundle: &b,
-                stochastic: false,
-            },
+            greedy(&b),
             Actor::Policy {
                 bundle: &b,
                 stochastic: true,
@@ -450,19 +459,9 @@ mod tests {
     /// this one] every second frame, hold the action in between.
     #[test]
     fn evaluation_feeds_the_stack_and_repeats_actions() {
-        let spec = PolicySpec::stacked(24, 4, vec![8], 2, 2);
-        let b = PolicyBundle {
-            version: 1,
-            policy: ActorCritic::new(spec, 5).expect("policy"),
-            obs_norm: None,
-            return_stats: None,
-        };
-        let actor = Actor::Policy {
-            bundle: &b,
-            stochastic: false,
-        };
+        let b = bundle_of(PolicySpec::stacked(24, 4, vec![8], 2, 2), 5);
         let walker = EnvConfig::new(EnvId::BipedalWalker);
-        let got = run_episode(actor, &walker, 3).expect("eval");
+        let got = run_episode(greedy(&b), &walker, 3).expect("eval");
         let mut env = walker.make();
         let first = env.reset(3).to_vec();
         let (mut prev, mut obs) = (first.clone(), first);
@@ -488,46 +487,21 @@ mod tests {
         assert_eq!(got.episode_return, total);
         assert_eq!(inputs, env.steps().div_ceil(2) as usize);
         // A plain policy of the same weights sees one observation and differs.
-        let plain = PolicyBundle {
-            policy: ActorCritic::new(PolicySpec::new(24, 4, vec![8]), 5).expect("policy"),
-            ..b.clone()
-        };
-        let other = run_episode(
-            Actor::Policy {
-                bundle: &plain,
-                stochastic: false,
-            },
-            &walker,
-            3,
-        )
-        .expect("eval");
+        let plain = bundle_of(PolicySpec::new(24, 4, vec![8]), 5);
+        let other = run_episode(greedy(&plain), &walker, 3).expect("eval");
         assert_ne!(other.episode_return, got.episode_return);
     }
 
     #[test]
     fn a_policy_of_the_wrong_width_is_refused() {
-        let policy = ActorCritic::new(PolicySpec::new(3, 4, vec![8]), 3).expect("policy");
-        let b = PolicyBundle {
-            version: 0,
-            policy,
-            obs_norm: None,
-            return_stats: None,
-        };
-        let actor = Actor::Policy {
-            bundle: &b,
-            stochastic: false,
-        };
+        let b = bundle_of(PolicySpec::new(3, 4, vec![8]), 3);
         let walker = EnvConfig::new(EnvId::BipedalWalker);
-        let err = run_episode(actor, &walker, 0).expect_err("3 != 24");
+        let err = run_episode(greedy(&b), &walker, 0).expect_err("3 != 24");
         assert!(matches!(err, Error::EnvMismatch(_)), "{err}");
         // A walker-shaped policy does not run on the lander.
         let b = bundle();
-        let actor = Actor::Policy {
-            bundle: &b,
-            stochastic: false,
-        };
         let lander = EnvConfig::new(EnvId::LunarLanderContinuous);
-        let err = run_episode(actor, &lander, 0).expect_err("24 != 8");
+        let err = run_episode(greedy(&b), &lander, 0).expect_err("24 != 8");
         assert!(
             err.to_string().contains("LunarLanderContinuous-v3 8x2"),
             "{err}"
