@@ -660,6 +660,25 @@ fn a_serial_run_trains_exactly_what_a_synchronous_service_run_trains() {
     );
 }
 
+/// Runs `config` for 768 steps in `train-serial` (run directory `serial`) and in `stride
+/// train` with one actor process (`service`), asserts that both trained the same bits, and
+/// returns the serial run's state.
+fn serial_run_matching_the_service(
+    config: &str,
+    dir: &Scratch,
+) -> stride_learner::training_state::AssemblerState {
+    let run = |name: &str, serial: bool| {
+        six_slot_session_with(config, dir, &dir.path().join(name), serial, 768, "1", &[])
+    };
+    let serial = run("serial", true);
+    let service = run("service", false);
+    assert!(
+        serial == service,
+        "serial and service runs trained differently"
+    );
+    serial
+}
+
 /// An obstacle curriculum and physics randomisation each change the Hardcore episodes a run
 /// trains on, and the serial trainer and `stride train`'s actors apply the same variation at
 /// the same versions: with both, the two train the same bits.
@@ -672,21 +691,24 @@ fn training_variations_are_applied_alike_by_the_serial_trainer_and_the_actors() 
     );
     let curriculum = "[train_env.obstacle_curriculum]\nstart_share = 0.0\nfull_at = 1.0\n";
     let randomize = "[train_env.randomize]\nmass = 0.2\nfriction = 0.2\ntorque = 0.2\n";
-    let run = |sections: &[&str], name: &str, serial: bool| {
-        let config = format!("{hardcore}\n{}", sections.concat());
-        six_slot_session_with(&config, &dir, &dir.path().join(name), serial, 768, "1", &[])
-    };
-    let serial = run(&[curriculum, randomize], "serial", true);
-    let service = run(&[curriculum, randomize], "service", false);
+    let with = |sections: &[&str]| format!("{hardcore}\n{}", sections.concat());
+    let serial = serial_run_matching_the_service(&with(&[curriculum, randomize]), &dir);
     assert_eq!(serial.bundle.version, 4, "four updates");
-    assert!(
-        serial == service,
-        "serial and service runs trained differently"
-    );
-    let plain = run(&[], "plain", true).bundle.obs_norm;
+    let serially = |sections: &[&str], name: &str| {
+        six_slot_session_with(
+            &with(sections),
+            &dir,
+            &dir.path().join(name),
+            true,
+            768,
+            "1",
+            &[],
+        )
+    };
+    let plain = serially(&[], "plain").bundle.obs_norm;
     for (sections, what) in [([curriculum], "curriculum"), ([randomize], "randomisation")] {
         assert_ne!(
-            run(&sections, what, true).bundle.obs_norm,
+            serially(&sections, what).bundle.obs_norm,
             plain,
             "the {what} left Hardcore's episodes as they are"
         );
@@ -704,29 +726,13 @@ fn a_stacked_policy_trains_alike_with_actors_and_serially_and_starts_only_stacke
         "log_std_init = 0.0\nobs_stack = 3\naction_repeat = 2",
     );
     assert!(stacked.contains("obs_stack = 3"));
-    let run = |name: &str, serial: bool| {
-        six_slot_session_with(
-            &stacked,
-            &dir,
-            &dir.path().join(name),
-            serial,
-            768,
-            "1",
-            &[],
-        )
-    };
-    let serial = run("serial", true);
-    let service = run("service", false);
+    let serial = serial_run_matching_the_service(&stacked, &dir);
     let spec = serial.bundle.policy.spec();
     assert_eq!(
         (spec.obs_stack, spec.action_repeat, spec.obs_dim),
         (3, 2, 72)
     );
     assert!(serial.env_steps >= 768, "{} frames", serial.env_steps);
-    assert!(
-        serial == service,
-        "serial and service runs trained differently"
-    );
 
     let plain = dir.write("plain.toml", &six_slot_config());
     let from = dir.path().join("service/checkpoints/last.ckpt");
