@@ -65,6 +65,22 @@ impl Drop for Scratch {
     }
 }
 
+/// Column `column` (0 = version, 1 = env_steps) of every row of `run`'s updates.csv, read as
+/// integers; panics naming the row that has none.
+pub fn updates_column(run: &Path, column: usize) -> Vec<u64> {
+    let updates = std::fs::read_to_string(run.join("updates.csv")).expect("updates.csv");
+    updates
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .nth(column)
+                .and_then(|v| v.parse().ok())
+                .unwrap_or_else(|| panic!("updates.csv row {l:?} has no integer column {column}"))
+        })
+        .collect()
+}
+
 /// Runs `binary` with `args` and returns its output, panicking with both streams if it fails.
 pub fn run_stride(binary: &str, args: &[&str]) -> Output {
     let output = Command::new(binary)

@@ -1574,18 +1574,7 @@ fn a_stacked_repeating_policy_trains_on_frames_and_evaluates_and_exports() {
             path,
         ],
     );
-    let updates = std::fs::read_to_string(run.join("updates.csv")).expect("updates.csv");
-    let steps: Vec<u64> = updates
-        .lines()
-        .skip(1)
-        .map(|l| {
-            l.split(',')
-                .nth(1)
-                .expect("env_steps")
-                .parse()
-                .expect("u64")
-        })
-        .collect();
+    let steps = stride_e2e::updates_column(&run, 1);
     let mut before = 0;
     for (i, &s) in steps.iter().enumerate() {
         let frames = s - before;

@@ -184,17 +184,7 @@ fn a_killed_learner_resumes_from_its_checkpoint_and_the_actors_follow() {
         }
     }
     l.terminate("learner", Duration::from_secs(15));
-    let updates = std::fs::read_to_string(run.join("updates.csv")).expect("updates.csv");
-    let versions: Vec<u64> = updates
-        .lines()
-        .skip(1)
-        .map(|l| {
-            l.split(',')
-                .next()
-                .and_then(|v| v.parse().ok())
-                .expect("version")
-        })
-        .collect();
+    let versions = stride_e2e::updates_column(&run, 0);
     let expected: Vec<u64> = (1..=versions.len() as u64).collect();
     assert_eq!(versions, expected, "every version once, in order");
     let last = Checkpoint::read(&RunDir::new(&run).last_path()).expect("last");
