@@ -5,7 +5,9 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Args;
-use stride_tools::plot::{DEFAULT_EVERY, PlotOptions, RunGroup, compare_groups, plot_runs};
+use stride_tools::plot::{
+    DEFAULT_EVERY, PlotOptions, RunGroup, band_text, compare_groups, plot_runs,
+};
 
 /// Arguments of `stride plot`.
 #[derive(Args, Debug)]
@@ -19,7 +21,11 @@ draws each group's mean 50-episode moving-average return +/- one population stan
 deviation (divided by n, as the several-run plots) in its own colour, and prints and writes \
 compare.csv: one row per multiple of --every env steps from the first that every run reaches \
 to the last that any run reaches, with env_steps then <label>_mean,<label>_std,<label>_n per \
-group (n: the group's runs covering that step, i.e. between their first and last episode).")]
+group (n: the group's runs covering that step, i.e. between their first and last episode).
+
+With --baseline sync it also prints, for every other group at each of those steps, its mean \
+minus sync's with the standard error of that difference, and whether the mean lies within \
+sync's mean +/- 1 std, and writes them to baseline.csv.")]
 pub struct PlotArgs {
     /// Run directories (each holding updates.csv and episodes.csv, as the learner writes
     /// them), or kept copies of runs (`stride results keep`: updates.csv and
@@ -44,6 +50,12 @@ pub struct PlotArgs {
     /// [default: 1000000].
     #[arg(long, requires = "groups", value_parser = clap::value_parser!(u64).range(1..))]
     pub every: Option<u64>,
+    /// With --group: compare every other group with this one (e.g. the default mode): at
+    /// each table step, whether the group's mean lies within this group's mean ± 1 std, and
+    /// the difference of the means with its standard error (Welch); printed and written to
+    /// baseline.csv.
+    #[arg(long, requires = "groups", value_name = "LABEL")]
+    pub baseline: Option<String>,
     /// Directory for the PNGs (created if missing) [default: <first run>/plots; required with
     /// --group].
     #[arg(long)]
@@ -96,11 +108,17 @@ pub fn plot(args: &PlotArgs) -> anyhow::Result<Plotted> {
             .as_ref()
             .context("--group needs --out, the directory for the comparison")?;
         let every = args.every.unwrap_or(DEFAULT_EVERY);
-        let compared = compare_groups(&args.groups, out, every, &options)
+        let baseline = args.baseline.as_deref();
+        let compared = compare_groups(&args.groups, out, every, baseline, &options)
             .with_context(|| format!("comparing groups into {}", out.display()))?;
+        let mut table = compared.table.to_text();
+        if let (Some(label), Some(rows)) = (baseline, &compared.band) {
+            table.push('\n');
+            table.push_str(&band_text(label, rows));
+        }
         return Ok(Plotted {
             written: compared.written,
-            table: Some(compared.table.to_text()),
+            table: Some(table),
         });
     }
     anyhow::ensure!(args.every.is_none(), "--every needs --group");
@@ -153,7 +171,21 @@ mod tests {
         );
         assert_eq!(cli.plot.groups[1].runs, [PathBuf::from("c")]);
         assert_eq!(cli.plot.every, Some(5));
+        assert_eq!(cli.plot.baseline, None);
         assert!(cli.plot.runs.is_empty());
+        let against = Cli::try_parse_from([
+            "plot",
+            "--group",
+            "sync=a",
+            "--group",
+            "lag1=b",
+            "--out",
+            "o",
+            "--baseline",
+            "sync",
+        ])
+        .expect("parses");
+        assert_eq!(against.plot.baseline.as_deref(), Some("sync"));
         let empty =
             Cli::try_parse_from(["plot", "--group", "sync=", "--out", "o"]).expect("parses");
         assert!(empty.plot.groups[0].runs.is_empty());
@@ -164,8 +196,9 @@ mod tests {
             vec!["plot", "--group", "a=x"],
             // A spacing of 0.
             vec!["plot", "--group", "a=x", "--out", "o", "--every", "0"],
-            // --every without groups.
+            // --every or --baseline without groups.
             vec!["plot", "r", "--every", "5"],
+            vec!["plot", "r", "--baseline", "sync"],
             // Not LABEL=DIRS, or an empty label.
             vec!["plot", "--group", "x", "--out", "o"],
             vec!["plot", "--group", "=x", "--out", "o"],
@@ -183,6 +216,7 @@ mod tests {
                 runs: Vec::new(),
             }],
             every: None,
+            baseline: None,
             out: Some(std::env::temp_dir().join("stride-plot-cmd-unused")),
             solved_line: None,
         };
@@ -210,6 +244,7 @@ mod tests {
             runs: vec![run_dir.clone()],
             groups: Vec::new(),
             every: None,
+            baseline: None,
             out: None,
             solved_line: None,
         };
@@ -219,6 +254,7 @@ mod tests {
             runs: vec![run_dir.join("nope")],
             groups: Vec::new(),
             every: None,
+            baseline: None,
             out: None,
             solved_line: None,
         };

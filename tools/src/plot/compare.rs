@@ -158,12 +158,181 @@ impl Comparison {
     }
 }
 
+/// Where a group's mean lies against the baseline group's mean ± one (population) standard
+/// deviation at one step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Placement {
+    /// Below the band.
+    Below,
+    /// Inside it, edges included.
+    Within,
+    /// Above it.
+    Above,
+}
+
+impl Placement {
+    /// The word the tables write.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Below => "below",
+            Self::Within => "within",
+            Self::Above => "above",
+        }
+    }
+}
+
+/// One group at one step of the table, against the baseline group.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BandCheck {
+    /// The env step.
+    pub step: u64,
+    /// The group's label.
+    pub label: String,
+    /// Its mean smoothed return and runs there.
+    pub mean: f64,
+    /// Its runs covering the step.
+    pub n: usize,
+    /// The group's mean minus the baseline's.
+    pub difference: f64,
+    /// Welch's standard error of that difference, `√(s²_a/n_a + s²_b/n_b)` with sample
+    /// variances (n − 1); NaN where a group has fewer than two runs there.
+    pub standard_error: f64,
+    /// Against the baseline's mean ± std; `None` where either group has no run there.
+    pub placement: Option<Placement>,
+}
+
+impl Comparison {
+    /// Every other group at every step, against the group labelled `baseline`: where its
+    /// mean lies against the baseline's mean ± one standard deviation, and the difference of
+    /// the means with its standard error, which says how far that difference stands out of
+    /// the seeds' noise (the band alone does not: it is one group's spread, not the error of
+    /// a comparison). Rows by step, then group in the table's order.
+    pub fn against(&self, baseline: &str) -> Result<Vec<BandCheck>, PlotError> {
+        let base = self
+            .groups
+            .iter()
+            .find(|g| g.label == baseline)
+            .ok_or_else(|| PlotError::UnknownBaseline {
+                label: baseline.to_string(),
+            })?;
+        // Sample variance over n: the population variance over n − 1.
+        let var_of_mean = |std: f64, n: usize| {
+            if n < 2 {
+                f64::NAN
+            } else {
+                std * std / (n - 1) as f64
+            }
+        };
+        let mut rows = Vec::new();
+        for (i, &step) in self.steps.iter().enumerate() {
+            for g in self.groups.iter().filter(|g| g.label != baseline) {
+                let (mean, std, n) = (g.mean[i], g.std[i], g.n[i]);
+                let (b_mean, b_std, b_n) = (base.mean[i], base.std[i], base.n[i]);
+                let placement = (n > 0 && b_n > 0).then(|| {
+                    if mean < b_mean - b_std {
+                        Placement::Below
+                    } else if mean > b_mean + b_std {
+                        Placement::Above
+                    } else {
+                        Placement::Within
+                    }
+                });
+                rows.push(BandCheck {
+                    step,
+                    label: g.label.clone(),
+                    mean,
+                    n,
+                    difference: mean - b_mean,
+                    standard_error: (var_of_mean(std, n) + var_of_mean(b_std, b_n)).sqrt(),
+                    placement,
+                });
+            }
+        }
+        Ok(rows)
+    }
+}
+
+/// The header of [`band_csv`].
+pub const BAND_HEADER: &str = "env_steps,group,mean,n,difference,standard_error,placement";
+
+/// [`Comparison::against`]'s rows as CSV (numbers in full; empty fields where undefined).
+pub fn band_csv(rows: &[BandCheck]) -> String {
+    let num = |x: f64| {
+        if x.is_finite() {
+            x.to_string()
+        } else {
+            String::new()
+        }
+    };
+    let mut text = format!("{BAND_HEADER}\n");
+    for r in rows {
+        writeln!(
+            text,
+            "{},{},{},{},{},{},{}",
+            r.step,
+            r.label,
+            num(r.mean),
+            r.n,
+            num(r.difference),
+            num(r.standard_error),
+            r.placement.map_or("", Placement::as_str)
+        )
+        .expect("writing to a String");
+    }
+    text
+}
+
+/// [`Comparison::against`]'s rows for a terminal: one line per group and step, then per
+/// group how many of its steps lie within the band.
+pub fn band_text(baseline: &str, rows: &[BandCheck]) -> String {
+    let mut text = format!(
+        "against {baseline}: mean minus {baseline}'s (± its standard error), and whether the \
+         mean lies within {baseline}'s mean ± 1 std\n"
+    );
+    for r in rows {
+        writeln!(
+            text,
+            "{:>10}  {:<12} {:>9.2} ({} runs)  {:>+8.2} ± {:<7.2}  {}",
+            r.step,
+            r.label,
+            r.mean,
+            r.n,
+            r.difference,
+            r.standard_error,
+            r.placement.map_or("-", Placement::as_str)
+        )
+        .expect("writing to a String");
+    }
+    let mut labels: Vec<&str> = Vec::new();
+    for r in rows {
+        if !labels.contains(&r.label.as_str()) {
+            labels.push(&r.label);
+        }
+    }
+    for label in labels {
+        let mine: Vec<&BandCheck> = rows.iter().filter(|r| r.label == label).collect();
+        let within = mine
+            .iter()
+            .filter(|r| r.placement == Some(Placement::Within))
+            .count();
+        writeln!(
+            text,
+            "{label}: within the band at {within} of {} steps",
+            mine.len()
+        )
+        .expect("writing to a String");
+    }
+    text
+}
+
 /// What [`compare_groups`] produced.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Compared {
     /// The table written to `compare.csv`.
     pub table: Comparison,
-    /// The files written: the PNGs, then `compare.csv`.
+    /// With a baseline: the other groups against it, as written to `baseline.csv`.
+    pub band: Option<Vec<BandCheck>>,
+    /// The files written: the PNGs, then `compare.csv` (and `baseline.csv`).
     pub written: Vec<PathBuf>,
 }
 
@@ -172,15 +341,17 @@ pub struct Compared {
 /// `return.png` (each group's mean smoothed return ± one population standard deviation over
 /// the env steps all its runs cover, one colour per group), `entropy.png`, `clipfrac.png`,
 /// `approx_kl.png` and `losses.png` (the same for those `updates.csv` columns), and
-/// `compare.csv` (the [`Comparison`] at every multiple of `every` env steps).
+/// `compare.csv` (the [`Comparison`] at every multiple of `every` env steps), and with a
+/// `baseline` label `baseline.csv` (every other group against it, [`Comparison::against`]).
 ///
 /// Refused before anything is written: no groups, a group without runs, an empty label or
-/// one with a comma or quote, a label given twice, `every` = 0, an unreadable run, and runs
-/// that reach no common multiple of `every`.
+/// one with a comma or quote, a label given twice, a baseline that is no group's label,
+/// `every` = 0, an unreadable run, and runs that reach no common multiple of `every`.
 pub fn compare_groups(
     groups: &[RunGroup],
     out: &Path,
     every: u64,
+    baseline: Option<&str>,
     options: &PlotOptions,
 ) -> Result<Compared, PlotError> {
     if groups.is_empty() {
@@ -206,6 +377,11 @@ pub fn compare_groups(
                 label: group.label.clone(),
             });
         }
+    }
+    if let Some(label) = baseline.filter(|b| groups.iter().all(|g| g.label != *b)) {
+        return Err(PlotError::UnknownBaseline {
+            label: label.to_string(),
+        });
     }
     let loaded: Vec<Vec<Run>> = groups
         .iter()
@@ -261,7 +437,20 @@ pub fn compare_groups(
         source,
     })?;
     written.push(csv);
-    Ok(Compared { table, written })
+    let band = baseline.map(|b| table.against(b)).transpose()?;
+    if let Some(rows) = &band {
+        let path = out.join("baseline.csv");
+        std::fs::write(&path, band_csv(rows)).map_err(|source| PlotError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        written.push(path);
+    }
+    Ok(Compared {
+        table,
+        band,
+        written,
+    })
 }
 
 /// The table of the groups' smoothed returns (`returns[g][r]`: run r of group g) at the
@@ -518,7 +707,7 @@ mod tests {
         let groups = two_groups(&root);
         let out = root.join("out");
         let compared =
-            compare_groups(&groups, &out, 1000, &PlotOptions::default()).expect("compares");
+            compare_groups(&groups, &out, 1000, None, &PlotOptions::default()).expect("compares");
         // The latest first episode is b1's at 1500, the latest last one 6000.
         let csv = std::fs::read_to_string(out.join("compare.csv")).expect("compare.csv");
         assert_eq!(csv, compared.table.to_csv());
@@ -583,6 +772,87 @@ mod tests {
     }
 
     #[test]
+    fn a_baseline_places_each_group_against_its_band_with_the_error_of_the_difference() {
+        let root = temp_dir("baseline");
+        let mut groups = two_groups(&root);
+        let c = root.join("c1");
+        write_run(&c, 1000, 6000, 500, |_| -25.0);
+        groups.push(group("c", &[&c]));
+        let out = root.join("out");
+        let compared = compare_groups(&groups, &out, 1000, Some("b"), &PlotOptions::default())
+            .expect("compares");
+        let rows = compared.band.expect("a baseline gives rows");
+        // Steps 2000..=6000, groups a and c (not the baseline b itself).
+        assert_eq!(rows.len(), 10);
+        assert!(rows.iter().all(|r| r.label != "b"));
+        let b_std = b_std();
+        for r in &rows {
+            match (r.label.as_str(), r.step) {
+                // a: 15 ± 5 over two runs; b: -30 ± 16.33 over three.
+                ("a", ..=4000) => {
+                    assert_eq!(r.placement, Some(Placement::Above), "{r:?}");
+                    assert!(close(r.difference, 45.0), "{r:?}");
+                    let se = (25.0 / 1.0 + b_std * b_std / 2.0).sqrt();
+                    assert!(close(r.standard_error, se), "{r:?}");
+                }
+                // One run of a left: no sample variance, so no standard error.
+                ("a", 5000) => {
+                    assert_eq!((r.placement, r.n), (Some(Placement::Above), 1), "{r:?}");
+                    assert!(r.standard_error.is_nan(), "{r:?}");
+                }
+                ("a", _) => assert_eq!((r.placement, r.n), (None, 0), "{r:?}"),
+                // c at -25 lies inside -30 ± 16.33.
+                ("c", _) => {
+                    assert_eq!(r.placement, Some(Placement::Within), "{r:?}");
+                    assert!(close(r.difference, 5.0), "{r:?}");
+                }
+                _ => panic!("unexpected row {r:?}"),
+            }
+        }
+        // Against c (one run, std 0), b's -30 lies below the band of width 0.
+        let against_c = compared.table.against("c").expect("c is a group");
+        assert!(
+            against_c
+                .iter()
+                .filter(|r| r.label == "b")
+                .all(|r| r.placement == Some(Placement::Below))
+        );
+        let csv = std::fs::read_to_string(out.join("baseline.csv")).expect("baseline.csv");
+        assert_eq!(csv, band_csv(&rows));
+        let mut lines = csv.lines();
+        assert_eq!(lines.next(), Some(BAND_HEADER));
+        assert_eq!(
+            lines.next(),
+            Some(format!("2000,a,15,2,45,{},above", rows[0].standard_error).as_str())
+        );
+        assert!(csv.contains("\n6000,a,,0,,,\n"), "{csv}");
+        assert_eq!(compared.written.last(), Some(&out.join("baseline.csv")));
+        let text = band_text("b", &rows);
+        assert!(
+            text.contains("a: within the band at 0 of 5 steps"),
+            "{text}"
+        );
+        assert!(
+            text.contains("c: within the band at 5 of 5 steps"),
+            "{text}"
+        );
+        // A baseline that is no group's label is refused before anything is written.
+        let elsewhere = root.join("out2");
+        let err = compare_groups(
+            &groups,
+            &elsewhere,
+            1000,
+            Some("d"),
+            &PlotOptions::default(),
+        )
+        .expect_err("refused");
+        assert!(matches!(err, PlotError::UnknownBaseline { .. }), "{err}");
+        assert!(err.to_string().contains("\"d\""), "{err}");
+        assert!(!elsewhere.exists());
+        std::fs::remove_dir_all(&root).ok();
+    }
+
+    #[test]
     fn the_table_tabulates_the_smoothed_return_not_the_raw_one() {
         let root = temp_dir("smooth");
         let run = root.join("zigzag");
@@ -599,6 +869,7 @@ mod tests {
             &[group("z", &[&run])],
             &root.join("out"),
             1000,
+            None,
             &PlotOptions::default(),
         )
         .expect("compares");
@@ -676,7 +947,7 @@ mod tests {
         let groups = two_groups(&root);
         let out = root.join("out");
         let refused = |groups: &[RunGroup], every: u64| {
-            compare_groups(groups, &out, every, &PlotOptions::default()).expect_err("refused")
+            compare_groups(groups, &out, every, None, &PlotOptions::default()).expect_err("refused")
         };
         assert!(matches!(refused(&[], 1000), PlotError::NoRuns));
         let err = refused(&groups, 0);

@@ -26,7 +26,10 @@ pub mod chart;
 mod compare;
 pub mod series;
 
-pub use compare::{Compared, Comparison, DEFAULT_EVERY, GroupColumn, RunGroup, compare_groups};
+pub use compare::{
+    BAND_HEADER, BandCheck, Compared, Comparison, DEFAULT_EVERY, GroupColumn, Placement, RunGroup,
+    band_csv, band_text, compare_groups,
+};
 
 use std::error::Error as StdError;
 use std::path::{Path, PathBuf};
@@ -105,6 +108,12 @@ pub enum PlotError {
     #[error("group label {label:?} is empty or holds a comma or quote")]
     BadLabel {
         /// The label.
+        label: String,
+    },
+    /// A baseline label that names none of the compared groups.
+    #[error("the baseline {label:?} is not one of the groups' labels")]
+    UnknownBaseline {
+        /// The label given.
         label: String,
     },
     /// A comparison table spacing of 0 env steps.
