@@ -228,15 +228,14 @@ impl Comparison {
             for g in self.groups.iter().filter(|g| g.label != baseline) {
                 let (mean, std, n) = (g.mean[i], g.std[i], g.n[i]);
                 let (b_mean, b_std, b_n) = (base.mean[i], base.std[i], base.n[i]);
-                let placement = (n > 0 && b_n > 0).then(|| {
-                    if mean < b_mean - b_std {
-                        Placement::Below
-                    } else if mean > b_mean + b_std {
-                        Placement::Above
-                    } else {
-                        Placement::Within
-                    }
-                });
+                let placement = if mean < b_mean - b_std {
+                    Placement::Below
+                } else if mean > b_mean + b_std {
+                    Placement::Above
+                } else {
+                    Placement::Within
+                };
+                let placement = (n > 0 && b_n > 0).then_some(placement);
                 rows.push(BandCheck {
                     step,
                     label: g.label.clone(),
