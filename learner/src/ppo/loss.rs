@@ -559,13 +559,13 @@ mod tests {
 
     #[test]
     fn importance_weights_scale_each_sample_and_match_finite_differences() {
-        // Stale samples: weights min(1, π_prox/μ) anywhere in (0, 1], a few at exactly 1.
+        // Stale samples: weights min(W̄, π_prox/μ) below and above 1, a few at exactly 1.
         let weigh = |b: &mut Batch| {
             for (i, w) in b.weights.iter_mut().enumerate() {
                 *w = if i % 4 == 0 {
                     1.0
                 } else {
-                    0.1 + 0.07 * i as f32
+                    0.1 + 0.15 * i as f32
                 };
             }
         };
