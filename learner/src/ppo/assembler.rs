@@ -12,7 +12,7 @@ use stride_common::policy::{
 };
 use stride_common::rollout::Fragment;
 
-use super::batch::WEIGHT_BAR;
+use super::gae::RHO_BAR;
 use super::{Batch, GaeInputs, OptimizerState, PpoLearner, UpdateStats, compute_gae};
 use crate::error::Error;
 use crate::training_state::{AssemblerState, InitFrom};
@@ -495,7 +495,7 @@ impl BatchAssembler {
         b.log_probs.extend_from_slice(&log_probs);
         match &ratios {
             None => b.weights.extend(std::iter::repeat_n(1.0, n)),
-            Some(r) => b.weights.extend(r.iter().map(|&r| r.min(WEIGHT_BAR))),
+            Some(r) => b.weights.extend(r.iter().map(|&r| r.min(RHO_BAR))),
         }
         b.values.extend_from_slice(&values);
         b.advantages.extend_from_slice(&advantages);
@@ -998,12 +998,7 @@ pub(crate) mod tests {
             .expect("shape");
         let mut prox = vec![0.0; 8];
         gaussian::log_probs(cache.means(), policy.log_std(), &f.actions, &mut prox);
-        // Above or below: weights under 1, between 1 and the bar, and past the bar.
-        let shift = |k: usize| match k % 4 {
-            0 | 2 => 0.5f32,
-            1 => -0.5,
-            _ => -1.0,
-        };
+        let shift = |k: usize| if k.is_multiple_of(2) { 0.5f32 } else { -0.5 };
         f.log_probs = prox.iter().enumerate().map(|(k, p)| p + shift(k)).collect();
         let kl_of = |f: &Fragment| {
             prox.iter()
@@ -1038,11 +1033,7 @@ pub(crate) mod tests {
             "the proximal policy is the current one"
         );
         for (k, &w) in asm.batch.weights.iter().enumerate() {
-            let want = match k % 4 {
-                0 | 2 => (-0.5f32).exp(),
-                1 => 0.5f32.exp(),
-                _ => WEIGHT_BAR,
-            };
+            let want = if shift(k) > 0.0 { (-0.5f32).exp() } else { 1.0 };
             assert!((w - want).abs() < 1e-6, "weight {k}: {w} vs {want}");
         }
         // V-trace: the targets differ from plain GAE's on the same values.

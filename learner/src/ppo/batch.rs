@@ -3,13 +3,6 @@
 
 use crate::error::Error;
 
-/// The largest importance weight `π_prox/μ` a sample counts with in the loss. Above V-trace's
-/// ρ̄ = 1 on purpose: a weight truncated at 1 counts the actions the last update made more
-/// likely as if it had not, which slowed stale training and left it in slow gaits
-/// (`docs/design-choices.md`); at 2 the weight is the exact importance ratio for nearly every
-/// sample within the lag bound, and bounds what one outlier can add.
-pub const WEIGHT_BAR: f32 = 2.0;
-
 /// Training samples with their advantages and returns, one row per env step. Row order does
 /// not matter to the update (it shuffles).
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -26,8 +19,8 @@ pub struct Batch {
     /// and clip are taken against, i.e. the policy at the start of the update. For a sample
     /// acted by that same version it is the actor's own log-prob.
     pub log_probs: Vec<f32>,
-    /// The sample's importance weight in the loss, `min(WEIGHT_BAR, π_prox / μ)` with μ the
-    /// policy that acted: 1 for a sample acted by the proximal policy itself.
+    /// The sample's importance weight in the loss, `min(ρ̄, π_prox / μ)` with μ the policy
+    /// that acted: 1 for a sample acted by the proximal policy itself.
     pub weights: Vec<f32>,
     /// `V_old(obs)` at collection time.
     pub values: Vec<f32>,

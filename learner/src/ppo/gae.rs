@@ -8,8 +8,8 @@
 //! - the value target is V-trace's `v_t = V_t + D_t` with `D_t = ρ_t·δ_t + γλ·c_t·D_{t+1}`
 //!   (Espeholt et al. 2018, eq. 1, with Retrace's λ in the traces);
 //! - the policy advantage is `G_t = δ_t + γλ·D_{t+1}`: the action at `t` is the one being
-//!   judged, so its own ratio is not in the estimate (the loss weights the sample by its
-//!   ratio instead, [`WEIGHT_BAR`](super::batch::WEIGHT_BAR)), while the steps after it are corrected through `D_{t+1}`. With every ratio 1,
+//!   judged, so its own ratio is not in the estimate (the loss weights the sample by `ρ_t`
+//!   instead), while the steps after it are corrected through `D_{t+1}`. With every ratio 1,
 //!   `G_t = D_t` is GAE's advantage; V-trace's own `r_t + γ·v_{t+1} − V_t` is the `λ = 1`
 //!   case of the first link.
 
@@ -38,9 +38,8 @@ pub struct GaeInputs<'a> {
     pub ratios: Option<&'a [f32]>,
 }
 
-/// V-trace's ρ̄: the largest importance weight of a step's own TD error in the value
-/// target. IMPALA's value, 1. (The loss weights samples up to
-/// [`WEIGHT_BAR`](super::batch::WEIGHT_BAR).)
+/// V-trace's ρ̄: the largest importance weight of a step's own TD error (and of the sample
+/// in the loss). IMPALA's value, 1.
 pub const RHO_BAR: f32 = 1.0;
 
 /// V-trace's c̄: the largest trace coefficient carrying later TD errors back. IMPALA's

@@ -6,9 +6,8 @@
 //! `value_loss = (R − V')²` where `V' = V` or, with value clipping,
 //! `V' = V_old + clip(V − V_old, ±ε_v)` (Stable-Baselines3's form, no ½ factor).
 //!
-//! `π_prox` is the policy at the start of the update and `w = min(W̄, π_prox/μ)` the sample's
-//! truncated importance weight to the policy μ that acted ([`Batch::weights`],
-//! [`WEIGHT_BAR`](super::batch::WEIGHT_BAR)): decoupled PPO
+//! `π_prox` is the policy at the start of the update and `w = min(ρ̄, π_prox/μ)` the sample's
+//! truncated importance weight to the policy μ that acted ([`Batch::weights`]): decoupled PPO
 //! (Hilton et al. 2022, "Batch size-invariance for policy optimization"), which clips against
 //! the proximal policy and weights back to the behaviour one. A sample acted by the proximal
 //! policy itself has `w = 1` and `π_prox = μ`, which is plain PPO exactly.
