@@ -558,7 +558,8 @@ mod tests {
 
     #[test]
     fn importance_weights_scale_each_sample_and_match_finite_differences() {
-        // Stale samples: weights min(W̄, π_prox/μ) below and above 1, a few at exactly 1.
+        // Any positive weights, below and above 1 (the assembler truncates at ρ̄ = 1; the
+        // loss does not depend on that), a few at exactly 1.
         let weigh = |b: &mut Batch| {
             for (i, w) in b.weights.iter_mut().enumerate() {
                 *w = if i % 4 == 0 {
