@@ -188,7 +188,7 @@ pub struct BandCheck {
     pub step: u64,
     /// The group's label.
     pub label: String,
-    /// Its mean smoothed return and runs there.
+    /// Its mean smoothed return there.
     pub mean: f64,
     /// Its runs covering the step.
     pub n: usize,
