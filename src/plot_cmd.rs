@@ -262,4 +262,63 @@ mod tests {
         assert!(err.contains("nope") && err.contains("updates.csv"), "{err}");
         std::fs::remove_dir_all(&run_dir).ok();
     }
+
+    #[test]
+    fn a_baseline_adds_the_band_check_to_the_printed_table_and_baseline_csv() {
+        let root =
+            std::env::temp_dir().join(format!("stride-plot-baseline-{}", std::process::id()));
+        // Two runs per group, one episode every 1000 steps up to 3000, returns by group.
+        let mut dirs = Vec::new();
+        for (name, ret) in [("a1", -10), ("a2", 10), ("b1", 90), ("b2", 110)] {
+            let dir = root.join(name);
+            std::fs::create_dir_all(&dir).expect("dir");
+            let mut u = String::from(
+                "version,env_steps,wall_seconds,sps,policy_loss,value_loss,entropy,approx_kl,clipfrac,explained_variance,learning_rate,clip_range,grad_norm,episodes,mean_return,mean_length\n",
+            );
+            let mut e = String::from("env_steps,version,actor_id,seed,return,length,outcome\n");
+            for v in 1..=3 {
+                let steps = v * 1000;
+                u.push_str(&format!(
+                    "{v},{steps},{v},1000,-0.01,50,5.6,0.01,0.1,0.2,0.0003,0.2,1,{v},{ret},80\n"
+                ));
+                e.push_str(&format!("{steps},{v},0,{v},{ret},80,fell\n"));
+            }
+            std::fs::write(dir.join("updates.csv"), u).expect("write");
+            std::fs::write(dir.join("episodes.csv"), e).expect("write");
+            dirs.push(dir);
+        }
+        let group = |label: &str, runs: &[PathBuf]| RunGroup {
+            label: label.to_string(),
+            runs: runs.to_vec(),
+        };
+        let out = root.join("out");
+        let mut args = PlotArgs {
+            runs: Vec::new(),
+            groups: vec![group("a", &dirs[..2]), group("b", &dirs[2..])],
+            every: Some(1000),
+            baseline: Some("a".to_string()),
+            out: Some(out.clone()),
+            solved_line: None,
+        };
+        let plotted = plot(&args).expect("compares");
+        let table = plotted.table.expect("a table");
+        // b's mean 100 lies above a's 0 ± 10; the difference 100 has standard error √200.
+        assert!(table.contains("against a:"), "{table}");
+        assert!(table.contains("+100.00 ± 14.14"), "{table}");
+        assert!(
+            table.contains("b: within the band at 0 of 3 steps"),
+            "{table}"
+        );
+        assert!(plotted.written.contains(&out.join("baseline.csv")));
+        let csv = std::fs::read_to_string(out.join("baseline.csv")).expect("baseline.csv");
+        assert_eq!(
+            csv.lines().filter(|l| l.ends_with(",above")).count(),
+            3,
+            "{csv}"
+        );
+        args.baseline = Some("c".to_string());
+        let err = format!("{:#}", plot(&args).expect_err("unknown baseline"));
+        assert!(err.contains("\"c\" is not one of the groups"), "{err}");
+        std::fs::remove_dir_all(&root).ok();
+    }
 }
