@@ -21,7 +21,7 @@ use super::chart::{Figure, Layer, Mark, Panel, alpha, rgb};
 use super::series::{Band, Series, UpdateRow, band};
 use super::{
     BAND_POINTS, PlotError, PlotOptions, ReturnBasis, Run, SIZE, colour, legend_name, load_run,
-    return_series, solved_lines, write_png,
+    return_series, solved_lines, write_file, write_png,
 };
 
 /// Checkpoint spacing of the comparison table when none is given: every million env steps.
@@ -431,18 +431,12 @@ pub fn compare_groups(
         written.push(path);
     }
     let csv = out.join("compare.csv");
-    std::fs::write(&csv, table.to_csv()).map_err(|source| PlotError::Io {
-        path: csv.clone(),
-        source,
-    })?;
+    write_file(&csv, table.to_csv())?;
     written.push(csv);
     let band = baseline.map(|b| table.against(b)).transpose()?;
     if let Some(rows) = &band {
         let path = out.join("baseline.csv");
-        std::fs::write(&path, band_csv(rows)).map_err(|source| PlotError::Io {
-            path: path.clone(),
-            source,
-        })?;
+        write_file(&path, band_csv(rows))?;
         written.push(path);
     }
     Ok(Compared {

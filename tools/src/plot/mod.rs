@@ -288,7 +288,12 @@ fn write_png(figure: &Figure, path: &Path) -> Result<(), PlotError> {
     };
     let pixmap = chart::render(figure).ok_or_else(|| draw("the image is too small".into()))?;
     let png = pixmap.encode_png().map_err(|e| draw(Box::new(e)))?;
-    std::fs::write(path, png).map_err(|source| PlotError::Io {
+    write_file(path, png)
+}
+
+/// Writes `contents` to `path`, an error naming the file.
+fn write_file(path: &Path, contents: impl AsRef<[u8]>) -> Result<(), PlotError> {
+    std::fs::write(path, contents).map_err(|source| PlotError::Io {
         path: path.to_path_buf(),
         source,
     })
