@@ -3,7 +3,7 @@
 //! versions the result. Plain structs, no threads or clocks: the service's update thread
 //! (`service/worker.rs`) and the serial trainer (`trainer.rs`) drive them.
 
-use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::collections::{BTreeMap, HashMap};
 
 use stride_common::config::{TrainConfig, TrainEnvConfig};
 use stride_common::env::{Outcome, Variation};
@@ -129,8 +129,8 @@ pub enum Verdict {
 }
 
 /// The learner's training state between fragments: policy and optimiser, observation
-/// statistics (with a snapshot per recent version), reward scaling, the batch being filled,
-/// and the step budget.
+/// statistics (running, and as published with the current version), reward scaling, the
+/// batch being filled, and the step budget.
 pub struct BatchAssembler {
     learner: PpoLearner,
     gamma: f32,
@@ -144,10 +144,14 @@ pub struct BatchAssembler {
     /// How actors' envs start episodes (`train_env`'s curriculum and randomisation).
     train_env: TrainEnvConfig,
     obs_norm: Option<ObsNormalizer>,
-    /// The normaliser each recent version was published with, oldest first: actors acting
-    /// with version `v` saw observations normalised by `snapshots[v]`, so the batch stores
-    /// them normalised the same way (as SB3 stores the observations it acted on).
-    snapshots: VecDeque<(u64, Option<ObsNormalizer>)>,
+    /// The observation statistics published with the current version: what its actors
+    /// normalise with, and so what the current policy sees an observation as. Every accepted
+    /// fragment is stored normalised with them, whichever version acted it: the proximal
+    /// policy's log-probs and the critic's values must be those of the current policy and
+    /// critic on the observation as they would see it, and the update trains the policy on
+    /// the inputs it acts on next. For a fragment of the current version they are the
+    /// statistics its actor used (as SB3 stores the observations it acted on).
+    published_norm: Option<ObsNormalizer>,
     rewards: Option<ReturnScaler>,
     batch: Batch,
     version: u64,
@@ -190,7 +194,7 @@ impl BatchAssembler {
             max_kl: None,
             fall_penalty: cfg.train_env.fall_penalty,
             train_env: cfg.train_env.clone(),
-            snapshots: VecDeque::from([(0, obs_norm.clone())]),
+            published_norm: obs_norm.clone(),
             obs_norm,
             rewards,
             batch: Batch::new(input_dim, act_dim),
@@ -227,7 +231,7 @@ impl BatchAssembler {
         }
         asm.version = bundle.version;
         asm.env_steps = env_steps;
-        asm.snapshots = VecDeque::from([(asm.version, asm.obs_norm.clone())]);
+        asm.published_norm = asm.obs_norm.clone();
         Ok(asm)
     }
 
@@ -266,7 +270,7 @@ impl BatchAssembler {
         if let (Some(r), Some(stats)) = (asm.rewards.as_mut(), bundle.return_stats) {
             r.restore(stats, BTreeMap::new());
         }
-        asm.snapshots = VecDeque::from([(0, asm.obs_norm.clone())]);
+        asm.published_norm = asm.obs_norm.clone();
         Ok(asm)
     }
 
@@ -367,8 +371,9 @@ impl BatchAssembler {
     }
 
     /// Adds a validated fragment (shapes checked by [`Fragment::validate`], version not in the
-    /// future) to the batch: observations normalised with its version's statistics, which
-    /// then take in its raw observations; rewards scaled per env column; values from the
+    /// future) to the batch: observations normalised with the statistics published with the
+    /// current version, whichever version acted (the current policy and critic judge it),
+    /// which then take in its raw observations; rewards scaled per env column; values from the
     /// current critic; GAE within the fragment, bootstrapping from the bootstrap observation
     /// where an episode runs on, from the final observation at a time limit, and from nothing
     /// at a termination. A fragment acted by an older version (up to `max_policy_lag`) gets
@@ -382,15 +387,15 @@ impl BatchAssembler {
                 f.policy_version, self.version
             )));
         };
-        let snapshot = match self.snapshots.iter().find(|(v, _)| *v == f.policy_version) {
-            Some((_, s)) if lag <= self.max_lag => s,
-            _ => return Ok(Verdict::Stale { lag }),
-        };
+        if lag > self.max_lag {
+            return Ok(Verdict::Stale { lag });
+        }
+        let published = &self.published_norm;
         let (n, ne) = (f.steps(), f.num_envs);
         let od = self.batch.obs_dim;
         let normalise = |raw: &[f32]| -> Result<Vec<f32>, Error> {
             let mut out = raw.to_vec();
-            if let Some(norm) = snapshot {
+            if let Some(norm) = published {
                 norm.normalize(raw, &mut out)?;
             }
             Ok(out)
@@ -525,11 +530,7 @@ impl BatchAssembler {
         let (od, ad) = (self.batch.obs_dim, self.batch.act_dim);
         self.batch = Batch::new(od, ad);
         self.version += 1;
-        self.snapshots
-            .push_back((self.version, self.obs_norm.clone()));
-        while self.snapshots.len() as u64 > self.max_lag + 1 {
-            self.snapshots.pop_front();
-        }
+        self.published_norm = self.obs_norm.clone();
         Ok(stats)
     }
 }
@@ -661,7 +662,7 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn fragments_are_normalised_with_the_statistics_of_their_version() {
+    fn fragments_are_normalised_with_the_statistics_of_the_current_version() {
         let mut asm = BatchAssembler::new(&config(), OD, AD, 1).expect("config");
         let (f1, f2) = (fragment(1, 0, 2, 4, 1), fragment(1, 0, 2, 4, 2));
         assert_eq!(
@@ -708,7 +709,8 @@ pub(crate) mod tests {
         want.normalize(&f3.observations, &mut norm).expect("shapes");
         assert_eq!(&asm.batch.obs[..], &norm[..]);
         // A version-0 fragment is one version behind: still inside the lag limit of 1, and
-        // normalised with version 0's (empty) statistics.
+        // normalised as the current policy sees it, with version 1's statistics, not with
+        // the (empty) ones its actor used.
         let f4 = fragment(2, 0, 2, 4, 4);
         assert_eq!(
             asm.add(&f4).expect("valid"),
@@ -718,9 +720,20 @@ pub(crate) mod tests {
                 lag: 1
             }
         );
-        for (s, r) in asm.batch.obs[8 * OD..].iter().zip(&f4.observations) {
-            assert!((s - r.clamp(-10.0, 10.0)).abs() < 1e-4);
-        }
+        want.normalize(&f4.observations, &mut norm).expect("shapes");
+        assert_eq!(&asm.batch.obs[8 * OD..], &norm[..]);
+        let raw_clipped: Vec<f32> = f4
+            .observations
+            .iter()
+            .map(|r| r.clamp(-10.0, 10.0))
+            .collect();
+        assert!(
+            asm.batch.obs[8 * OD..]
+                .iter()
+                .zip(&raw_clipped)
+                .any(|(s, r)| (s - r).abs() > 1e-3),
+            "version 1's statistics differ from version 0's"
+        );
         asm.update().expect("update");
         assert_eq!(
             asm.add(&fragment(1, 0, 2, 4, 5)).expect("valid"),
