@@ -139,6 +139,7 @@ pub fn plot(args: &PlotArgs) -> anyhow::Result<Plotted> {
 mod tests {
     use super::*;
     use clap::Parser;
+    use stride_learner::runs::metrics::{EPISODES_HEADER, UPDATES_HEADER};
 
     #[derive(Parser)]
     struct Cli {
@@ -230,14 +231,16 @@ mod tests {
         std::fs::create_dir_all(&run_dir).expect("dir");
         std::fs::write(
             run_dir.join("updates.csv"),
-            "version,env_steps,wall_seconds,sps,policy_loss,value_loss,entropy,approx_kl,clipfrac,explained_variance,learning_rate,clip_range,grad_norm,episodes,mean_return,mean_length\n\
-             1,2048,1,2048,-0.01,50,5.6,0.01,0.1,0.2,0.0003,0.2,1,1,-90,80\n\
-             2,4096,2,2048,-0.02,40,5.5,0.02,0.2,0.3,0.0003,0.2,1,2,-85,80\n",
+            format!(
+                "{UPDATES_HEADER}\n\
+                 1,2048,1,2048,-0.01,50,5.6,0.01,0.1,0.2,0.0003,0.2,1,1,-90,80\n\
+                 2,4096,2,2048,-0.02,40,5.5,0.02,0.2,0.3,0.0003,0.2,1,2,-85,80\n"
+            ),
         )
         .expect("write");
         std::fs::write(
             run_dir.join("episodes.csv"),
-            "env_steps,version,actor_id,seed,return,length,outcome\n2048,1,0,1,-90,80,fell\n4096,2,0,2,-80,80,fell\n",
+            format!("{EPISODES_HEADER}\n2048,1,0,1,-90,80,fell\n4096,2,0,2,-80,80,fell\n"),
         )
         .expect("write");
         let args = PlotArgs {
@@ -272,10 +275,8 @@ mod tests {
         for (name, ret) in [("a1", -10), ("a2", 10), ("b1", 90), ("b2", 110)] {
             let dir = root.join(name);
             std::fs::create_dir_all(&dir).expect("dir");
-            let mut u = String::from(
-                "version,env_steps,wall_seconds,sps,policy_loss,value_loss,entropy,approx_kl,clipfrac,explained_variance,learning_rate,clip_range,grad_norm,episodes,mean_return,mean_length\n",
-            );
-            let mut e = String::from("env_steps,version,actor_id,seed,return,length,outcome\n");
+            let mut u = format!("{UPDATES_HEADER}\n");
+            let mut e = format!("{EPISODES_HEADER}\n");
             for v in 1..=3 {
                 let steps = v * 1000;
                 u.push_str(&format!(
