@@ -564,8 +564,7 @@ mod tests {
     use super::*;
     use std::fmt::Write as _;
 
-    const UPDATES_HEADER: &str = "version,env_steps,wall_seconds,sps,policy_loss,value_loss,entropy,approx_kl,clipfrac,explained_variance,learning_rate,clip_range,grad_norm,episodes,mean_return,mean_length";
-    const EPISODES_HEADER: &str = "env_steps,version,actor_id,seed,return,length,outcome";
+    use stride_learner::runs::metrics::{EPISODES_HEADER, UPDATES_HEADER};
 
     /// A fake run: `updates` PPO updates of 4096 steps and 3 episodes per update whose
     /// returns climb from −100 towards 300; `shift` makes runs differ.

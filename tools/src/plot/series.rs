@@ -335,6 +335,7 @@ pub fn band(runs: &[&Series], points: usize) -> Option<Band> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use stride_learner::runs::metrics::UPDATES_HEADER;
 
     fn temp_file(name: &str, text: &str) -> std::path::PathBuf {
         let dir = std::env::temp_dir().join(format!("stride-plot-series-{}", std::process::id()));
@@ -343,8 +344,6 @@ mod tests {
         std::fs::write(&path, text).expect("write");
         path
     }
-
-    const UPDATES_HEADER: &str = "version,env_steps,wall_seconds,sps,policy_loss,value_loss,entropy,approx_kl,clipfrac,explained_variance,learning_rate,clip_range,grad_norm,episodes,mean_return,mean_length";
 
     #[test]
     fn updates_csv_parses_with_empty_and_nan_fields() {
