@@ -584,18 +584,16 @@ mod tests {
     }
 
     #[test]
-    fn walker_preset_parses_to_the_zoo_values_with_a_smaller_initial_noise() {
+    fn walker_preset_parses_to_the_zoo_values_with_a_smaller_initial_noise_and_shorter_rollouts() {
         let c = TrainConfig::from_toml_str(WALKER).expect("preset is valid");
         assert_eq!(c.env_id, EnvId::BipedalWalker);
         assert_eq!(
             (c.num_envs, c.num_steps, c.total_timesteps),
-            (32, 2048, 5_000_000)
+            (32, 1024, 5_000_000),
+            "the zoo's 2048 steps halved"
         );
         assert_eq!(c.policy.hidden_sizes, vec![64, 64]);
-        assert_eq!(
-            c.policy.log_std_init, -1.0,
-            "stride's one departure from the zoo"
-        );
+        assert_eq!(c.policy.log_std_init, -1.0, "the zoo's 0.0 lowered");
         let p = &c.ppo;
         assert_eq!(
             (p.gamma, p.gae_lambda, p.n_epochs, p.minibatch_size),
@@ -611,7 +609,7 @@ mod tests {
         );
         assert!(!p.anneal_lr && !p.anneal_clip_range && p.normalize_advantage);
         assert!(c.normalize.obs && c.normalize.reward);
-        assert_eq!(c.batch_size(), 65_536);
+        assert_eq!(c.batch_size(), 32_768);
     }
 
     #[test]

@@ -6,7 +6,7 @@
 //! the achieved FLOP rate of the layers' multiply-adds.
 //!
 //! `cargo run --release -p stride-learner --example bench_update [samples] [repeats] [threads]`
-//! (defaults: 16384 samples, i.e. 8 envs × 2048 steps, 3 timed updates after a warm-up, 1
+//! (defaults: 16384 samples, i.e. 16 envs × 1024 steps, 3 timed updates after a warm-up, 1
 //! thread). With one thread on Linux it also reports the rate per second of the thread's own
 //! CPU time, which a machine shared with other jobs does not dilute.
 
@@ -105,10 +105,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let flops = flops_per_sample(&cfg.policy.hidden_sizes);
     println!(
         "median: {median:.0} samples x epochs / s ({:.1} us per minibatch of {mb}); \
-         a 32 x 2048 rollout (bipedal-walker.toml) would take {:.1} s per update; \
+         a {} x {} rollout (bipedal-walker.toml) would take {:.1} s per update; \
          {:.1} GFLOP/s ({flops} flops per sample)",
         1e6 * mb as f64 / median,
-        (65_536 * epochs) as f64 / median,
+        cfg.num_envs,
+        cfg.num_steps,
+        (cfg.batch_size() * epochs) as f64 / median,
         median * flops as f64 / 1e9
     );
     if !cpu_rates.is_empty() {

@@ -21,7 +21,7 @@
 //! [--machines 1,2,4,8,16] [--delays-ms 0,5,25] [--modes sync,async] [--repeats 3]
 //! [--rate 20000] [--num-steps 512] [--warmup 3] [--window 6] [--out DIR]`
 //! (the defaults). `--rate` is one actor machine's env steps per second; `--num-steps`
-//! replaces the preset's 2048 steps per env per update (the preset's 32 envs, 10 epochs and
+//! replaces the preset's 1024 steps per env per update (the preset's 32 envs, 10 epochs and
 //! minibatch 64 stay; the learning rate is 1e-10, see [`Settings::config`]). The learner binary is `target/release/stride` beside this example's
 //! (or `$STRIDE_BIN`).
 
@@ -203,9 +203,9 @@ impl Settings {
     /// learner skips them, and the policy ends up NaN. At 1e-10 the weights stay where they
     /// started, while an update costs what it always costs.
     fn config(&self) -> Result<String, BoxError> {
-        let (steps, rate) = ("num_steps = 2048", "learning_rate = 3e-4");
+        let (steps, rate) = ("num_steps = 1024", "learning_rate = 3e-4");
         if !PRESET.contains(steps) || !PRESET.contains(rate) || !PRESET.contains("num_envs = 32") {
-            return Err("the preset no longer has 32 envs x 2048 steps at rate 3e-4".into());
+            return Err("the preset no longer has 32 envs x 1024 steps at rate 3e-4".into());
         }
         Ok(PRESET
             .replace(steps, &format!("num_steps = {}", self.num_steps))

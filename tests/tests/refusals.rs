@@ -289,7 +289,7 @@ fn zero_fragment_steps_are_refused() {
 }
 
 /// `stride train --fragment-steps N` in synchronous mode (no --asynchronous) with N other
-/// than the config's num_steps (2048 in the embedded preset) is refused, naming the flag,
+/// than the config's num_steps (1024 in the embedded preset) is refused, naming the flag,
 /// --asynchronous and num_steps: its rounds step whole num_steps rollouts, so the value
 /// would be ignored.
 #[test]
@@ -297,7 +297,7 @@ fn fragment_steps_without_asynchronous_are_refused() {
     refused(
         "fragment-steps-synchronous",
         &["train", "--fragment-steps", "32", "--eval-episodes", "0"],
-        &["--fragment-steps 32", "--asynchronous", "num_steps (2048)"],
+        &["--fragment-steps 32", "--asynchronous", "num_steps (1024)"],
     );
     refused(
         "fragment-steps-reproducible",

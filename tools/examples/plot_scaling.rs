@@ -9,7 +9,7 @@
 //!     [--out docs] \
 //!     [--update-rate-sync 1176000] [--update-rate-async 1580000] [--ingest-rate 2300000] [--rate 20000] [--epochs 10] \
 //!     [--num-envs 32] [--num-steps 512] [--fragment-steps 256] [--bandwidth 1e9] \
-//!     [--projection-num-steps 2048] [--projection-rate 907200]
+//!     [--projection-num-steps 1024] [--projection-rate 907200]
 //! ```
 //!
 //! It also prints the model's projection for the full preset (`--projection-num-steps`) and
@@ -478,9 +478,9 @@ fn main() -> anyhow::Result<()> {
         );
     }
 
-    // The same model for the full preset (32 x 2048 per update) and real actor machines.
+    // The same model for the full preset (32 x 1024 per update) and real actor machines.
     let projected = Model {
-        num_steps: flags.or("projection-num-steps", 2048)?,
+        num_steps: flags.or("projection-num-steps", 1024)?,
         rate: flags.or("projection-rate", 16.0 * 56_700.0)?,
         ..model.clone()
     };
