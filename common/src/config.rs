@@ -637,16 +637,22 @@ mod tests {
     }
 
     #[test]
-    fn hardcore_preset_is_the_walker_preset_annealed_over_100m_with_a_smaller_fall_penalty() {
+    fn hardcore_preset_is_the_walker_preset_on_2048_steps_annealed_over_100m_with_a_smaller_fall_penalty()
+     {
         let c = TrainConfig::from_toml_str(HARDCORE).expect("preset is valid");
         let v3 = TrainConfig::from_toml_str(WALKER).expect("preset is valid");
         assert_eq!(c.env_id, EnvId::BipedalWalkerHardcore);
         assert_eq!(c.total_timesteps, 100_000_000);
         assert!(c.ppo.anneal_lr && c.ppo.anneal_clip_range);
         assert_eq!(c.train_env.fall_penalty, Some(-10.0));
+        assert_eq!(
+            c.num_steps, 2048,
+            "the zoo's rollout, which the v3 preset had when Hardcore's results were trained"
+        );
         let as_v3 = TrainConfig {
             env_id: v3.env_id,
             total_timesteps: v3.total_timesteps,
+            num_steps: v3.num_steps,
             ppo: PpoConfig {
                 anneal_lr: false,
                 anneal_clip_range: false,
