@@ -637,8 +637,7 @@ mod tests {
     }
 
     #[test]
-    fn hardcore_preset_is_the_walker_preset_on_2048_steps_annealed_over_100m_with_a_smaller_fall_penalty()
-     {
+    fn hardcore_preset_is_the_walker_preset_annealed_over_100m_with_a_smaller_fall_penalty() {
         let c = TrainConfig::from_toml_str(HARDCORE).expect("preset is valid");
         let v3 = TrainConfig::from_toml_str(WALKER).expect("preset is valid");
         assert_eq!(c.env_id, EnvId::BipedalWalkerHardcore);
