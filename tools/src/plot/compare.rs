@@ -446,13 +446,49 @@ pub fn compare_groups(
     })
 }
 
-/// The table of the groups' smoothed returns (`returns[g][r]`: run r of group g) at the
-/// multiples of `every`.
-fn comparison_table(
-    groups: &[RunGroup],
-    returns: &[Vec<Series>],
-    every: u64,
-) -> Result<Comparison, PlotError> {
+/// Every run's smoothed return at the comparison table's steps, before the groups'
+/// statistics are taken: what [`Comparison`] summarises, for analyses that need the runs
+/// themselves (such as [`super::chance`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunTable {
+    /// The table's steps ([`Comparison::steps`]).
+    pub steps: Vec<u64>,
+    /// `values[g][r][i]`: run `r` of group `g` at `steps[i]`, NaN where the run does not
+    /// cover that step.
+    pub values: Vec<Vec<Vec<f64>>>,
+}
+
+/// Reads every group's runs (or kept copies) and returns their smoothed returns at the
+/// multiples of `every` that [`compare_groups`] tabulates; writes nothing. Refused: no
+/// groups, a group without runs, `every` = 0, an unreadable run, and runs that reach no
+/// common multiple of `every`.
+pub fn run_returns(groups: &[RunGroup], every: u64) -> Result<RunTable, PlotError> {
+    if groups.is_empty() {
+        return Err(PlotError::NoRuns);
+    }
+    if every == 0 {
+        return Err(PlotError::ZeroEvery);
+    }
+    if let Some(group) = groups.iter().find(|g| g.runs.is_empty()) {
+        return Err(PlotError::EmptyGroup {
+            label: group.label.clone(),
+        });
+    }
+    let loaded: Vec<Vec<Run>> = groups
+        .iter()
+        .map(|g| g.runs.iter().map(|r| load_run(r)).collect())
+        .collect::<Result<_, _>>()?;
+    let basis = ReturnBasis::of(loaded.iter().flatten());
+    let returns: Vec<Vec<Series>> = loaded
+        .iter()
+        .map(|runs| runs.iter().map(|r| return_series(r, basis)).collect())
+        .collect();
+    run_table(&returns, every)
+}
+
+/// The runs' smoothed returns (`returns[g][r]`: run r of group g) at the multiples of
+/// `every` from the first that every run reaches to the last that any run reaches.
+fn run_table(returns: &[Vec<Series>], every: u64) -> Result<RunTable, PlotError> {
     // Every run has an episode, so every series has a point.
     let all = returns.iter().flatten().filter(|s| !s.is_empty());
     let (first, last) = all.fold((f64::MIN, f64::MIN), |(lo, hi), s| {
@@ -469,9 +505,34 @@ fn comparison_table(
         });
     }
     let steps: Vec<u64> = (from..=to).map(|k| k * every).collect();
+    let covered = |s: &Series, at: f64| {
+        (!s.is_empty() && s.x[0] <= at && at <= s.x[s.x.len() - 1])
+            .then(|| s.interpolate(at))
+            .flatten()
+            .unwrap_or(f64::NAN)
+    };
+    let values = returns
+        .iter()
+        .map(|runs| {
+            runs.iter()
+                .map(|s| steps.iter().map(|&step| covered(s, step as f64)).collect())
+                .collect()
+        })
+        .collect();
+    Ok(RunTable { steps, values })
+}
+
+/// The table of the groups' smoothed returns (`returns[g][r]`: run r of group g) at the
+/// multiples of `every`.
+fn comparison_table(
+    groups: &[RunGroup],
+    returns: &[Vec<Series>],
+    every: u64,
+) -> Result<Comparison, PlotError> {
+    let RunTable { steps, values } = run_table(returns, every)?;
     let columns = groups
         .iter()
-        .zip(returns)
+        .zip(&values)
         .map(|(group, runs)| {
             let mut column = GroupColumn {
                 label: group.label.clone(),
@@ -479,13 +540,8 @@ fn comparison_table(
                 std: Vec::with_capacity(steps.len()),
                 n: Vec::with_capacity(steps.len()),
             };
-            for &step in &steps {
-                let at = step as f64;
-                let ys: Vec<f64> = runs
-                    .iter()
-                    .filter(|s| !s.is_empty() && s.x[0] <= at && at <= s.x[s.x.len() - 1])
-                    .filter_map(|s| s.interpolate(at))
-                    .collect();
+            for i in 0..steps.len() {
+                let ys: Vec<f64> = runs.iter().map(|r| r[i]).filter(|y| !y.is_nan()).collect();
                 let (mean, std) = mean_std(&ys);
                 column.mean.push(mean);
                 column.std.push(std);

@@ -22,13 +22,14 @@
 //! from its first update with a mean return to its last update then. The other plots are of
 //! `updates.csv` columns either way (every Nth update for a kept copy).
 
+pub mod chance;
 pub mod chart;
 mod compare;
 pub mod series;
 
 pub use compare::{
     BAND_HEADER, BandCheck, Compared, Comparison, DEFAULT_EVERY, GroupColumn, Placement, RunGroup,
-    band_csv, band_text, compare_groups,
+    RunTable, band_csv, band_text, compare_groups, run_returns,
 };
 
 use std::error::Error as StdError;
