@@ -1,0 +1,141 @@
+#!/usr/bin/env python3
+"""Train Stable-Baselines3's PPO on BipedalWalker-v3 with stride's v3 preset, and log the
+policy's exploration noise and training return after every rollout.
+
+The reference for a question about stride's own training: do PPO's learned, state-independent
+log-stds grow again once a run walks (with no entropy bonus), or is that stride's alone? The
+preset's values are read from deploy/configs/bipedal-walker.toml (rollout, epochs, minibatch,
+gamma, lambda, learning rate, clip, loss weights, gradient clip, Adam eps, initial log-std,
+hidden sizes, VecNormalize on observations and rewards with its clips and eps); everything
+else is SB3's default for "MlpPolicy" (tanh, orthogonal initialisation, separate actor and
+critic networks), which stride's preset follows too.
+
+One CSV row per update, written as it goes (the file is complete up to the last update if
+the run is cut off): env steps, the mean raw return and length of the last 100 finished
+episodes (stride's `updates.csv` `mean_return` is the same statistic), the policy's entropy
+(of the diagonal Gaussian, in nats, as stride logs it) and each joint's sigma.
+
+Usage (from the repository root, with the venv of requirements-bench.txt):
+    python tools/gym-reference/sb3_train.py --seed 1 --out docs/results/sb3-sigma/seed1.csv
+"""
+
+import argparse
+import csv
+import math
+import os
+import sys
+import time
+import tomllib
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--out", required=True, help="CSV file to write")
+    p.add_argument(
+        "--config",
+        default="deploy/configs/bipedal-walker.toml",
+        help="stride preset to take the values from",
+    )
+    p.add_argument("--total-steps", type=int, help="default: the preset's total_timesteps")
+    p.add_argument("--torch-threads", type=int, default=1)
+    args = p.parse_args()
+
+    with open(args.config, "rb") as f:
+        cfg = tomllib.load(f)
+    ppo, norm, pol = cfg["ppo"], cfg["normalize"], cfg["policy"]
+    for key, want in [("anneal_lr", False), ("anneal_clip_range", False)]:
+        if ppo.get(key, False) != want:
+            sys.exit(f"{args.config}: ppo.{key} = {ppo[key]} is not supported here")
+    if "target_kl" in ppo or "clip_range_vf" in ppo:
+        sys.exit(f"{args.config}: target_kl / clip_range_vf are not supported here")
+
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    torch.set_num_threads(args.torch_threads)
+    venv = VecNormalize(
+        make_vec_env(cfg["env_id"], n_envs=cfg["num_envs"], seed=args.seed),
+        norm_obs=norm["obs"],
+        norm_reward=norm["reward"],
+        clip_obs=norm["clip_obs"],
+        clip_reward=norm["clip_reward"],
+        gamma=ppo["gamma"],
+        epsilon=norm["epsilon"],
+    )
+    hidden = list(pol["hidden_sizes"])
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=cfg["num_steps"],
+        batch_size=ppo["minibatch_size"],
+        n_epochs=ppo["n_epochs"],
+        gamma=ppo["gamma"],
+        gae_lambda=ppo["gae_lambda"],
+        learning_rate=ppo["learning_rate"],
+        clip_range=ppo["clip_range"],
+        normalize_advantage=ppo["normalize_advantage"],
+        ent_coef=ppo["ent_coef"],
+        vf_coef=ppo["vf_coef"],
+        max_grad_norm=ppo["max_grad_norm"],
+        policy_kwargs=dict(
+            log_std_init=pol["log_std_init"],
+            net_arch=dict(pi=hidden, vf=hidden),
+            optimizer_kwargs=dict(eps=ppo["adam_eps"]),
+        ),
+        seed=args.seed,
+        device="cpu",
+        verbose=0,
+    )
+
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    out = open(args.out, "w", newline="")
+    writer = csv.writer(out)
+    act_dim = venv.action_space.shape[0]
+    writer.writerow(
+        ["update", "env_steps", "wall_s", "mean_return", "mean_length", "entropy"]
+        + [f"sigma{j}" for j in range(act_dim)]
+    )
+    start = time.perf_counter()
+
+    class Log(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.update = 0
+
+        def _on_step(self):
+            return True
+
+        def _on_rollout_end(self):
+            # Called after each rollout, before the update trained on it: log the
+            # policy that acted, as stride's updates.csv does.
+            self.update += 1
+            log_std = self.model.policy.log_std.detach().cpu().numpy()
+            entropy = float(sum(0.5 + 0.5 * math.log(2 * math.pi) + s for s in log_std))
+            eps = list(self.model.ep_info_buffer)
+            ret = sum(e["r"] for e in eps) / len(eps) if eps else float("nan")
+            length = sum(e["l"] for e in eps) / len(eps) if eps else float("nan")
+            writer.writerow(
+                [
+                    self.update,
+                    self.num_timesteps,
+                    f"{time.perf_counter() - start:.1f}",
+                    f"{ret:.2f}",
+                    f"{length:.1f}",
+                    f"{entropy:.4f}",
+                ]
+                + [f"{math.exp(s):.4f}" for s in log_std]
+            )
+            out.flush()
+
+    total = args.total_steps or cfg["total_timesteps"]
+    model.learn(total_timesteps=total, callback=Log())
+    out.close()
+    print(f"{total} env steps in {time.perf_counter() - start:.0f} s; log in {args.out}")
+
+
+if __name__ == "__main__":
+    main()
