@@ -353,44 +353,17 @@ pub fn compare_groups(
     baseline: Option<&str>,
     options: &PlotOptions,
 ) -> Result<Compared, PlotError> {
-    if groups.is_empty() {
-        return Err(PlotError::NoRuns);
-    }
-    if every == 0 {
-        return Err(PlotError::ZeroEvery);
-    }
-    let mut seen = HashSet::new();
-    for group in groups {
-        if group.label.is_empty() || group.label.contains([',', '"']) {
-            return Err(PlotError::BadLabel {
-                label: group.label.clone(),
-            });
-        }
-        if !seen.insert(group.label.as_str()) {
-            return Err(PlotError::DuplicateLabel {
-                label: group.label.clone(),
-            });
-        }
-        if group.runs.is_empty() {
-            return Err(PlotError::EmptyGroup {
-                label: group.label.clone(),
-            });
-        }
-    }
+    check_groups(groups, every)?;
     if let Some(label) = baseline.filter(|b| groups.iter().all(|g| g.label != *b)) {
         return Err(PlotError::UnknownBaseline {
             label: label.to_string(),
         });
     }
-    let loaded: Vec<Vec<Run>> = groups
-        .iter()
-        .map(|g| g.runs.iter().map(|r| load_run(r)).collect())
-        .collect::<Result<_, _>>()?;
-    let basis = ReturnBasis::of(loaded.iter().flatten());
-    let returns: Vec<Vec<Series>> = loaded
-        .iter()
-        .map(|runs| runs.iter().map(|r| return_series(r, basis)).collect())
-        .collect();
+    let Loaded {
+        runs: loaded,
+        basis,
+        returns,
+    } = load_groups(groups)?;
     let table = comparison_table(groups, &returns, every)?;
     std::fs::create_dir_all(out).map_err(|source| PlotError::Io {
         path: out.to_path_buf(),
@@ -459,31 +432,68 @@ pub struct RunTable {
 }
 
 /// Reads every group's runs (or kept copies) and returns their smoothed returns at the
-/// multiples of `every` that [`compare_groups`] tabulates; writes nothing. Refused: no
-/// groups, a group without runs, `every` = 0, an unreadable run, and runs that reach no
-/// common multiple of `every`.
+/// multiples of `every` that [`compare_groups`] tabulates; writes nothing. Refused as
+/// [`compare_groups`] refuses: no groups, `every` = 0, a bad or duplicate label, a group
+/// without runs, an unreadable run, and runs that reach no common multiple of `every`.
 pub fn run_returns(groups: &[RunGroup], every: u64) -> Result<RunTable, PlotError> {
+    check_groups(groups, every)?;
+    run_table(&load_groups(groups)?.returns, every)
+}
+
+/// Refuses what no comparison can be made of: no groups, `every` = 0, an empty, duplicate or
+/// unquotable label (a comma or quote would break the CSV columns), a group without runs.
+fn check_groups(groups: &[RunGroup], every: u64) -> Result<(), PlotError> {
     if groups.is_empty() {
         return Err(PlotError::NoRuns);
     }
     if every == 0 {
         return Err(PlotError::ZeroEvery);
     }
-    if let Some(group) = groups.iter().find(|g| g.runs.is_empty()) {
-        return Err(PlotError::EmptyGroup {
-            label: group.label.clone(),
-        });
+    let mut seen = HashSet::new();
+    for group in groups {
+        if group.label.is_empty() || group.label.contains([',', '"']) {
+            return Err(PlotError::BadLabel {
+                label: group.label.clone(),
+            });
+        }
+        if !seen.insert(group.label.as_str()) {
+            return Err(PlotError::DuplicateLabel {
+                label: group.label.clone(),
+            });
+        }
+        if group.runs.is_empty() {
+            return Err(PlotError::EmptyGroup {
+                label: group.label.clone(),
+            });
+        }
     }
-    let loaded: Vec<Vec<Run>> = groups
+    Ok(())
+}
+
+/// Every group's runs as read (`runs[g][r]`: run r of group g), the return basis they share
+/// and their smoothed returns on it (`returns[g][r]`).
+struct Loaded {
+    runs: Vec<Vec<Run>>,
+    basis: ReturnBasis,
+    returns: Vec<Vec<Series>>,
+}
+
+/// Reads every group's runs.
+fn load_groups(groups: &[RunGroup]) -> Result<Loaded, PlotError> {
+    let runs: Vec<Vec<Run>> = groups
         .iter()
         .map(|g| g.runs.iter().map(|r| load_run(r)).collect())
         .collect::<Result<_, _>>()?;
-    let basis = ReturnBasis::of(loaded.iter().flatten());
-    let returns: Vec<Vec<Series>> = loaded
+    let basis = ReturnBasis::of(runs.iter().flatten());
+    let returns = runs
         .iter()
-        .map(|runs| runs.iter().map(|r| return_series(r, basis)).collect())
+        .map(|group| group.iter().map(|r| return_series(r, basis)).collect())
         .collect();
-    run_table(&returns, every)
+    Ok(Loaded {
+        runs,
+        basis,
+        returns,
+    })
 }
 
 /// The runs' smoothed returns (`returns[g][r]`: run r of group g) at the multiples of
