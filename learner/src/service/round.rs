@@ -29,6 +29,8 @@ struct Column {
 pub struct Contribution {
     /// The actor.
     pub actor_id: u64,
+    /// The lowest slot of its columns (the order [`Round::take`] returns shares in).
+    pub first_slot: u32,
     /// Env frames it sent ([`Fragment::frames`]).
     pub steps: u64,
     /// Episodes that ended in its columns.
@@ -151,6 +153,7 @@ impl Round {
         }
         self.contributions.push(Contribution {
             actor_id: f.actor_id,
+            first_slot: f.slots.iter().copied().min().unwrap_or(0),
             steps: f.frames(),
             episodes: f.episodes.clone(),
         });
@@ -158,8 +161,11 @@ impl Round {
     }
 
     /// Takes a complete round as one fragment of `num_slots` columns in slot order (episode
-    /// records name their slot as `env`), plus who sent what, and opens the round of the next
-    /// version. `None` (and nothing changes) while slots are missing.
+    /// records name their slot as `env`), plus who sent what in the order of each share's
+    /// lowest slot, and opens the round of the next version. `None` (and nothing changes)
+    /// while slots are missing. The shares' order does not depend on arrival, so neither does
+    /// what is booked from them in that order: the episodes behind the logged recent return,
+    /// and with it the choice of the best checkpoint.
     pub fn take(&mut self) -> Option<(Fragment, Vec<Contribution>)> {
         if !self.complete() {
             return None;
@@ -203,6 +209,7 @@ impl Round {
         }
         f.final_observations.sort_by_key(|fo| (fo.step, fo.env));
         f.env_frames = self.contributions.iter().map(|c| c.steps).sum();
+        self.contributions.sort_by_key(|c| c.first_slot);
         self.version += 1;
         Some((f, std::mem::take(&mut self.contributions)))
     }
@@ -295,6 +302,28 @@ mod tests {
         assert_eq!((f.final_observations[0].env, f.episodes[0].env), (2, 2));
         assert!(f.truncated[2 * 4 + 2]);
         assert!(merged.iter().all(|m| m == f), "independent of the spread");
+    }
+
+    #[test]
+    fn the_shares_come_in_slot_order_whatever_the_arrival_order() {
+        let mut orders = Vec::new();
+        for arrival in [
+            [(7, &[2u32, 3][..]), (9, &[1, 0][..])],
+            [(9, &[1, 0]), (7, &[2, 3])],
+        ] {
+            let mut r = Round::new(4, 3, OD, AD);
+            for (actor, slots) in arrival {
+                r.insert(&fragment(actor, slots, 3)).expect("fits");
+            }
+            let (_, who) = r.take().expect("complete");
+            orders.push(who);
+        }
+        assert_eq!(orders[0], orders[1]);
+        let firsts: Vec<(u64, u32)> = orders[0]
+            .iter()
+            .map(|c| (c.actor_id, c.first_slot))
+            .collect();
+        assert_eq!(firsts, vec![(9, 0), (7, 2)]);
     }
 
     #[test]
