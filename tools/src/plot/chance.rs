@@ -3,8 +3,9 @@
 //!
 //! The test takes `k` runs of a baseline group and `k` of another group and asks, at each
 //! of a range of steps, whether the other group's mean lies within the baseline's mean ±
-//! one population standard deviation. With few runs that band is itself a noisy estimate (a
-//! sample standard deviation of 3 values is below half the true one about one time in five),
+//! one population standard deviation. With few runs that band is itself a noisy estimate (the
+//! population standard deviation of 3 normal values is below half the true one about one
+//! time in three: 1 − e^(−3/8)),
 //! so a pass or a failure says little until one knows how often the test passes when the two
 //! groups are the same method. Given more runs of each group than `k`, [`band_chance`]
 //! answers that exactly, by enumerating every draw: every `k`-run subset of the baseline as
