@@ -22,6 +22,9 @@
 
 use std::ops::Range;
 
+use super::Placement;
+use super::compare::mean_std;
+
 /// Pass rates of the band test at `k` runs per group.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BandChance {
@@ -73,10 +76,10 @@ pub enum ChanceError {
 }
 
 /// The band test's pass rates at `k` runs per group over the steps `steps` (indices into
-/// each run's values): `baseline[r][i]` is baseline run `r` at step `i`, `groups[g]` the
-/// other groups' runs alike, `names` their names for errors. Every `k`-subset is drawn
-/// (see the module documentation); a draw passes when at every step the group's mean lies
-/// within the reference's mean ± population std, edges included.
+/// each run's values): `baseline[r][i]` is baseline run `r` at step `i`, `groups[g]` another
+/// group's name (for errors) and runs alike. Every `k`-subset is drawn (see the module
+/// documentation); a draw passes when at every step its mean is [`Placement::Within`] the
+/// reference's mean ± population std, as the comparison table places it.
 pub fn band_chance(
     baseline: &[Vec<f64>],
     groups: &[(&str, &[Vec<f64>])],
@@ -113,46 +116,54 @@ pub fn band_chance(
     for (name, runs) in groups {
         check(name, runs, k)?;
     }
-    let references = subsets(baseline.len(), k);
+    let references = Draws::of(baseline, k, steps.clone());
+    let others: Vec<Draws> = groups
+        .iter()
+        .map(|(_, runs)| Draws::of(runs, k, steps.clone()))
+        .collect();
     let mut null = 0.0;
     let mut joint = 0.0;
     let mut joint_null = 0.0;
     let mut group_sums = vec![0.0; groups.len()];
-    for reference in &references {
-        let band: Vec<(f64, f64)> = steps
-            .clone()
-            .map(|i| mean_std(reference.iter().map(|&r| baseline[r][i])))
-            .collect();
-        let passes = |runs: &[Vec<f64>], draw: &[usize]| {
-            steps.clone().zip(&band).all(|(i, &(mean, std))| {
-                let (m, _) = mean_std(draw.iter().map(|&r| runs[r][i]));
-                (m - mean).abs() <= std
-            })
+    for (reference, band) in references.members.iter().zip(&references.bands) {
+        let passes = |means: &mut dyn Iterator<Item = f64>| {
+            means
+                .zip(band)
+                .all(|(m, &(mean, std))| Placement::of(m, mean, std) == Placement::Within)
         };
-        let others: Vec<usize> = (0..baseline.len())
+        // The null case: every draw of the baseline's runs outside the reference, averaged
+        // here (as `mean_std` averages): cheaper than finding the draw among the references.
+        let rest: Vec<usize> = (0..baseline.len())
             .filter(|r| !reference.contains(r))
             .collect();
-        let draws = subsets(others.len(), k);
-        let own = draws
+        let own_draws = subsets(rest.len(), k);
+        let own = own_draws
             .iter()
             .filter(|d| {
-                let runs: Vec<usize> = d.iter().map(|&j| others[j]).collect();
-                passes(baseline, &runs)
+                passes(
+                    &mut steps
+                        .clone()
+                        .map(|i| d.iter().map(|&j| baseline[rest[j]][i]).sum::<f64>() / k as f64),
+                )
             })
             .count() as f64
-            / draws.len() as f64;
+            / own_draws.len() as f64;
         null += own;
         joint_null += own.powi(groups.len() as i32);
         let mut product = 1.0;
-        for ((_, runs), sum) in groups.iter().zip(&mut group_sums) {
-            let draws = subsets(runs.len(), k);
-            let rate = draws.iter().filter(|d| passes(runs, d)).count() as f64 / draws.len() as f64;
+        for (draws, sum) in others.iter().zip(&mut group_sums) {
+            let rate = draws
+                .bands
+                .iter()
+                .filter(|b| passes(&mut b.iter().map(|&(mean, _)| mean)))
+                .count() as f64
+                / draws.bands.len() as f64;
             *sum += rate;
             product *= rate;
         }
         joint += product;
     }
-    let n = references.len() as f64;
+    let n = references.members.len() as f64;
     Ok(BandChance {
         k,
         null: null / n,
@@ -160,6 +171,31 @@ pub fn band_chance(
         joint: joint / n,
         joint_null: joint_null / n,
     })
+}
+
+/// Every `k`-run draw of one group, with its mean and population std at each tested step,
+/// computed once for all the references it is tested against (or serves as).
+struct Draws {
+    /// The runs of each draw.
+    members: Vec<Vec<usize>>,
+    /// `bands[d][j]`: draw `d`'s mean and population std at the `j`-th tested step.
+    bands: Vec<Vec<(f64, f64)>>,
+}
+
+impl Draws {
+    fn of(runs: &[Vec<f64>], k: usize, steps: Range<usize>) -> Self {
+        let members = subsets(runs.len(), k);
+        let bands = members
+            .iter()
+            .map(|draw| {
+                steps
+                    .clone()
+                    .map(|i| mean_std(&draw.iter().map(|&r| runs[r][i]).collect::<Vec<_>>()))
+                    .collect()
+            })
+            .collect();
+        Self { members, bands }
+    }
 }
 
 /// Every `k`-subset of `0..n`, each in increasing order, in lexicographic order.
@@ -180,14 +216,6 @@ fn subsets(n: usize, k: usize) -> Vec<Vec<usize>> {
             current[j] = current[j - 1] + 1;
         }
     }
-}
-
-/// Mean and population standard deviation, as the comparison table takes them.
-fn mean_std(values: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
-    let n = values.clone().count() as f64;
-    let mean = values.clone().sum::<f64>() / n;
-    let var = values.map(|v| (v - mean).powi(2)).sum::<f64>() / n;
-    (mean, var.sqrt())
 }
 
 #[cfg(test)]

@@ -171,6 +171,17 @@ pub enum Placement {
 }
 
 impl Placement {
+    /// Where `mean` lies against `band_mean` ± `band_std`.
+    pub fn of(mean: f64, band_mean: f64, band_std: f64) -> Self {
+        if mean < band_mean - band_std {
+            Self::Below
+        } else if mean > band_mean + band_std {
+            Self::Above
+        } else {
+            Self::Within
+        }
+    }
+
     /// The word the tables write.
     pub fn as_str(self) -> &'static str {
         match self {
@@ -228,14 +239,7 @@ impl Comparison {
             for g in self.groups.iter().filter(|g| g.label != baseline) {
                 let (mean, std, n) = (g.mean[i], g.std[i], g.n[i]);
                 let (b_mean, b_std, b_n) = (base.mean[i], base.std[i], base.n[i]);
-                let placement = if mean < b_mean - b_std {
-                    Placement::Below
-                } else if mean > b_mean + b_std {
-                    Placement::Above
-                } else {
-                    Placement::Within
-                };
-                let placement = (n > 0 && b_n > 0).then_some(placement);
+                let placement = (n > 0 && b_n > 0).then(|| Placement::of(mean, b_mean, b_std));
                 rows.push(BandCheck {
                     step,
                     label: g.label.clone(),
@@ -567,7 +571,7 @@ fn comparison_table(
 }
 
 /// Mean and population standard deviation (NaN, NaN for no values).
-fn mean_std(values: &[f64]) -> (f64, f64) {
+pub(super) fn mean_std(values: &[f64]) -> (f64, f64) {
     if values.is_empty() {
         return (f64::NAN, f64::NAN);
     }
