@@ -16,7 +16,7 @@ episodes (stride's `updates.csv` `mean_return` is the same statistic), the polic
 (of the diagonal Gaussian, in nats, as stride logs it) and each joint's sigma.
 
 Usage (from the repository root, with the venv of requirements-bench.txt):
-    python tools/gym-reference/sb3_train.py --seed 1 --out docs/results/sb3-sigma/seed1.csv
+    python tools/gym-reference/sb3_train.py --seed 1 --out docs/results/sb3-reference/seed1.csv
 """
 
 import argparse
@@ -44,9 +44,9 @@ def main():
     with open(args.config, "rb") as f:
         cfg = tomllib.load(f)
     ppo, norm, pol = cfg["ppo"], cfg["normalize"], cfg["policy"]
-    for key, want in [("anneal_lr", False), ("anneal_clip_range", False)]:
-        if ppo.get(key, False) != want:
-            sys.exit(f"{args.config}: ppo.{key} = {ppo[key]} is not supported here")
+    for key in ("anneal_lr", "anneal_clip_range"):
+        if ppo.get(key, False):
+            sys.exit(f"{args.config}: ppo.{key} = true is not supported here")
     if "target_kl" in ppo or "clip_range_vf" in ppo:
         sys.exit(f"{args.config}: target_kl / clip_range_vf are not supported here")
 
