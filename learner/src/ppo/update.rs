@@ -1073,3 +1073,7 @@ mod tests {
         assert!(explained_variance(&[1.0; 3], &[2.0; 3]).is_nan());
     }
 }
+
+#[cfg(test)]
+#[path = "sb3_reference_tests.rs"]
+mod sb3_reference_tests;
