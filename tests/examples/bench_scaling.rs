@@ -31,6 +31,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
+use stride_common::config::TrainConfig;
 use stride_e2e::paced::{PacedPlan, run_paced_actor};
 use stride_e2e::relay::Relay;
 use stride_e2e::synthetic::{BoxError, connect};
@@ -203,13 +204,18 @@ impl Settings {
     /// learner skips them, and the policy ends up NaN. At 1e-10 the weights stay where they
     /// started, while an update costs what it always costs.
     fn config(&self) -> Result<String, BoxError> {
-        let (steps, rate) = ("num_steps = 1024", "learning_rate = 3e-4");
-        if !PRESET.contains(steps) || !PRESET.contains(rate) || !PRESET.contains("num_envs = 32") {
-            return Err("the preset no longer has 32 envs x 1024 steps at rate 3e-4".into());
+        let mut cfg = TrainConfig::from_toml_str(PRESET)?;
+        if cfg.num_envs != self.num_envs as usize {
+            return Err(format!(
+                "the preset has {} envs, not {}",
+                cfg.num_envs, self.num_envs
+            )
+            .into());
         }
-        Ok(PRESET
-            .replace(steps, &format!("num_steps = {}", self.num_steps))
-            .replace(rate, "learning_rate = 1e-10"))
+        cfg.num_steps = self.num_steps as usize;
+        cfg.ppo.learning_rate = 1e-10;
+        cfg.validate()?;
+        Ok(toml::to_string(&cfg)?)
     }
 
     fn batch(&self) -> u64 {
