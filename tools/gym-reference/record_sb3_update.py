@@ -21,9 +21,9 @@ Usage (from the repository root, with the venv of requirements-bench.txt):
 import argparse
 import json
 import os
-import tomllib
 
 import numpy as np
+import sb3_preset
 
 N_ENVS = 4
 N_STEPS = 128
@@ -69,50 +69,17 @@ def main():
     p.add_argument("--config", default="deploy/configs/bipedal-walker.toml")
     args = p.parse_args()
 
-    with open(args.config, "rb") as f:
-        cfg = tomllib.load(f)
-    ppo, norm, pol = cfg["ppo"], cfg["normalize"], cfg["policy"]
+    cfg = sb3_preset.load(args.config)
 
     import stable_baselines3
     import torch
-    from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import VecNormalize
 
     torch.set_num_threads(1)
-    venv = VecNormalize(
-        make_vec_env(cfg["env_id"], n_envs=N_ENVS, seed=args.seed),
-        norm_obs=norm["obs"],
-        norm_reward=norm["reward"],
-        clip_obs=norm["clip_obs"],
-        clip_reward=norm["clip_reward"],
-        gamma=ppo["gamma"],
-        epsilon=norm["epsilon"],
+    venv = sb3_preset.vec_normalize(
+        make_vec_env(cfg["env_id"], n_envs=N_ENVS, seed=args.seed), cfg
     )
-    hidden = list(pol["hidden_sizes"])
-    model = PPO(
-        "MlpPolicy",
-        venv,
-        n_steps=N_STEPS,
-        batch_size=ppo["minibatch_size"],
-        n_epochs=ppo["n_epochs"],
-        gamma=ppo["gamma"],
-        gae_lambda=ppo["gae_lambda"],
-        learning_rate=ppo["learning_rate"],
-        clip_range=ppo["clip_range"],
-        normalize_advantage=ppo["normalize_advantage"],
-        ent_coef=ppo["ent_coef"],
-        vf_coef=ppo["vf_coef"],
-        max_grad_norm=ppo["max_grad_norm"],
-        policy_kwargs=dict(
-            log_std_init=pol["log_std_init"],
-            net_arch=dict(pi=hidden, vf=hidden),
-            optimizer_kwargs=dict(eps=ppo["adam_eps"]),
-        ),
-        seed=args.seed,
-        device="cpu",
-        verbose=0,
-    )
+    model = sb3_preset.ppo(venv, cfg, args.seed, n_steps=N_STEPS)
 
     buffer = model.rollout_buffer
     closing = {}
@@ -185,8 +152,8 @@ def main():
         "num_steps": N_STEPS,
         "obs_dim": int(venv.observation_space.shape[0]),
         "act_dim": int(venv.action_space.shape[0]),
-        "hidden_sizes": hidden,
-        "ppo": {k: ppo[k] for k in sorted(ppo)},
+        "hidden_sizes": list(cfg["policy"]["hidden_sizes"]),
+        "ppo": {k: cfg["ppo"][k] for k in sorted(cfg["ppo"])},
         "updates": updates,
     }
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)

@@ -2,13 +2,12 @@
 """Train Stable-Baselines3's PPO on BipedalWalker-v3 with stride's v3 preset, and log the
 policy's exploration noise and training return after every rollout.
 
-The reference for a question about stride's own training: do PPO's learned, state-independent
-log-stds grow again once a run walks (with no entropy bonus), or is that stride's alone? The
-preset's values are read from deploy/configs/bipedal-walker.toml (rollout, epochs, minibatch,
-gamma, lambda, learning rate, clip, loss weights, gradient clip, Adam eps, initial log-std,
-hidden sizes, VecNormalize on observations and rewards with its clips and eps); everything
-else is SB3's default for "MlpPolicy" (tanh, orthogonal initialisation, separate actor and
-critic networks), which stride's preset follows too.
+The reference for questions about stride's own training (docs/results/sb3-reference/): does
+PPO's learned, state-independent log-std grow again once a run walks, and why does SB3 with
+the same values learn differently from stride? The preset's values are read from
+deploy/configs/bipedal-walker.toml as sb3_preset.py says. --env-impl stride trains on stride's
+env instead of Gymnasium's; --obs-norm per-rollout normalises observations as stride's
+pipeline does.
 
 One CSV row per update, written as it goes (the file is complete up to the last update if
 the run is cut off): env steps, the mean raw return and length of the last 100 finished
@@ -25,9 +24,9 @@ import argparse
 import csv
 import math
 import os
-import sys
 import time
-import tomllib
+
+import sb3_preset
 
 # The update's terms as SB3 logs them, under stride's updates.csv names: (column, (SB3 key,
 # sign)). SB3's `approx_kl` is the mean over the last epoch's minibatches only, stride's over
@@ -110,20 +109,11 @@ def main():
     )
     args = p.parse_args()
 
-    with open(args.config, "rb") as f:
-        cfg = tomllib.load(f)
-    ppo, norm, pol = cfg["ppo"], cfg["normalize"], cfg["policy"]
-    for key in ("anneal_lr", "anneal_clip_range"):
-        if ppo.get(key, False):
-            sys.exit(f"{args.config}: ppo.{key} = true is not supported here")
-    if "target_kl" in ppo or "clip_range_vf" in ppo:
-        sys.exit(f"{args.config}: target_kl / clip_range_vf are not supported here")
+    cfg = sb3_preset.load(args.config)
 
     import torch
-    from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import VecNormalize
 
     torch.set_num_threads(args.torch_threads)
     if args.env_impl == "stride":
@@ -134,42 +124,12 @@ def main():
     else:
         envs = make_vec_env(cfg["env_id"], n_envs=cfg["num_envs"], seed=args.seed)
     per_rollout = args.obs_norm != "live"
-    normalizer = per_rollout_vec_normalize() if per_rollout else VecNormalize
-    venv = normalizer(
-        envs,
-        norm_obs=norm["obs"],
-        norm_reward=norm["reward"],
-        clip_obs=norm["clip_obs"],
-        clip_reward=norm["clip_reward"],
-        gamma=ppo["gamma"],
-        epsilon=norm["epsilon"],
+    venv = sb3_preset.vec_normalize(
+        envs, cfg, per_rollout_vec_normalize() if per_rollout else None
     )
     if per_rollout:
         venv.only_first = args.obs_norm == "first-rollout"
-    hidden = list(pol["hidden_sizes"])
-    model = PPO(
-        "MlpPolicy",
-        venv,
-        n_steps=cfg["num_steps"],
-        batch_size=ppo["minibatch_size"],
-        n_epochs=ppo["n_epochs"],
-        gamma=ppo["gamma"],
-        gae_lambda=ppo["gae_lambda"],
-        learning_rate=ppo["learning_rate"],
-        clip_range=ppo["clip_range"],
-        normalize_advantage=ppo["normalize_advantage"],
-        ent_coef=ppo["ent_coef"],
-        vf_coef=ppo["vf_coef"],
-        max_grad_norm=ppo["max_grad_norm"],
-        policy_kwargs=dict(
-            log_std_init=pol["log_std_init"],
-            net_arch=dict(pi=hidden, vf=hidden),
-            optimizer_kwargs=dict(eps=ppo["adam_eps"]),
-        ),
-        seed=args.seed,
-        device="cpu",
-        verbose=0,
-    )
+    model = sb3_preset.ppo(venv, cfg, args.seed)
 
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     out = open(args.out, "w", newline="")
