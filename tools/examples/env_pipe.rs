@@ -65,9 +65,7 @@ fn main() -> anyhow::Result<()> {
         for (x, b) in actions.iter_mut().zip(bytes.chunks_exact(4)) {
             *x = f32::from_le_bytes(b.try_into()?);
         }
-        if let Some(bad) = actions.iter().find(|x| !x.is_finite()) {
-            bail!("action {bad} is not finite");
-        }
+        // `VecEnv::step` refuses a wrong-length or non-finite action before any copy moves.
         let step = env.step(&actions)?;
         row.clear();
         for k in 0..num_envs {
