@@ -1,0 +1,184 @@
+//! A serial run in which every rollout is trained on a fixed number of updates after it was
+//! acted: the asynchronous mode's stale-sample path (`BatchAssembler::add` of an older
+//! version's fragment) with the lag set, not left to timing, so one lag's effect can be
+//! studied on its own and reruns give the same bits.
+//!
+//! ```sh
+//! cargo run --release -p stride-learner --example lagged_serial -- \
+//!   --config deploy/configs/bipedal-walker.toml --lag 1 [--seed S] [--total-steps N] \
+//!   [--init-from CHECKPOINT [--keep-optimizer]] > updates.csv
+//! ```
+//!
+//! At version `v` it acts one rollout of the config's `num_envs × num_steps` with the policy
+//! of `v` and, once `lag` rollouts are waiting, trains on the oldest, acted by `v − lag`
+//! (the first `lag` updates train on rollouts of version 0, which are less old). With
+//! `--lag 0` this is the serial trainer's loop (`stride train-serial`): the same seeds, the
+//! same bits. Rollouts still waiting when the budget is used up are not trained on. Prints one
+//! CSV row per update to stdout: the update's terms, the share of samples acted by an older
+//! version, the mean return and length of the last 100 finished episodes.
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use stride_common::config::TrainConfig;
+use stride_common::env::EnvConfig;
+use stride_common::policy::PolicyBundle;
+use stride_common::sampler::Sampler;
+use stride_learner::Error;
+use stride_learner::ppo::{BatchAssembler, Verdict};
+use stride_learner::runs::load_init;
+use stride_learner::seeds::round_sampler;
+
+const USAGE: &str = "usage: lagged_serial --config FILE --lag L [--seed S] [--total-steps N] \
+                     [--init-from CHECKPOINT [--keep-optimizer]] [--learner-threads T]";
+
+struct Args {
+    config: PathBuf,
+    lag: u64,
+    seed: Option<u64>,
+    total_steps: Option<u64>,
+    init_from: Option<PathBuf>,
+    keep_optimizer: bool,
+    learner_threads: usize,
+}
+
+fn parse_args() -> Result<Args, String> {
+    let mut args = std::env::args().skip(1);
+    let (mut config, mut lag, mut seed, mut total_steps, mut init_from) =
+        (None, None, None, None, None);
+    let (mut keep_optimizer, mut learner_threads) = (false, 2);
+    while let Some(flag) = args.next() {
+        if flag == "--keep-optimizer" {
+            keep_optimizer = true;
+            continue;
+        }
+        let value = args
+            .next()
+            .ok_or_else(|| format!("{flag} needs a value"))?;
+        let number = |what: &str| -> Result<u64, String> {
+            value
+                .parse()
+                .map_err(|_| format!("{what} must be a whole number, not {value:?}"))
+        };
+        match flag.as_str() {
+            "--config" => config = Some(PathBuf::from(&value)),
+            "--lag" => lag = Some(number("--lag")?),
+            "--seed" => seed = Some(number("--seed")?),
+            "--total-steps" => total_steps = Some(number("--total-steps")?),
+            "--init-from" => init_from = Some(PathBuf::from(&value)),
+            "--learner-threads" => learner_threads = number("--learner-threads")? as usize,
+            _ => return Err(format!("unknown option {flag}")),
+        }
+    }
+    if keep_optimizer && init_from.is_none() {
+        return Err("--keep-optimizer needs --init-from".into());
+    }
+    Ok(Args {
+        config: config.ok_or("--config is required")?,
+        lag: lag.ok_or("--lag is required")?,
+        seed,
+        total_steps,
+        init_from,
+        keep_optimizer,
+        learner_threads,
+    })
+}
+
+/// The bundle as an actor holds it after the broadcast (encoded and decoded), as the serial
+/// trainer acts with it.
+fn published(bundle: &PolicyBundle) -> Result<PolicyBundle, Error> {
+    Ok(PolicyBundle::from_bytes(&bundle.to_bytes())?)
+}
+
+fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
+    let text = std::fs::read_to_string(&args.config)
+        .map_err(|e| format!("cannot read {}: {e}", args.config.display()))?;
+    let mut cfg = TrainConfig::from_toml_str(&text)?;
+    if let Some(seed) = args.seed {
+        cfg.seed = seed;
+    }
+    if let Some(n) = args.total_steps {
+        cfg.total_timesteps = n;
+    }
+    cfg.validate()?;
+    let mut sampler = Sampler::new(EnvConfig::new(cfg.env_id), round_sampler(&cfg, 0))?;
+    let (od, ad) = (sampler.obs_dim(), sampler.act_dim());
+    let mut asm = match &args.init_from {
+        None => BatchAssembler::new(&cfg, od, ad, args.lag)?,
+        Some(path) => BatchAssembler::init_from(
+            &cfg,
+            od,
+            ad,
+            args.lag,
+            load_init(path, args.keep_optimizer)?,
+        )?,
+    };
+    asm.set_learner_threads(args.learner_threads);
+    let mut acting = published(&asm.bundle())?;
+    sampler.set_variation(&asm.variation());
+    let mut waiting = VecDeque::new();
+    let mut recent = VecDeque::new();
+    println!(
+        "version,env_steps,policy_loss,value_loss,entropy,approx_kl,clipfrac,grad_norm,\
+         stale_share,behaviour_kl,mean_return,mean_length"
+    );
+    while !asm.finished() {
+        let fragment = sampler.next_fragment(&acting)?;
+        for e in &fragment.episodes {
+            recent.push_back((e.episode_return, f64::from(e.length)));
+            if recent.len() > 100 {
+                recent.pop_front();
+            }
+        }
+        waiting.push_back(fragment);
+        if waiting.len() as u64 <= args.lag {
+            continue;
+        }
+        let oldest = waiting.pop_front().expect("a rollout is waiting");
+        match asm.add(&oldest)? {
+            Verdict::Accepted { .. } => {}
+            other => return Err(format!("a rollout within the lag was refused: {other:?}").into()),
+        }
+        let s = asm.update()?;
+        acting = published(&asm.bundle())?;
+        sampler.set_variation(&asm.variation());
+        let n = recent.len().max(1) as f64;
+        let (ret, len) = recent
+            .iter()
+            .fold((0.0, 0.0), |(r, l), (er, el)| (r + er / n, l + el / n));
+        println!(
+            "{},{},{},{},{},{},{},{},{},{},{:.3},{:.1}",
+            asm.version(),
+            asm.env_steps(),
+            s.policy_loss,
+            s.value_loss,
+            s.entropy,
+            s.approx_kl,
+            s.clipfrac,
+            s.grad_norm,
+            s.stale_share,
+            s.behaviour_kl,
+            ret,
+            len
+        );
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let args = match parse_args() {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("lagged_serial: {e}\n{USAGE}");
+            return ExitCode::from(2);
+        }
+    };
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("lagged_serial: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
