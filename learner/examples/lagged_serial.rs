@@ -53,9 +53,7 @@ fn parse_args() -> Result<Args, String> {
             keep_optimizer = true;
             continue;
         }
-        let value = args
-            .next()
-            .ok_or_else(|| format!("{flag} needs a value"))?;
+        let value = args.next().ok_or_else(|| format!("{flag} needs a value"))?;
         let number = |what: &str| -> Result<u64, String> {
             value
                 .parse()
