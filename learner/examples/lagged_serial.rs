@@ -23,12 +23,12 @@ use std::process::ExitCode;
 
 use stride_common::config::TrainConfig;
 use stride_common::env::EnvConfig;
-use stride_common::policy::PolicyBundle;
 use stride_common::sampler::Sampler;
-use stride_learner::Error;
 use stride_learner::ppo::{BatchAssembler, Verdict};
 use stride_learner::runs::load_init;
 use stride_learner::seeds::round_sampler;
+use stride_learner::trainer::published;
+use stride_learner::training_state::Books;
 
 const USAGE: &str = "usage: lagged_serial --config FILE --lag L [--seed S] [--total-steps N] \
                      [--init-from CHECKPOINT [--keep-optimizer]] [--learner-threads T]";
@@ -83,12 +83,6 @@ fn parse_args() -> Result<Args, String> {
     })
 }
 
-/// The bundle as an actor holds it after the broadcast (encoded and decoded), as the serial
-/// trainer acts with it.
-fn published(bundle: &PolicyBundle) -> Result<PolicyBundle, Error> {
-    Ok(PolicyBundle::from_bytes(&bundle.to_bytes())?)
-}
-
 fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
     let text = std::fs::read_to_string(&args.config)
         .map_err(|e| format!("cannot read {}: {e}", args.config.display()))?;
@@ -116,19 +110,14 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
     let mut acting = published(&asm.bundle())?;
     sampler.set_variation(&asm.variation());
     let mut waiting = VecDeque::new();
-    let mut recent = VecDeque::new();
+    let mut books = Books::default();
     println!(
         "version,env_steps,policy_loss,value_loss,entropy,approx_kl,clipfrac,grad_norm,\
          stale_share,behaviour_kl,mean_return,mean_length"
     );
     while !asm.finished() {
         let fragment = sampler.next_fragment(&acting)?;
-        for e in &fragment.episodes {
-            recent.push_back((e.episode_return, f64::from(e.length)));
-            if recent.len() > 100 {
-                recent.pop_front();
-            }
-        }
+        books.book_episodes(&fragment.episodes);
         waiting.push_back(fragment);
         if waiting.len() as u64 <= args.lag {
             continue;
@@ -141,10 +130,7 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
         let s = asm.update()?;
         acting = published(&asm.bundle())?;
         sampler.set_variation(&asm.variation());
-        let n = recent.len().max(1) as f64;
-        let (ret, len) = recent
-            .iter()
-            .fold((0.0, 0.0), |(r, l), (er, el)| (r + er / n, l + el / n));
+        let (ret, len) = books.recent_means().unwrap_or((0.0, 0.0));
         println!(
             "{},{},{},{},{},{},{},{},{},{},{:.3},{:.1}",
             asm.version(),

@@ -154,8 +154,9 @@ impl SerialTrainer {
     }
 }
 
-/// `bundle` as an actor holds it after the broadcast: encoded and decoded.
-fn published(bundle: &PolicyBundle) -> Result<PolicyBundle, Error> {
+/// `bundle` as an actor holds it after the broadcast: encoded and decoded. Acting with it
+/// is acting as an actor does.
+pub fn published(bundle: &PolicyBundle) -> Result<PolicyBundle, Error> {
     Ok(PolicyBundle::from_bytes(&bundle.to_bytes())?)
 }
 
