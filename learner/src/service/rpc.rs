@@ -71,9 +71,11 @@ pub fn decode_fragment(
     Ok(f)
 }
 
-/// Marks an actor's rollout stream as open until dropped.
+/// Marks an actor's rollout stream as open until dropped, and then tells the update thread
+/// (a preempting round may have been waiting for the stream's actor).
 struct StreamGuard {
     shared: Arc<Shared>,
+    work: mpsc::Sender<Work>,
     actors: Vec<u64>,
 }
 
@@ -88,9 +90,16 @@ impl StreamGuard {
 
 impl Drop for StreamGuard {
     fn drop(&mut self) {
-        let mut board = self.shared.board();
-        for &id in &self.actors {
-            board.stream_opened(id, false);
+        {
+            let mut board = self.shared.board();
+            for &id in &self.actors {
+                board.stream_opened(id, false);
+            }
+        }
+        // A full queue holds fragments, after each of which the update thread checks the
+        // round anyway, so a notice that does not fit is not needed.
+        if !self.actors.is_empty() {
+            let _ = self.work.try_send(Work::StreamClosed);
         }
     }
 }
@@ -250,6 +259,7 @@ impl pb::learner_server::Learner for LearnerService {
         let mut stream = request.into_inner();
         let mut guard = StreamGuard {
             shared: Arc::clone(&self.shared),
+            work: self.work.clone(),
             actors: Vec::new(),
         };
         let s = &self.shared.settings;

@@ -849,6 +849,11 @@ impl Upload {
         let reply = timeout(DEADLINE, self.call).await.expect("in time");
         reply.expect("no panic").expect("clean end").into_inner()
     }
+
+    /// Drops the call and its connection mid-stream, as a killed actor's goes.
+    fn kill(self) {
+        self.call.abort();
+    }
 }
 
 fn preempting(share: f32, deadline: Duration) -> LearnerConfig {
@@ -926,4 +931,67 @@ async fn a_preempting_round_waits_for_a_missing_actor_no_longer_than_its_deadlin
     assert!(sent.elapsed() < deadline, "{:?}", sent.elapsed());
     up.close().await;
     server.stop().await;
+}
+
+/// How the actor a preempting round waits for goes.
+#[derive(Clone, Copy, Debug)]
+enum Leaving {
+    Killed,
+    Deregistered,
+}
+
+/// Two actors, a share of 1 and a deadline the test never comes near: round 1 holds the live
+/// actor's fragment and waits for the other's, which goes as `leaving` says instead; only
+/// that can close the round in time.
+async fn round_closes_when_the_awaited_actor(leaving: Leaving) {
+    let server = start(preempting(1.0, DEADLINE * 3)).await;
+    let mut c = client(server.addr).await;
+    let alive = register(&mut c, "alive").await.actor_id;
+    let going = register(&mut c, "going").await.actor_id;
+    let (alive_up, going_up) = (
+        Upload::open(server.addr).await,
+        Upload::open(server.addr).await,
+    );
+    alive_up.send(fragment(alive, 0, 0, 1)).await;
+    going_up.send(fragment(going, 0, 0, 2)).await;
+    wait_for(&mut c, |s| s.policy_version == 1).await;
+    alive_up.send(fragment(alive, 1, 1, 3)).await;
+    wait_for(&mut c, |s| s.env_steps == 96).await;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    assert_eq!(
+        status(&mut c).await.policy_version,
+        1,
+        "the round waits while the streaming actor is owed its fragment"
+    );
+    let gone = tokio::time::Instant::now();
+    match leaving {
+        Leaving::Killed => going_up.kill(),
+        Leaving::Deregistered => {
+            c.deregister(pb::DeregisterRequest { actor_id: going })
+                .await
+                .expect("deregistered");
+        }
+    }
+    let s = wait_for(&mut c, |s| s.policy_version == 2).await;
+    assert!(
+        gone.elapsed() < DEADLINE / 2,
+        "{leaving:?}: {:?}",
+        gone.elapsed()
+    );
+    assert_eq!(
+        s.env_steps, 96,
+        "trained on the live actor's fragment alone"
+    );
+    alive_up.close().await;
+    server.stop().await;
+}
+
+#[tokio::test]
+async fn a_preempting_round_closes_once_the_actor_it_waits_for_is_killed() {
+    round_closes_when_the_awaited_actor(Leaving::Killed).await;
+}
+
+#[tokio::test]
+async fn a_preempting_round_closes_once_the_actor_it_waits_for_deregisters() {
+    round_closes_when_the_awaited_actor(Leaving::Deregistered).await;
 }

@@ -21,9 +21,11 @@
 //! update runs on the batch as it stands and the next version is published) once the fresh
 //! fragments hold the configured share of what the round is owed (a fragment from each
 //! streaming or joining actor, [`super::board::Board::round_owed`]), once the batch is full,
-//! or at the deadline after the round's first fragment. Stragglers and dead actors hold a
+//! or at the deadline after the round's first fragment. Stragglers and hung actors hold a
 //! round for at most that deadline; their late fragments join a later round with the
-//! stale-policy correction or are dropped past the lag limit.
+//! stale-policy correction or are dropped past the lag limit. An actor whose upload stream
+//! ends or that deregisters is owed nothing from then on, and the round is checked again at
+//! that moment ([`Work::StreamClosed`], [`Work::ActorLeft`]), so a killed actor costs no wait.
 
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -48,8 +50,11 @@ use crate::runs::{Recorder, UpdateRecord};
 pub enum Work {
     /// A fragment that passed admission, with its room in the queue.
     Fragment(Box<Fragment>, OwnedSemaphorePermit),
-    /// An actor deregistered; its reward-scaling streams can go.
+    /// An actor deregistered; its reward-scaling streams can go, and a preempting round owes
+    /// it nothing any more.
     ActorLeft(u64),
+    /// An upload stream ended: a preempting round may owe less than it did.
+    StreamClosed,
     /// Finish: the service has stopped.
     Stop,
 }
@@ -107,6 +112,20 @@ impl Preempting {
     fn reset(&mut self) {
         self.fresh = 0;
         self.opened = None;
+    }
+
+    /// Whether the round closes now, with `asm`'s batch: the batch is full, or it holds
+    /// samples and the fresh ones are the rule's share of what the round is owed at this
+    /// moment. A closing round is reset.
+    fn closes(&mut self, asm: &BatchAssembler, shared: &Shared) -> bool {
+        let owed = shared
+            .board()
+            .round_owed(self.rule.deadline, Instant::now());
+        let close = asm.ready() || (asm.pending() > 0 && self.enough(owed));
+        if close {
+            self.reset();
+        }
+        close
     }
 }
 
@@ -190,6 +209,11 @@ fn run(
             Work::Stop => break,
             Work::ActorLeft(id) => {
                 asm.forget_actor(id);
+                close_if_owed_less(&mut asm, &mut rounds, shared, stop, recorder.as_deref_mut())?;
+                continue;
+            }
+            Work::StreamClosed => {
+                close_if_owed_less(&mut asm, &mut rounds, shared, stop, recorder.as_deref_mut())?;
                 continue;
             }
             Work::Fragment(f, room) => (f, room),
@@ -234,14 +258,7 @@ fn run(
             }
         }
         let close = match &mut rounds {
-            Rounds::Preempting(p) => {
-                let owed = shared.board().round_owed(p.rule.deadline, Instant::now());
-                let close = asm.ready() || (asm.pending() > 0 && p.enough(owed));
-                if close {
-                    p.reset();
-                }
-                close
-            }
+            Rounds::Preempting(p) => p.closes(&asm, shared),
             _ => asm.ready(),
         };
         if close {
@@ -249,6 +266,27 @@ fn run(
         }
         note_finished(&asm, shared);
     }
+    Ok(())
+}
+
+/// Preempting rounds, after an actor left or a stream ended: closes the round if what it
+/// holds is now enough, rather than waiting for the next fragment or the deadline.
+fn close_if_owed_less(
+    asm: &mut BatchAssembler,
+    rounds: &mut Rounds,
+    shared: &Shared,
+    stop: &CancellationToken,
+    recorder: Option<&mut Recorder>,
+) -> Result<(), Error> {
+    let Rounds::Preempting(p) = rounds else {
+        return Ok(());
+    };
+    if stop.is_cancelled() || asm.finished() || !p.closes(asm, shared) {
+        return Ok(());
+    }
+    debug!("a round closed when what it was owed shrank");
+    update_and_publish(asm, shared, recorder)?;
+    note_finished(asm, shared);
     Ok(())
 }
 
