@@ -4,6 +4,7 @@ use stride_common::policy::PolicyBundle;
 use stride_e2e::cluster::{self, TwoHosts, connected_actors};
 use stride_e2e::{Process, Scratch, run_stride};
 use stride_learner::runs::{Checkpoint, RunDir, load_policy};
+use stride_tools::results::summary::{StartedFrom, TrainSummary};
 
 const STRIDE: &str = env!("CARGO_BIN_EXE_stride");
 
@@ -759,7 +760,7 @@ fn a_stacked_policy_trains_alike_with_actors_and_serially_and_starts_only_stacke
 /// (their count is the trained run's plus the new run's steps), its version and steps start
 /// at 0 of its own budget, its weights differ from a run started at random, and
 /// `--keep-optimizer` carries the Adam moments over (its Adam has taken the trained run's
-/// steps plus its own).
+/// steps plus its own), and each run's `train-summary.json` records what it started from.
 #[test]
 fn a_run_started_from_a_trained_policy_continues_its_statistics() {
     let dir = Scratch::new("init-from");
@@ -814,6 +815,36 @@ fn a_run_started_from_a_trained_policy_continues_its_statistics() {
             trained.optimizer.adam_steps + scratch.optimizer.adam_steps
         )
     );
+    // Each run's train-summary.json says what it started from; a session that resumed its
+    // own checkpoint (--init-from is then not used) says nothing.
+    six_slot_session_with(
+        &six_slot_config(),
+        &dir,
+        &dir.path().join("t"),
+        false,
+        768,
+        "1",
+        &init,
+    );
+    let started_from = |run: &str| -> Vec<Option<StartedFrom>> {
+        let path = RunDir::new(dir.path().join(run)).train_summary_path();
+        let summary = TrainSummary::read(&path).expect("reads").expect("written");
+        summary
+            .sessions
+            .into_iter()
+            .map(|s| s.started_from)
+            .collect()
+    };
+    let given = |keep_optimizer| {
+        Some(StartedFrom {
+            path: from.to_string(),
+            keep_optimizer,
+        })
+    };
+    assert_eq!(started_from("s"), [given(false)]);
+    assert_eq!(started_from("t"), [given(false), None]);
+    assert_eq!(started_from("k"), [given(true)]);
+    assert_eq!(started_from("scratch"), [None]);
     // Another network shape is refused, naming both.
     let wide = dir.write(
         "wide.toml",

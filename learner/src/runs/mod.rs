@@ -8,7 +8,8 @@
 //!   events.out.tfevents.*  the same curves for TensorBoard (one file per session)
 //!   eval-final.json        the closing evaluation of the last checkpoint (`stride train`,
 //!   eval-best.json         `train-serial`), and of the best one where that is another version
-//!   train-summary.json     each session's env steps, wall seconds, steps/s and actors
+//!   train-summary.json     each session's env steps, wall seconds, steps/s and actors, and
+//!                          the policy a run started from (`--init-from`)
 //!   checkpoints/
 //!     last.ckpt            after every update
 //!     best.ckpt            the update with the best mean return of the recent episodes

@@ -7,6 +7,9 @@
 //!                   "wall_seconds": 48.0, "steps_per_second": 105127.0, "actors": 2 } ] }
 //! ```
 //!
+//! A fresh run started from a trained policy (`--init-from`) says so in its first session:
+//! `"started_from": { "path": "runs/v3/checkpoints/best.ckpt", "keep_optimizer": false }`.
+//!
 //! A fresh run has one session; a resumed run appends one per session. A session that
 //! starts at or before where a recorded one started (a resume from an older checkpoint, whose
 //! later work the run no longer holds) replaces those recorded sessions.
@@ -33,6 +36,32 @@ pub struct TrainSession {
     pub steps_per_second: f64,
     /// Actor processes of a `stride train` session; `null` for `train-serial` (one process).
     pub actors: Option<usize>,
+    /// The trained policy a fresh run started from; absent for a run started at random, for
+    /// a resumed session (which continues its own checkpoint) and in files written before
+    /// this was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub started_from: Option<StartedFrom>,
+}
+
+/// The trained policy a run started from (`--init-from`).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StartedFrom {
+    /// The checkpoint, run directory or policy bundle, as given on the command line.
+    pub path: String,
+    /// Whether the run took over its Adam moments too (`--keep-optimizer`).
+    pub keep_optimizer: bool,
+}
+
+impl StartedFrom {
+    /// The record of `--init-from path [--keep-optimizer]`, for a session that started fresh
+    /// (`resumed` false) with it; `None` otherwise.
+    pub fn of(init_from: Option<(&Path, bool)>, resumed: bool) -> Option<Self> {
+        let (path, keep_optimizer) = init_from.filter(|_| !resumed)?;
+        Some(Self {
+            path: path.display().to_string(),
+            keep_optimizer,
+        })
+    }
 }
 
 impl TrainSession {
@@ -112,7 +141,36 @@ mod tests {
             wall_seconds: wall,
             steps_per_second: steps as f64 / wall,
             actors: Some(2),
+            started_from: None,
         }
+    }
+
+    #[test]
+    fn a_run_started_from_a_trained_policy_records_it_and_older_files_still_read() {
+        let path = Path::new("runs/v3/checkpoints/best.ckpt");
+        assert_eq!(StartedFrom::of(None, false), None);
+        assert_eq!(StartedFrom::of(Some((path, true)), true), None, "a resume");
+        let from = StartedFrom::of(Some((path, true)), false).expect("a fresh start");
+        let mut first = session(0, 1000, 10.0);
+        first.started_from = Some(from.clone());
+        let text = serde_json::to_string(&TrainSummary {
+            sessions: vec![first.clone(), session(1000, 1000, 10.0)],
+        })
+        .expect("serialises");
+        assert!(
+            text.contains(
+                r#""started_from":{"path":"runs/v3/checkpoints/best.ckpt","keep_optimizer":true}"#
+            ),
+            "{text}"
+        );
+        assert_eq!(text.matches("started_from").count(), 1, "{text}");
+        let back: TrainSummary = serde_json::from_str(&text).expect("reads back");
+        assert_eq!(back.sessions[0], first);
+        assert_eq!(back.sessions[1].started_from, None);
+        let older = r#"{"sessions": [{"command": "train", "resumed_at_env_steps": 0,
+            "env_steps": 5, "wall_seconds": 1.0, "steps_per_second": 5.0, "actors": 1}]}"#;
+        let older: TrainSummary = serde_json::from_str(older).expect("a file without it");
+        assert_eq!(older.sessions[0].started_from, None);
     }
 
     #[test]

@@ -443,6 +443,7 @@ mod tests {
                 wall_seconds: wall,
                 steps_per_second: steps as f64 / wall,
                 actors: Some(2),
+                started_from: None,
             }],
         }
     }
