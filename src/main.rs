@@ -46,8 +46,8 @@ enum Command {
     Actor(actor_cmd::ActorArgs),
     /// Show a learner's training status.
     Status(status_cmd::StatusArgs),
-    /// Evaluate a checkpoint (or the random baseline) on BipedalWalker episodes: mean
-    /// action, frozen normalisation, the 300 threshold.
+    /// Evaluate a checkpoint (or the random baseline) on test episodes of its env: mean
+    /// action, frozen normalisation, the env's solved threshold (300 for the walker).
     Eval(eval_cmd::EvalArgs),
     /// Plot a run's learning curves (or several runs' mean ± std) as PNG files.
     Plot(plot_cmd::PlotArgs),
