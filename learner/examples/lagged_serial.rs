@@ -6,7 +6,7 @@
 //! ```sh
 //! cargo run --release -p stride-learner --example lagged_serial -- \
 //!   --config deploy/configs/bipedal-walker.toml --lag 1 [--seed S] [--total-steps N] \
-//!   [--init-from CHECKPOINT [--keep-optimizer]] > updates.csv
+//!   [--init-from CHECKPOINT [--keep-optimizer]] [--run-dir DIR] > updates.csv
 //! ```
 //!
 //! At version `v` it acts one rollout of the config's `num_envs × num_steps` with the policy
@@ -15,23 +15,32 @@
 //! `--lag 0` this is the serial trainer's loop (`stride train-serial`): the same seeds, the
 //! same bits. Rollouts still waiting when the budget is used up are not trained on. Prints one
 //! CSV row per update to stdout: the update's terms, the share of samples acted by an older
-//! version, the mean return and length of the last 100 finished episodes.
+//! version, the mean return and length of the last 100 finished episodes. With `--run-dir` it
+//! also keeps a run directory as `stride train-serial` does (config, `updates.csv`,
+//! `episodes.csv`, TensorBoard events, `last`, `best` and every tenth version's checkpoints),
+//! so `stride eval`, `plot` and `results` read its runs; a fresh one only, since the waiting
+//! rollouts are not in a checkpoint.
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Instant;
 
 use stride_common::config::TrainConfig;
 use stride_common::env::EnvConfig;
 use stride_common::sampler::Sampler;
 use stride_learner::ppo::{BatchAssembler, Verdict};
-use stride_learner::runs::load_init;
-use stride_learner::seeds::round_sampler;
+use stride_learner::runs::{Recorder, RunDir, UpdateRecord, load_init};
+use stride_learner::seeds::{ROUND_ACTOR, round_sampler};
 use stride_learner::trainer::published;
 use stride_learner::training_state::Books;
 
 const USAGE: &str = "usage: lagged_serial --config FILE --lag L [--seed S] [--total-steps N] \
-                     [--init-from CHECKPOINT [--keep-optimizer]] [--learner-threads T]";
+                     [--init-from CHECKPOINT [--keep-optimizer]] [--learner-threads T] \
+                     [--run-dir DIR]";
+
+/// Periodic checkpoints of `--run-dir`, as `stride train-serial`'s default.
+const CHECKPOINT_EVERY: u64 = 10;
 
 struct Args {
     config: PathBuf,
@@ -41,12 +50,13 @@ struct Args {
     init_from: Option<PathBuf>,
     keep_optimizer: bool,
     learner_threads: usize,
+    run_dir: Option<PathBuf>,
 }
 
 fn parse_args() -> Result<Args, String> {
     let mut args = std::env::args().skip(1);
-    let (mut config, mut lag, mut seed, mut total_steps, mut init_from) =
-        (None, None, None, None, None);
+    let (mut config, mut lag, mut seed, mut total_steps, mut init_from, mut run_dir) =
+        (None, None, None, None, None, None);
     let (mut keep_optimizer, mut learner_threads) = (false, 2);
     while let Some(flag) = args.next() {
         if flag == "--keep-optimizer" {
@@ -66,6 +76,7 @@ fn parse_args() -> Result<Args, String> {
             "--total-steps" => total_steps = Some(number("--total-steps")?),
             "--init-from" => init_from = Some(PathBuf::from(&value)),
             "--learner-threads" => learner_threads = number("--learner-threads")? as usize,
+            "--run-dir" => run_dir = Some(PathBuf::from(&value)),
             _ => return Err(format!("unknown option {flag}")),
         }
     }
@@ -80,6 +91,7 @@ fn parse_args() -> Result<Args, String> {
         init_from,
         keep_optimizer,
         learner_threads,
+        run_dir,
     })
 }
 
@@ -94,6 +106,21 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
         cfg.total_timesteps = n;
     }
     cfg.validate()?;
+    let mut recorder = match &args.run_dir {
+        None => None,
+        Some(path) => {
+            let dir = RunDir::new(path);
+            if dir.latest_checkpoint()?.is_some() {
+                return Err(format!(
+                    "{} holds a run; lagged_serial starts fresh runs only",
+                    path.display()
+                )
+                .into());
+            }
+            dir.prepare(&cfg)?;
+            Some(Recorder::open(dir, None, CHECKPOINT_EVERY)?)
+        }
+    };
     let mut sampler = Sampler::new(EnvConfig::new(cfg.env_id), round_sampler(&cfg, 0))?;
     let (od, ad) = (sampler.obs_dim(), sampler.act_dim());
     let mut asm = match &args.init_from {
@@ -115,9 +142,18 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
         "version,env_steps,policy_loss,value_loss,entropy,approx_kl,clipfrac,grad_norm,\
          stale_share,behaviour_kl,mean_return,mean_length"
     );
+    let started = Instant::now();
     while !asm.finished() {
         let fragment = sampler.next_fragment(&acting)?;
         books.book_episodes(&fragment.episodes);
+        if let Some(r) = recorder.as_mut() {
+            r.episodes(
+                asm.env_steps(),
+                acting.version,
+                ROUND_ACTOR,
+                &fragment.episodes,
+            );
+        }
         waiting.push_back(fragment);
         if waiting.len() as u64 <= args.lag {
             continue;
@@ -127,10 +163,27 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
             Verdict::Accepted { .. } => {}
             other => return Err(format!("a rollout within the lag was refused: {other:?}").into()),
         }
+        let update_started = Instant::now();
         let s = asm.update()?;
         acting = published(&asm.bundle())?;
         sampler.set_variation(&asm.variation());
-        let (ret, len) = books.recent_means().unwrap_or((0.0, 0.0));
+        let recent = books.recent_means();
+        if let Some(r) = recorder.as_mut() {
+            books.env_steps = asm.env_steps();
+            books.updates += 1;
+            books.update_seconds_total += update_started.elapsed().as_secs_f64();
+            let record = UpdateRecord {
+                state: asm.state(),
+                books: books.clone(),
+                stats: s,
+                sps: asm.env_steps() as f64 / started.elapsed().as_secs_f64().max(1e-9),
+                recent,
+                actors: 1,
+            };
+            r.update(record)
+                .map_err(|e| format!("cannot write the run directory: {e}"))?;
+        }
+        let (ret, len) = recent.unwrap_or((0.0, 0.0));
         println!(
             "{},{},{},{},{},{},{},{},{},{},{:.3},{:.1}",
             asm.version(),
