@@ -109,8 +109,8 @@ pub struct ServiceArgs {
     pub max_policy_lag: u64,
     /// Also drop a fragment from an older policy when the estimated KL divergence between
     /// that policy and the current one, over the fragment's steps, exceeds this (default:
-    /// only the lag bounds them). Dropped fragments are counted per actor (`stride status`:
-    /// diverged).
+    /// only the lag bounds them, and an estimate that is not finite). Dropped fragments are
+    /// counted per actor (`stride status`: diverged).
     #[arg(long, value_parser = positive_f32)]
     pub max_behaviour_kl: Option<f32>,
     /// Steps per env in one rollout fragment [default: 256, or the config's num_steps with

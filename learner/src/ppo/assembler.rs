@@ -118,8 +118,9 @@ pub enum Verdict {
         /// Learner version minus the fragment's.
         lag: u64,
     },
-    /// Its policy was recent enough but had drifted past the KL bound from the current one;
-    /// nothing was used.
+    /// Its policy was recent enough but had drifted past the KL bound from the current one,
+    /// or so far that the KL estimate is not finite (with or without a bound); nothing was
+    /// used.
     Diverged {
         /// Learner version minus the fragment's.
         lag: u64,
@@ -443,7 +444,10 @@ impl BatchAssembler {
                 .map(|&r| f64::from(r - 1.0) - f64::from(r).ln())
                 .sum::<f64>()
                 / n.max(1) as f64) as f32;
-            if self.max_kl.is_some_and(|max| kl.is_nan() || kl > max) {
+            // A ratio that overflowed or underflowed (behaviour log-probs that no policy near
+            // the current one gives those actions) makes the estimate infinite or NaN: past
+            // any bound, and dropped before anything takes the fragment in.
+            if !kl.is_finite() || self.max_kl.is_some_and(|max| kl > max) {
                 return Ok(Verdict::Diverged { lag, kl });
             }
             self.stale.0 += n as u64;
@@ -1094,5 +1098,37 @@ pub(crate) mod tests {
         let stats = asm.update().expect("update");
         assert_eq!(stats.stale_share, 1.0);
         assert!((f64::from(stats.behaviour_kl) - kl).abs() < 1e-5);
+    }
+
+    #[test]
+    fn a_stale_fragment_with_an_infinite_ratio_is_dropped_before_anything_takes_it_in() {
+        // Normalisation on, so a fragment taken in half would move the statistics.
+        let cfg = config();
+        let mut asm = BatchAssembler::new(&cfg, OD, AD, 1).expect("config");
+        for seed in [1, 2] {
+            asm.add(&fragment(1, 0, 2, 4, seed)).expect("valid");
+        }
+        asm.update().expect("update");
+        let before = asm.state();
+        // Behaviour log-probs no policy gives these actions: π_prox/μ overflows to infinity
+        // (or, the other way, to 0). No KL bound is set, and the fragment is dropped anyway.
+        for log_prob in [-1e4, 1e4] {
+            let mut f = fragment(1, 0, 2, 4, 3);
+            f.log_probs = vec![log_prob; 8];
+            match asm.add(&f).expect("valid") {
+                Verdict::Diverged { lag: 1, kl } => assert!(!kl.is_finite(), "{kl}"),
+                other => panic!("{log_prob}: {other:?}"),
+            }
+        }
+        assert_eq!(asm.pending(), 0);
+        assert!(
+            asm.state() == before,
+            "statistics, reward streams and steps untouched"
+        );
+        // Nor is it counted among the stale samples of the next update.
+        for seed in [4, 5] {
+            asm.add(&fragment(1, 1, 2, 4, seed)).expect("valid");
+        }
+        assert_eq!(asm.update().expect("update").stale_share, 0.0);
     }
 }
