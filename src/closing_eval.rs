@@ -61,11 +61,19 @@ pub fn print(dir: &RunDir, env: EnvId, episodes: usize) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Appends this session to the run's `train-summary.json`. A failure is reported on stderr
-/// and does not fail the command: the training it describes is done and kept.
+/// Appends this session to the run's `train-summary.json`, with the policy the run started
+/// from as its newest checkpoint records it. A failure is reported on stderr and does not
+/// fail the command: the training it describes is done and kept.
 pub fn record_session(dir: &RunDir, session: TrainSession) {
     let path = dir.train_summary_path();
-    if let Err(e) = TrainSummary::record(&path, session) {
+    let started_from = match dir.latest_checkpoint() {
+        Ok(newest) => newest.and_then(|(_, c)| c.progress.started_from),
+        Err(e) => {
+            eprintln!("warning: {e}");
+            None
+        }
+    };
+    if let Err(e) = TrainSummary::record(&path, session, started_from) {
         eprintln!("warning: could not write {}: {e}", path.display());
     }
 }

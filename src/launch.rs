@@ -15,7 +15,7 @@ use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use stride_learner::runs::RunDir;
 use stride_proto::pb;
-use stride_tools::results::summary::{StartedFrom, TrainSession};
+use stride_tools::results::summary::TrainSession;
 use tokio::process::{Child, Command};
 use tokio_util::sync::CancellationToken;
 
@@ -206,10 +206,6 @@ pub async fn run(args: &TrainArgs, shutdown: CancellationToken) -> anyhow::Resul
                 wall_seconds: wall_s,
                 steps_per_second: trained as f64 / wall_s,
                 actors: Some(actors),
-                started_from: StartedFrom::of(
-                    args.run.init_from(),
-                    at_start.env_steps > 0 || at_start.updates > 0,
-                ),
             },
         );
         if let Some(lag) = &status.policy_lag {

@@ -12,7 +12,7 @@ use anyhow::Context;
 use clap::Args;
 use stride_learner::runs::RunDir;
 use stride_learner::trainer::{UpdateProgress, train_run};
-use stride_tools::results::summary::{StartedFrom, TrainSession};
+use stride_tools::results::summary::TrainSession;
 
 use crate::closing_eval;
 use crate::learner_cmd::{LearnerThreads, RunArgs};
@@ -90,7 +90,6 @@ pub fn run(args: &SerialArgs) -> anyhow::Result<()> {
             wall_seconds: wall,
             steps_per_second: session.env_steps as f64 / wall,
             actors: None,
-            started_from: StartedFrom::of(args.run.init_from(), session.resumed),
         },
     );
     println!("run directory: {}", out.display());

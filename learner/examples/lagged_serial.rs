@@ -30,7 +30,7 @@ use stride_common::config::TrainConfig;
 use stride_common::env::EnvConfig;
 use stride_common::sampler::Sampler;
 use stride_learner::ppo::{BatchAssembler, Verdict};
-use stride_learner::runs::{Recorder, RunDir, UpdateRecord, load_init};
+use stride_learner::runs::{Recorder, RunDir, StartedFrom, UpdateRecord, load_init};
 use stride_learner::seeds::{ROUND_ACTOR, round_sampler};
 use stride_learner::trainer::published;
 use stride_learner::training_state::Books;
@@ -118,7 +118,11 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
                 .into());
             }
             dir.prepare(&cfg)?;
-            Some(Recorder::open(dir, None, CHECKPOINT_EVERY)?)
+            let started_from = args
+                .init_from
+                .as_deref()
+                .map(|path| StartedFrom::new(path, args.keep_optimizer));
+            Some(Recorder::open(dir, None, CHECKPOINT_EVERY, started_from)?)
         }
     };
     let mut sampler = Sampler::new(EnvConfig::new(cfg.env_id), round_sampler(&cfg, 0))?;

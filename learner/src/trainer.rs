@@ -16,7 +16,7 @@ use tracing::warn;
 
 use crate::error::Error;
 use crate::ppo::{BatchAssembler, UpdateStats, Verdict};
-use crate::runs::{Recorder, RunDir, UpdateRecord, load_init};
+use crate::runs::{Recorder, RunDir, StartedFrom, UpdateRecord, load_init};
 use crate::seeds::{ROUND_ACTOR, round_sampler};
 use crate::training_state::{AssemblerState, Books, InitFrom};
 
@@ -207,7 +207,13 @@ pub fn train_run(
     on_update: &mut dyn FnMut(&UpdateProgress),
 ) -> Result<SessionSummary, Error> {
     let resumed = dir.prepare(cfg)?;
-    let mut recorder = Recorder::open(dir.clone(), resumed.as_ref(), checkpoint_every)?;
+    let started_from = init_from.map(|(path, keep)| StartedFrom::new(path, keep));
+    let mut recorder = Recorder::open(
+        dir.clone(),
+        resumed.as_ref(),
+        checkpoint_every,
+        started_from,
+    )?;
     let generation = recorder.progress().generation;
     let env = EnvConfig::new(cfg.env_id);
     let was_resumed = resumed.is_some();

@@ -815,8 +815,8 @@ fn a_run_started_from_a_trained_policy_continues_its_statistics() {
             trained.optimizer.adam_steps + scratch.optimizer.adam_steps
         )
     );
-    // Each run's train-summary.json says what it started from; a session that resumed its
-    // own checkpoint (--init-from is then not used) says nothing.
+    // Each run's checkpoints and train-summary.json say what it started from, and a resumed
+    // session (--init-from is then not used) keeps the run's record.
     six_slot_session_with(
         &six_slot_config(),
         &dir,
@@ -824,16 +824,16 @@ fn a_run_started_from_a_trained_policy_continues_its_statistics() {
         false,
         768,
         "1",
-        &init,
+        &[],
     );
-    let started_from = |run: &str| -> Vec<Option<StartedFrom>> {
-        let path = RunDir::new(dir.path().join(run)).train_summary_path();
-        let summary = TrainSummary::read(&path).expect("reads").expect("written");
-        summary
-            .sessions
-            .into_iter()
-            .map(|s| s.started_from)
-            .collect()
+    let started_from = |run: &str| {
+        let run = RunDir::new(dir.path().join(run));
+        let checkpoint = Checkpoint::read(&run.last_path()).expect("a checkpoint");
+        let summary = TrainSummary::read(&run.train_summary_path())
+            .expect("reads")
+            .expect("written");
+        assert_eq!(summary.started_from, checkpoint.progress.started_from);
+        (summary.sessions.len(), summary.started_from)
     };
     let given = |keep_optimizer| {
         Some(StartedFrom {
@@ -841,10 +841,10 @@ fn a_run_started_from_a_trained_policy_continues_its_statistics() {
             keep_optimizer,
         })
     };
-    assert_eq!(started_from("s"), [given(false)]);
-    assert_eq!(started_from("t"), [given(false), None]);
-    assert_eq!(started_from("k"), [given(true)]);
-    assert_eq!(started_from("scratch"), [None]);
+    assert_eq!(started_from("s"), (1, given(false)));
+    assert_eq!(started_from("t"), (2, given(false)));
+    assert_eq!(started_from("k"), (1, given(true)));
+    assert_eq!(started_from("scratch"), (1, None));
     // Another network shape is refused, naming both.
     let wide = dir.write(
         "wide.toml",

@@ -49,6 +49,29 @@ pub struct Progress {
     pub wall_seconds: f64,
     /// The best mean return of the recent episodes at any update so far (what `best` holds).
     pub best_mean_return: Option<f64>,
+    /// The trained policy the run started from (`--init-from`), kept across resumes; `None`
+    /// for a run started at random and in checkpoints written before it was kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub started_from: Option<StartedFrom>,
+}
+
+/// The trained policy a run started from (`--init-from`).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StartedFrom {
+    /// The checkpoint, run directory or policy bundle, as given on the command line.
+    pub path: String,
+    /// Whether the run took over its Adam moments too (`--keep-optimizer`).
+    pub keep_optimizer: bool,
+}
+
+impl StartedFrom {
+    /// The record of `--init-from path [--keep-optimizer]`.
+    pub fn new(path: &Path, keep_optimizer: bool) -> Self {
+        Self {
+            path: path.display().to_string(),
+            keep_optimizer,
+        }
+    }
 }
 
 /// Everything needed to continue a run exactly where it stopped.
@@ -460,6 +483,10 @@ pub(crate) mod tests {
                 generation: 1,
                 wall_seconds: 12.5,
                 best_mean_return: Some(-44.25),
+                started_from: Some(StartedFrom::new(
+                    Path::new("runs/v3/checkpoints/best.ckpt"),
+                    true,
+                )),
             },
         }
     }
@@ -468,6 +495,16 @@ pub(crate) mod tests {
     /// Adam's moments, an advanced generator) decodes to exactly that state, and encodes
     /// again to the same bytes; the running statistics too, although the policy bundle
     /// holds them as variances that do not give back their sums of squares exactly.
+    /// A run started at random writes the progress it wrote before `started_from` existed,
+    /// and such progress (any checkpoint written before) reads back without it.
+    #[test]
+    fn progress_without_a_starting_policy_is_written_and_read_as_before() {
+        let older = r#"{"generation":1,"wall_seconds":12.5,"best_mean_return":-44.25}"#;
+        let progress: Progress = serde_json::from_str(older).expect("reads");
+        assert_eq!(progress.started_from, None);
+        assert_eq!(serde_json::to_string(&progress).expect("writes"), older);
+    }
+
     #[test]
     fn a_checkpoint_round_trips_exactly() {
         let c = sample();

@@ -34,7 +34,7 @@ use tracing::{info, warn};
 pub mod checkpoint;
 pub mod metrics;
 
-pub use checkpoint::{Checkpoint, Progress, load_init, load_policy};
+pub use checkpoint::{Checkpoint, Progress, StartedFrom, load_init, load_policy};
 
 use crate::error::Error;
 use crate::tfevents::EventWriter;
@@ -232,11 +232,14 @@ pub struct Recorder {
 
 impl Recorder {
     /// Opens the metric files of a [`RunDir::prepare`]d directory for a session that starts
-    /// from `resumed` (or from scratch), keeping only rows up to the restored version.
+    /// from `resumed` (or from scratch), keeping only rows up to the restored version. A
+    /// fresh run's checkpoints record `started_from`, the trained policy it starts from if
+    /// any; a resumed run's keep what its checkpoint says.
     pub fn open(
         dir: RunDir,
         resumed: Option<&Checkpoint>,
         checkpoint_every: u64,
+        started_from: Option<StartedFrom>,
     ) -> Result<Self, Error> {
         let version = resumed.map_or(0, Checkpoint::version);
         let updates = CsvLog::open(&dir.root.join("updates.csv"), UPDATES_HEADER, |l| {
@@ -253,10 +256,16 @@ impl Recorder {
                 None
             }
         };
-        let mut progress = resumed.map(|c| c.progress.clone()).unwrap_or_default();
-        if resumed.is_some() {
-            progress.generation += 1;
-        }
+        let progress = match resumed {
+            Some(c) => Progress {
+                generation: c.progress.generation + 1,
+                ..c.progress.clone()
+            },
+            None => Progress {
+                started_from,
+                ..Progress::default()
+            },
+        };
         Ok(Self {
             dir,
             updates,
@@ -451,7 +460,7 @@ mod tests {
         let cfg = normalising_config();
         let mut uninterrupted = BatchAssembler::new(&cfg, OD, AD, 0).expect("config");
         assert!(run.prepare(&cfg).expect("fresh").is_none());
-        let mut recorder = Recorder::open(run.clone(), None, 1).expect("open");
+        let mut recorder = Recorder::open(run.clone(), None, 1, None).expect("open");
         for version in 0..2 {
             let stats = feed(&mut uninterrupted, version);
             let record = UpdateRecord {

@@ -39,7 +39,7 @@ use tonic::transport::{Identity, Server, ServerTlsConfig};
 use tonic_health::ServingStatus;
 use tracing::info;
 
-use crate::runs::{Recorder, RunDir, load_init};
+use crate::runs::{Recorder, RunDir, StartedFrom, load_init};
 
 pub mod admission;
 pub mod board;
@@ -138,6 +138,10 @@ pub async fn serve(
             dir,
             resumed.as_ref(),
             config.checkpoint_every,
+            config
+                .init_from
+                .as_deref()
+                .map(|path| StartedFrom::new(path, config.keep_optimizer)),
         )?),
         None => None,
     };

@@ -7,7 +7,8 @@
 //!                   "wall_seconds": 48.0, "steps_per_second": 105127.0, "actors": 2 } ] }
 //! ```
 //!
-//! A fresh run started from a trained policy (`--init-from`) says so in its first session:
+//! A run started from a trained policy (`--init-from`) says so beside its sessions, as its
+//! checkpoints do (so a resumed or crashed first session does not lose it):
 //! `"started_from": { "path": "runs/v3/checkpoints/best.ckpt", "keep_optimizer": false }`.
 //!
 //! A fresh run has one session; a resumed run appends one per session. A session that
@@ -17,6 +18,7 @@
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
+pub use stride_learner::runs::StartedFrom;
 use stride_learner::runs::checkpoint::write_atomically;
 
 use super::{ResultsError, read_text};
@@ -36,32 +38,6 @@ pub struct TrainSession {
     pub steps_per_second: f64,
     /// Actor processes of a `stride train` session; `null` for `train-serial` (one process).
     pub actors: Option<usize>,
-    /// The trained policy a fresh run started from; absent for a run started at random, for
-    /// a resumed session (which continues its own checkpoint) and in files written before
-    /// this was recorded.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub started_from: Option<StartedFrom>,
-}
-
-/// The trained policy a run started from (`--init-from`).
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct StartedFrom {
-    /// The checkpoint, run directory or policy bundle, as given on the command line.
-    pub path: String,
-    /// Whether the run took over its Adam moments too (`--keep-optimizer`).
-    pub keep_optimizer: bool,
-}
-
-impl StartedFrom {
-    /// The record of `--init-from path [--keep-optimizer]`, for a session that started fresh
-    /// (`resumed` false) with it; `None` otherwise.
-    pub fn of(init_from: Option<(&Path, bool)>, resumed: bool) -> Option<Self> {
-        let (path, keep_optimizer) = init_from.filter(|_| !resumed)?;
-        Some(Self {
-            path: path.display().to_string(),
-            keep_optimizer,
-        })
-    }
 }
 
 impl TrainSession {
@@ -76,6 +52,10 @@ impl TrainSession {
 pub struct TrainSummary {
     /// Every recorded session.
     pub sessions: Vec<TrainSession>,
+    /// The trained policy the run started from (its checkpoints' record); absent for a run
+    /// started at random and in files written before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub started_from: Option<StartedFrom>,
 }
 
 impl TrainSummary {
@@ -94,9 +74,15 @@ impl TrainSummary {
     }
 
     /// Adds `session` to the summary at `path` (created if missing), dropping recorded
-    /// sessions that started at or after it, and writes it back atomically.
-    pub fn record(path: &Path, session: TrainSession) -> Result<Self, ResultsError> {
+    /// sessions that started at or after it, sets the run's `started_from`, and writes it
+    /// back atomically.
+    pub fn record(
+        path: &Path,
+        session: TrainSession,
+        started_from: Option<StartedFrom>,
+    ) -> Result<Self, ResultsError> {
         let mut summary = Self::read(path)?.unwrap_or_default();
+        summary.started_from = started_from;
         summary
             .sessions
             .retain(|s| s.resumed_at_env_steps < session.resumed_at_env_steps);
@@ -141,36 +127,7 @@ mod tests {
             wall_seconds: wall,
             steps_per_second: steps as f64 / wall,
             actors: Some(2),
-            started_from: None,
         }
-    }
-
-    #[test]
-    fn a_run_started_from_a_trained_policy_records_it_and_older_files_still_read() {
-        let path = Path::new("runs/v3/checkpoints/best.ckpt");
-        assert_eq!(StartedFrom::of(None, false), None);
-        assert_eq!(StartedFrom::of(Some((path, true)), true), None, "a resume");
-        let from = StartedFrom::of(Some((path, true)), false).expect("a fresh start");
-        let mut first = session(0, 1000, 10.0);
-        first.started_from = Some(from.clone());
-        let text = serde_json::to_string(&TrainSummary {
-            sessions: vec![first.clone(), session(1000, 1000, 10.0)],
-        })
-        .expect("serialises");
-        assert!(
-            text.contains(
-                r#""started_from":{"path":"runs/v3/checkpoints/best.ckpt","keep_optimizer":true}"#
-            ),
-            "{text}"
-        );
-        assert_eq!(text.matches("started_from").count(), 1, "{text}");
-        let back: TrainSummary = serde_json::from_str(&text).expect("reads back");
-        assert_eq!(back.sessions[0], first);
-        assert_eq!(back.sessions[1].started_from, None);
-        let older = r#"{"sessions": [{"command": "train", "resumed_at_env_steps": 0,
-            "env_steps": 5, "wall_seconds": 1.0, "steps_per_second": 5.0, "actors": 1}]}"#;
-        let older: TrainSummary = serde_json::from_str(older).expect("a file without it");
-        assert_eq!(older.sessions[0].started_from, None);
     }
 
     #[test]
@@ -180,19 +137,31 @@ mod tests {
         let path = dir.join("train-summary.json");
         std::fs::remove_file(&path).ok();
         assert_eq!(TrainSummary::read(&path).expect("absent"), None);
-        TrainSummary::record(&path, session(0, 1000, 10.0)).expect("first");
-        let two = TrainSummary::record(&path, session(1000, 3000, 20.0)).expect("second");
+        TrainSummary::record(&path, session(0, 1000, 10.0), None).expect("first");
+        let two = TrainSummary::record(&path, session(1000, 3000, 20.0), None).expect("second");
         assert_eq!(two.sessions.len(), 2);
         assert_eq!((two.env_steps(), two.run_env_steps()), (4000, Some(4000)));
         assert_eq!(two.wall_seconds(), 30.0);
         assert_eq!(two.steps_per_second(), Some(4000.0 / 30.0));
         // Resumed again from 1000 (the second session's checkpoints were lost).
-        let again = TrainSummary::record(&path, session(1000, 500, 5.0)).expect("third");
+        let again = TrainSummary::record(&path, session(1000, 500, 5.0), None).expect("third");
         assert_eq!(again.sessions.len(), 2);
         assert_eq!(again.run_env_steps(), Some(1500));
         assert_eq!(TrainSummary::read(&path).expect("reads"), Some(again));
         let text = std::fs::read_to_string(&path).expect("text");
         assert!(text.contains("\"wall_seconds\": 10.0"), "{text}");
+        assert!(!text.contains("started_from"), "{text}");
+        // A run started from a trained policy says so, and a file without it still reads.
+        let from = StartedFrom::new(Path::new("runs/v3/checkpoints/best.ckpt"), true);
+        let fine_tuned = TrainSummary::record(&path, session(1500, 500, 5.0), Some(from.clone()))
+            .expect("fourth");
+        assert_eq!(fine_tuned.started_from.as_ref(), Some(&from));
+        let text = std::fs::read_to_string(&path).expect("text");
+        assert!(
+            text.contains("\"path\": \"runs/v3/checkpoints/best.ckpt\""),
+            "{text}"
+        );
+        assert_eq!(TrainSummary::read(&path).expect("reads"), Some(fine_tuned));
         std::fs::write(&path, "{\"sessions\": 3}").expect("write");
         let err = TrainSummary::read(&path).expect_err("bad");
         assert!(err.to_string().contains("not a train summary"), "{err}");

@@ -443,8 +443,8 @@ mod tests {
                 wall_seconds: wall,
                 steps_per_second: steps as f64 / wall,
                 actors: Some(2),
-                started_from: None,
             }],
+            started_from: None,
         }
     }
 
@@ -483,6 +483,7 @@ mod tests {
                     s.resumed_at_env_steps = 100;
                     s
                 }],
+                started_from: None,
             }),
             last_update: Some((77, 400)),
         };
