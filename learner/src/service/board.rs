@@ -9,7 +9,7 @@ use stride_common::rollout::EpisodeSummary;
 
 use super::admission::{NANO_STEPS, RateLimit};
 use super::reject::{Rejection, RejectionCounts};
-use super::status::{EpisodeWindow, LagHistogram, RateMeter, UpdateReport};
+use super::status::{LagHistogram, RateMeter, UpdateReport};
 use crate::training_state::{Books, EPISODE_WINDOW};
 
 /// One registered actor.
@@ -57,18 +57,15 @@ pub struct Board {
     pub(super) max_lag: u64,
     pub(super) fragment_steps: u32,
     pub(super) started: Instant,
-    pub(super) next_actor_id: u64,
     pub(super) actors: BTreeMap<u64, ActorRecord>,
-    pub(super) env_steps: u64,
+    /// The run's counters, as a checkpoint keeps them: env steps trained on, updates, the
+    /// recent episodes, seconds spent in updates, the next actor id.
+    pub(super) books: Books,
     pub(super) version: u64,
-    pub(super) updates: u64,
     pub(super) finished: bool,
     pub(super) rate: RateMeter,
     pub(super) window: Duration,
-    pub(super) episodes: EpisodeWindow,
     pub(super) last_update: Option<UpdateReport>,
-    /// Seconds spent in updates so far.
-    pub(super) update_seconds_total: f64,
     pub(super) rejections: RejectionCounts,
     pub(super) lag: LagHistogram,
     /// Reproducible mode: the holder of each env slot (else empty).
@@ -95,17 +92,16 @@ impl Board {
             max_lag,
             fragment_steps,
             started: now,
-            next_actor_id: 1,
             actors: BTreeMap::new(),
-            env_steps: 0,
+            books: Books {
+                next_actor_id: 1,
+                ..Books::default()
+            },
             version: 0,
-            updates: 0,
             finished: false,
             rate: RateMeter::new(window),
             window,
-            episodes: EpisodeWindow::default(),
             last_update: None,
-            update_seconds_total: 0.0,
             rejections: RejectionCounts::default(),
             lag: LagHistogram::new(max_lag),
             slot_owner: Vec::new(),
@@ -140,34 +136,18 @@ impl Board {
 
     /// The counters a checkpoint keeps.
     pub fn books(&self) -> Books {
-        Books {
-            env_steps: self.env_steps,
-            updates: self.updates,
-            episodes_total: self.episodes.total,
-            recent_episodes: self.episodes.recent.iter().copied().collect(),
-            update_seconds_total: self.update_seconds_total,
-            next_actor_id: self.next_actor_id,
-        }
+        self.books.clone()
     }
 
     /// Continues the books of a resumed run at policy `version`.
     pub fn restore(&mut self, books: &Books, version: u64) {
-        self.env_steps = books.env_steps;
-        self.updates = books.updates;
-        self.version = version;
-        self.episodes = EpisodeWindow {
-            recent: books
-                .recent_episodes
-                .iter()
-                .rev()
-                .take(EPISODE_WINDOW)
-                .rev()
-                .copied()
-                .collect(),
-            total: books.episodes_total,
+        let skip = books.recent_episodes.len().saturating_sub(EPISODE_WINDOW);
+        self.books = Books {
+            recent_episodes: books.recent_episodes[skip..].to_vec(),
+            next_actor_id: self.books.next_actor_id.max(books.next_actor_id),
+            ..books.clone()
         };
-        self.update_seconds_total = books.update_seconds_total;
-        self.next_actor_id = self.next_actor_id.max(books.next_actor_id);
+        self.version = version;
     }
 
     /// Whether the step budget is used up.
@@ -182,8 +162,8 @@ impl Board {
 
     /// Registers an actor and returns its id (1, 2, ...; never reused).
     pub fn register(&mut self, name: String, peer: String, num_envs: u32, now: Instant) -> u64 {
-        let id = self.next_actor_id;
-        self.next_actor_id += 1;
+        let id = self.books.next_actor_id;
+        self.books.next_actor_id += 1;
         let tokens = self.rate_limit.map_or(0, |l| {
             u128::from(l.burst_steps(num_envs, self.fragment_steps)) * NANO_STEPS
         });
@@ -253,9 +233,9 @@ impl Board {
         episodes: &[EpisodeSummary],
         now: Instant,
     ) {
-        self.env_steps += steps;
+        self.books.env_steps += steps;
         self.rate.add(now, steps);
-        self.episodes.extend(episodes);
+        self.books.book_episodes(episodes);
         self.lag.record(lag, false);
         if let Some(a) = self.actors.get_mut(&actor) {
             a.env_steps += steps;
@@ -335,8 +315,8 @@ impl Board {
             }
         }
         self.version = version;
-        self.updates += 1;
-        self.update_seconds_total += report.seconds;
+        self.books.updates += 1;
+        self.books.update_seconds_total += report.seconds;
         self.last_update = Some(report);
     }
 

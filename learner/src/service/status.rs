@@ -5,12 +5,11 @@
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-use stride_common::rollout::EpisodeSummary;
 use stride_proto::pb;
 
 use super::board::Board;
 use crate::ppo::UpdateStats;
-use crate::training_state::EPISODE_WINDOW;
+use crate::training_state::Books;
 
 /// Most buckets of the lag histogram.
 const MAX_LAG_BUCKETS: usize = 64;
@@ -59,44 +58,24 @@ impl RateMeter {
     }
 }
 
-/// The most recent finished episodes.
-#[derive(Clone, Debug, Default)]
-pub struct EpisodeWindow {
-    pub(super) recent: VecDeque<(f64, u32)>,
-    pub(super) total: u64,
-}
-
-impl EpisodeWindow {
-    /// Adds finished episodes, keeping the last [`EPISODE_WINDOW`].
-    pub fn extend(&mut self, episodes: &[EpisodeSummary]) {
-        for e in episodes {
-            if self.recent.len() == EPISODE_WINDOW {
-                self.recent.pop_front();
-            }
-            self.recent.push_back((e.episode_return, e.length));
-            self.total += 1;
-        }
+/// The recent episodes of `books` in wire form: their count, the run's total, and the mean,
+/// least and greatest return and the mean length of the window.
+pub fn episode_window(books: &Books) -> pb::EpisodeWindow {
+    let recent = &books.recent_episodes;
+    let count = recent.len();
+    let (mut min, mut max) = (f64::INFINITY, f64::NEG_INFINITY);
+    for &(r, _) in recent {
+        min = min.min(r);
+        max = max.max(r);
     }
-
-    /// The window in wire form.
-    pub fn to_pb(&self) -> pb::EpisodeWindow {
-        let count = self.recent.len();
-        let (mut sum, mut min, mut max, mut len) = (0.0, f64::INFINITY, f64::NEG_INFINITY, 0.0);
-        for &(r, l) in &self.recent {
-            sum += r;
-            min = min.min(r);
-            max = max.max(r);
-            len += f64::from(l);
-        }
-        let mean = |x: f64| if count == 0 { 0.0 } else { x / count as f64 };
-        pb::EpisodeWindow {
-            count: count as u32,
-            total: self.total,
-            mean_return: mean(sum),
-            min_return: if count == 0 { 0.0 } else { min },
-            max_return: if count == 0 { 0.0 } else { max },
-            mean_length: mean(len),
-        }
+    let (mean_return, mean_length) = books.recent_means().unwrap_or((0.0, 0.0));
+    pb::EpisodeWindow {
+        count: count as u32,
+        total: books.episodes_total,
+        mean_return,
+        min_return: if count == 0 { 0.0 } else { min },
+        max_return: if count == 0 { 0.0 } else { max },
+        mean_length,
     }
 }
 
@@ -168,14 +147,14 @@ impl Board {
         let r = &self.rejections;
         pb::TrainingStatus {
             env_id: self.env_id.clone(),
-            env_steps: self.env_steps,
+            env_steps: self.books.env_steps,
             policy_version: self.version,
-            updates: self.updates,
+            updates: self.books.updates,
             steps_per_second: self.rate.rate(now, self.started),
             uptime_seconds: now.saturating_duration_since(self.started).as_secs_f64(),
             total_steps: self.total_steps,
             finished: self.finished,
-            episodes: Some(self.episodes.to_pb()),
+            episodes: Some(episode_window(&self.books)),
             last_update: self.last_update.map(|u| pb::UpdateMetrics {
                 policy_loss: f64::from(u.stats.policy_loss),
                 value_loss: f64::from(u.stats.value_loss),
@@ -187,7 +166,7 @@ impl Board {
                 grad_norm: f64::from(u.stats.grad_norm),
                 seconds: u.seconds,
             }),
-            update_seconds_total: self.update_seconds_total,
+            update_seconds_total: self.books.update_seconds_total,
             actors,
             rejections: Some(pb::RejectionCounts {
                 bad_shape: r.bad_shape,
@@ -214,6 +193,7 @@ mod tests {
     use crate::service::board::tests::board;
     use crate::service::reject::Rejection;
     use stride_common::env::Outcome;
+    use stride_common::rollout::EpisodeSummary;
 
     #[test]
     fn rate_meter_averages_over_its_window() {
@@ -231,8 +211,8 @@ mod tests {
 
     #[test]
     fn episode_window_keeps_the_last_hundred() {
-        let mut w = EpisodeWindow::default();
-        assert_eq!(w.to_pb().count, 0);
+        let mut books = Books::default();
+        assert_eq!(episode_window(&books).count, 0);
         let eps: Vec<EpisodeSummary> = (0..150)
             .map(|i| EpisodeSummary {
                 env: 0,
@@ -243,8 +223,8 @@ mod tests {
                 final_x: 0.0,
             })
             .collect();
-        w.extend(&eps);
-        let p = w.to_pb();
+        books.book_episodes(&eps);
+        let p = episode_window(&books);
         assert_eq!((p.count, p.total), (100, 150));
         assert_eq!(
             (p.min_return, p.max_return, p.mean_return),
