@@ -491,10 +491,6 @@ pub(crate) mod tests {
         }
     }
 
-    /// A checkpoint of real training state (normalisation statistics, reward-scaling streams,
-    /// Adam's moments, an advanced generator) decodes to exactly that state, and encodes
-    /// again to the same bytes; the running statistics too, although the policy bundle
-    /// holds them as variances that do not give back their sums of squares exactly.
     /// A run started at random writes the progress it wrote before `started_from` existed,
     /// and such progress (any checkpoint written before) reads back without it.
     #[test]
@@ -505,6 +501,10 @@ pub(crate) mod tests {
         assert_eq!(serde_json::to_string(&progress).expect("writes"), older);
     }
 
+    /// A checkpoint of real training state (normalisation statistics, reward-scaling streams,
+    /// Adam's moments, an advanced generator) decodes to exactly that state, and encodes
+    /// again to the same bytes; the running statistics too, although the policy bundle
+    /// holds them as variances that do not give back their sums of squares exactly.
     #[test]
     fn a_checkpoint_round_trips_exactly() {
         let c = sample();
