@@ -760,7 +760,8 @@ fn a_stacked_policy_trains_alike_with_actors_and_serially_and_starts_only_stacke
 /// (their count is the trained run's plus the new run's steps), its version and steps start
 /// at 0 of its own budget, its weights differ from a run started at random, and
 /// `--keep-optimizer` carries the Adam moments over (its Adam has taken the trained run's
-/// steps plus its own), and each run's `train-summary.json` records what it started from.
+/// steps plus its own), and each run's checkpoints and `train-summary.json` record what it
+/// started from, also after a resume.
 #[test]
 fn a_run_started_from_a_trained_policy_continues_its_statistics() {
     let dir = Scratch::new("init-from");
