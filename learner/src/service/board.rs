@@ -49,6 +49,13 @@ pub struct ActorRecord {
     pub(super) refilled: Instant,
 }
 
+impl ActorRecord {
+    /// Registered less than `grace` before `now` and has sent nothing yet.
+    fn joining(&self, grace: Duration, now: Instant) -> bool {
+        self.next_sequence == 0 && now.saturating_duration_since(self.registered) < grace
+    }
+}
+
 /// Everything status reports, and the per-actor state admission needs.
 #[derive(Debug)]
 pub struct Board {
@@ -284,12 +291,20 @@ impl Board {
     pub fn round_owed(&self, grace: Duration, now: Instant) -> u64 {
         self.actors
             .values()
-            .filter(|a| {
-                a.streams > 0
-                    || (a.next_sequence == 0 && now.saturating_duration_since(a.registered) < grace)
-            })
+            .filter(|a| a.streams > 0 || a.joining(grace, now))
             .map(|a| u64::from(a.num_envs) * u64::from(self.fragment_steps))
             .sum()
+    }
+
+    /// Synchronous rounds: the first moment after `now` at which a joining actor (one counted
+    /// by [`Self::round_owed`] only for its `grace`) stops being owed; `None` if none is
+    /// joining.
+    pub fn next_grace_end(&self, grace: Duration, now: Instant) -> Option<Instant> {
+        self.actors
+            .values()
+            .filter(|a| a.streams == 0 && a.joining(grace, now))
+            .map(|a| a.registered + grace)
+            .min()
     }
 
     /// Adds time an actor spent waiting, e.g. for room in the update thread's queue.

@@ -933,6 +933,35 @@ async fn a_preempting_round_waits_for_a_missing_actor_no_longer_than_its_deadlin
     server.stop().await;
 }
 
+#[tokio::test]
+async fn a_preempting_round_closes_when_a_silent_joiners_grace_ends_not_at_its_deadline() {
+    // A joining actor is owed for its grace (the deadline after it registered). The round
+    // opens half a grace later, so its own deadline is half a grace after the grace ends.
+    let grace = Duration::from_secs(4);
+    let server = start(preempting(1.0, grace)).await;
+    let mut c = client(server.addr).await;
+    let alive = register(&mut c, "alive").await.actor_id;
+    let joined = tokio::time::Instant::now();
+    let _silent = register(&mut c, "silent").await.actor_id;
+    let up = Upload::open(server.addr).await;
+    tokio::time::sleep(grace / 2).await;
+    let sent = tokio::time::Instant::now();
+    up.send(fragment(alive, 0, 0, 1)).await;
+    let s = wait_for(&mut c, |s| s.policy_version == 1).await;
+    let (since_join, since_sent) = (joined.elapsed(), sent.elapsed());
+    assert!(
+        since_join >= grace,
+        "closed {since_join:?} after the silent actor registered, inside its grace"
+    );
+    assert!(
+        since_sent < grace * 3 / 4,
+        "closed {since_sent:?} after it opened: at its deadline ({grace:?}), not when the grace ended"
+    );
+    assert_eq!(s.env_steps, 32, "trained on the live actor's fragment");
+    up.close().await;
+    server.stop().await;
+}
+
 /// How the actor a preempting round waits for goes.
 #[derive(Clone, Copy, Debug)]
 enum Leaving {

@@ -25,7 +25,9 @@
 //! round for at most that deadline; their late fragments join a later round with the
 //! stale-policy correction or are dropped past the lag limit. An actor whose upload stream
 //! ends or that deregisters is owed nothing from then on, and the round is checked again at
-//! that moment ([`Work::StreamClosed`], [`Work::ActorLeft`]), so a killed actor costs no wait.
+//! that moment ([`Work::StreamClosed`], [`Work::ActorLeft`]), so a killed actor costs no wait;
+//! so is it when a joining actor that has sent nothing stops being owed (its grace, the
+//! deadline after it registered, ends).
 
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -95,6 +97,20 @@ impl Preempting {
         self.opened.map(|t| t + self.rule.deadline)
     }
 
+    /// When the open round must be looked at again if no message comes first: its
+    /// deadline, or earlier, when a joining actor that has sent nothing stops being owed
+    /// (its grace is the deadline too). `None` while the round holds nothing.
+    fn alarm(&self, shared: &Shared) -> Option<Alarm> {
+        let deadline = self.deadline()?;
+        let grace_end = shared
+            .board()
+            .next_grace_end(self.rule.deadline, Instant::now());
+        Some(match grace_end {
+            Some(at) if at < deadline => Alarm::GraceEnds(at),
+            _ => Alarm::Deadline(deadline),
+        })
+    }
+
     /// Books a fragment taken into the batch.
     fn took(&mut self, steps: u64, lag: u64, now: Instant) {
         self.opened.get_or_insert(now);
@@ -126,6 +142,23 @@ impl Preempting {
             self.reset();
         }
         close
+    }
+}
+
+/// A time at which the update thread looks at an open preempting round without a message.
+#[derive(Clone, Copy, Debug)]
+enum Alarm {
+    /// The round's deadline: it closes on what it holds.
+    Deadline(Instant),
+    /// A joining actor's grace ends: the round owes less and may close.
+    GraceEnds(Instant),
+}
+
+impl Alarm {
+    fn at(self) -> Instant {
+        match self {
+            Alarm::Deadline(at) | Alarm::GraceEnds(at) => at,
+        }
     }
 }
 
@@ -162,13 +195,13 @@ pub fn spawn(
         })
 }
 
-/// The next message, or `Err(())` once the open preempting round's deadline has passed.
+/// The next message, or `Err(())` once `alarm` has passed.
 fn next_work(
     rx: &mut mpsc::Receiver<Work>,
-    deadline: Option<Instant>,
+    alarm: Option<Instant>,
     rt: &Handle,
 ) -> Result<Option<Work>, ()> {
-    match deadline {
+    match alarm {
         None => Ok(rx.blocking_recv()),
         // The timer is made inside the runtime, whose time driver runs it.
         Some(at) => rt
@@ -187,11 +220,15 @@ fn run(
     mut recorder: Option<&mut Recorder>,
 ) -> Result<(), Error> {
     loop {
-        let deadline = match &rounds {
-            Rounds::Preempting(p) => p.deadline(),
+        let alarm = match &rounds {
+            Rounds::Preempting(p) => p.alarm(shared),
             _ => None,
         };
-        let Ok(work) = next_work(&mut rx, deadline, rt) else {
+        let Ok(work) = next_work(&mut rx, alarm.map(Alarm::at), rt) else {
+            if let Some(Alarm::GraceEnds(_)) = alarm {
+                close_if_owed_less(&mut asm, &mut rounds, shared, stop, recorder.as_deref_mut())?;
+                continue;
+            }
             // The deadline passed: the round closes on what it holds.
             if let Rounds::Preempting(p) = &mut rounds {
                 debug!(fresh = p.fresh, "a round closed at its deadline");
@@ -269,8 +306,9 @@ fn run(
     Ok(())
 }
 
-/// Preempting rounds, after an actor left or a stream ended: closes the round if what it
-/// holds is now enough, rather than waiting for the next fragment or the deadline.
+/// Preempting rounds, after an actor left, a stream ended or a joining actor's grace ended:
+/// closes the round if what it holds is now enough, rather than waiting for the next
+/// fragment or the deadline.
 fn close_if_owed_less(
     asm: &mut BatchAssembler,
     rounds: &mut Rounds,
