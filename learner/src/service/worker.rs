@@ -25,9 +25,9 @@
 //! round for at most that deadline; their late fragments join a later round with the
 //! stale-policy correction or are dropped past the lag limit. An actor whose upload stream
 //! ends or that deregisters is owed nothing from then on, and the round is checked again at
-//! that moment ([`Work::StreamClosed`], [`Work::ActorLeft`]), so a killed actor costs no wait;
-//! so is it when a joining actor that has sent nothing stops being owed (its grace, the
-//! deadline after it registered, ends).
+//! that moment ([`Work::StreamClosed`], [`Work::ActorLeft`]), so a killed actor costs no wait.
+//! It is checked again, too, when a joining actor that has sent nothing stops being owed (its
+//! grace, the deadline after it registered, ends).
 
 use std::sync::Arc;
 use std::thread::JoinHandle;
