@@ -373,4 +373,34 @@ pub(super) mod tests {
             now,
         )
     }
+
+    #[test]
+    fn a_grace_ends_only_for_a_joining_actor_without_a_stream() {
+        let (t0, grace, second) = (
+            Instant::now(),
+            Duration::from_secs(10),
+            Duration::from_secs(1),
+        );
+        let mut b = board(t0).with_synchronous_rounds(true);
+        let first = b.register("first".into(), "peer".into(), 1, t0);
+        let later = b.register("later".into(), "peer".into(), 1, t0 + second);
+        let now = t0 + 2 * second;
+        assert_eq!(
+            b.next_grace_end(grace, now),
+            Some(t0 + grace),
+            "the earliest"
+        );
+        assert_eq!(b.round_owed(grace, now), 2 * 16);
+        // An open stream is owed while it lasts, whatever its grace.
+        b.actors.get_mut(&first).expect("registered").streams = 1;
+        assert_eq!(b.next_grace_end(grace, now), Some(t0 + second + grace));
+        // One that has sent is no longer joining.
+        b.actors.get_mut(&later).expect("registered").next_sequence = 1;
+        assert_eq!(b.next_grace_end(grace, now), None);
+        b.actors.get_mut(&later).expect("registered").next_sequence = 0;
+        // Past its grace it is owed nothing and has no grace left to end.
+        let after = t0 + second + grace;
+        assert_eq!(b.next_grace_end(grace, after), None);
+        assert_eq!(b.round_owed(grace, after), 16);
+    }
 }
