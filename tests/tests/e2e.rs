@@ -3,8 +3,8 @@
 use stride_common::policy::PolicyBundle;
 use stride_e2e::cluster::{self, TwoHosts, connected_actors};
 use stride_e2e::{Process, Scratch, run_stride};
-use stride_learner::runs::{Checkpoint, RunDir, load_policy};
-use stride_tools::results::summary::{StartedFrom, TrainSummary};
+use stride_learner::runs::{Checkpoint, RunDir, StartedFrom, load_policy};
+use stride_tools::results::summary::TrainSummary;
 
 const STRIDE: &str = env!("CARGO_BIN_EXE_stride");
 

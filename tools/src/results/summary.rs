@@ -18,7 +18,7 @@
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
-pub use stride_learner::runs::StartedFrom;
+use stride_learner::runs::StartedFrom;
 use stride_learner::runs::checkpoint::write_atomically;
 
 use super::{ResultsError, read_text};
